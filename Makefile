@@ -1,0 +1,34 @@
+# gcmvs — the two commands a newcomer needs are `make demo` and `make test`; both install what they need.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: install demo test lint bench clean help
+
+help:  ## list the targets
+	@grep -E '^[a-z]+:.*##' $(MAKEFILE_LIST) | sed 's/:.*##/\t/'
+
+install: $(STAMP)  ## create .venv and install gcmvs (editable, with dev extras)
+
+$(STAMP): pyproject.toml scripts/check_system_deps.sh
+	@bash scripts/check_system_deps.sh
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	@touch $(STAMP)
+
+demo: install  ## generate the synthetic demo datasets and a preview figure
+	$(PY) -m gcmvs.demo
+
+test: install  ## run the whole test suite
+	$(PY) -m pytest -q
+
+lint: install  ## ruff over the code and tests
+	$(PY) -m ruff check src tests benchmarks
+
+bench: install  ## run the CPU benchmarks (numbers go in the closing notes, not in tests)
+	$(PY) -m benchmarks
+
+clean:  ## remove generated caches and outputs (keeps .venv)
+	rm -rf cache outputs logs multirun .pytest_cache
