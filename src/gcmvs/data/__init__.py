@@ -1,0 +1,39 @@
+"""MVS file formats (:mod:`gcmvs.data.io`) and the DTU / BlendedMVS training datasets."""
+
+from gcmvs.data.datasets import STAGES, BlendedMVSDataset, DTUTrainDataset, depth_hypotheses, stage_pyramid
+from gcmvs.data.errors import MVSFormatError
+from gcmvs.data.io import (
+    Camera,
+    check_pair_views,
+    read_cam,
+    read_depth,
+    read_gray,
+    read_image,
+    read_pair,
+    read_pfm,
+    write_cam,
+    write_image,
+    write_pair,
+    write_pfm,
+)
+
+__all__ = [
+    "STAGES",
+    "BlendedMVSDataset",
+    "Camera",
+    "DTUTrainDataset",
+    "MVSFormatError",
+    "check_pair_views",
+    "depth_hypotheses",
+    "read_cam",
+    "read_depth",
+    "read_gray",
+    "read_image",
+    "read_pair",
+    "read_pfm",
+    "stage_pyramid",
+    "write_cam",
+    "write_image",
+    "write_pair",
+    "write_pfm",
+]
