@@ -13,6 +13,7 @@ def main() -> None:
         if only and name not in only and name.removeprefix("bench_") not in only:
             continue
         print(f"\n=== {name} ===", flush=True)
+        sys.argv = [name]  # each benchmark parses its own flags; run them with their defaults here
         importlib.import_module(f"benchmarks.{name}").main()
 
 
