@@ -1,6 +1,5 @@
 """MVS file formats (:mod:`gcmvs.data.io`) and the DTU / BlendedMVS training datasets."""
 
-from gcmvs.data.datasets import STAGES, BlendedMVSDataset, DTUTrainDataset, depth_hypotheses, stage_pyramid
 from gcmvs.data.errors import MVSFormatError
 from gcmvs.data.io import (
     Camera,
@@ -16,6 +15,18 @@ from gcmvs.data.io import (
     write_pair,
     write_pfm,
 )
+
+_DATASET_NAMES = ("STAGES", "BlendedMVSDataset", "DTUTrainDataset", "depth_hypotheses", "stage_pyramid")
+
+
+def __getattr__(name: str):
+    # The datasets pull in torch; the file formats and the scene generator do not need it.
+    if name in _DATASET_NAMES:
+        from gcmvs.data import datasets
+
+        return getattr(datasets, name)
+    raise AttributeError(f"module 'gcmvs.data' has no attribute {name!r}")
+
 
 __all__ = [
     "STAGES",
