@@ -1,0 +1,130 @@
+"""Shared layers: weight-standardised convolutions and conv → GroupNorm → ReLU blocks.
+
+Weight standardisation (WS) recomputes, at every forward pass, ``(w - mean) / (std + eps)`` with the unbiased
+std taken over every axis but one. ``eps`` is added to the std (not under the square root) to match the
+reference implementation bit for bit, which the released checkpoint needs.
+"""
+
+from __future__ import annotations
+
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+__all__ = [
+    "ConvGNReLU",
+    "WSConv2d",
+    "WSConv3d",
+    "WSConvTranspose3d",
+    "conv2d_gn_relu",
+    "conv3d_gn_relu",
+    "deconv3d_gn_relu",
+    "standardize_weight",
+]
+
+GN_GROUPS = 4  # a number of groups (group size = C/4), as in the reference
+WS_EPS = 1e-5
+
+
+def standardize_weight(weight: Tensor, dim: int = 0, eps: float = WS_EPS) -> Tensor:
+    """Standardise ``weight`` per index of ``dim``: ``(w - mean) / (std_unbiased + eps)`` over all other axes.
+
+    Args:
+        weight: [C0, C1, *k] convolution weight.
+        dim: the axis whose slices are standardised independently (0 = per output filter of a Conv weight).
+        eps: added to the std.
+
+    Returns:
+        Tensor of the same shape and dtype.
+    """
+    axes = [a for a in range(weight.dim()) if a != dim % weight.dim()]
+    centred = weight - weight.mean(dim=axes, keepdim=True)
+    return centred / (centred.std(dim=axes, keepdim=True) + eps)
+
+
+class WSConv2d(nn.Conv2d):
+    """``nn.Conv2d`` whose weight [out, in, kh, kw] is standardised per output filter at every call."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self._conv_forward(x, standardize_weight(self.weight, 0), self.bias)
+
+
+class WSConv3d(nn.Conv3d):
+    """``nn.Conv3d`` whose weight [out, in, kd, kh, kw] is standardised per output filter at every call."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self._conv_forward(x, standardize_weight(self.weight, 0), self.bias)
+
+
+class WSConvTranspose3d(nn.ConvTranspose3d):
+    """``nn.ConvTranspose3d`` with a standardised weight [in, out, kd, kh, kw].
+
+    Args:
+        ws_per_output: ``False`` (default; the reference's behaviour, required by its checkpoint) standardises
+            over dim 0, i.e. per *input* channel; ``True`` standardises per output filter (dim 1), like the
+            forward convolutions. The two are not interchangeable for a trained model.
+        Other arguments as ``nn.ConvTranspose3d``.
+    """
+
+    def __init__(self, *args, ws_per_output: bool = False, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.ws_per_output = ws_per_output
+
+    def forward(self, x: Tensor) -> Tensor:
+        weight = standardize_weight(self.weight, 1 if self.ws_per_output else 0)
+        return F.conv_transpose3d(x, weight, self.bias, self.stride, self.padding, self.output_padding,
+                                  self.groups, self.dilation)
+
+    def extra_repr(self) -> str:
+        return f"{super().extra_repr()}, ws_per_output={self.ws_per_output}"
+
+
+class ConvGNReLU(nn.Module):
+    """``conv`` → GroupNorm(4 groups) → ReLU; submodules are named ``conv`` and ``gn`` (as in the reference).
+
+    The conv weight gets Kaiming-uniform (fan_in, ReLU) initialisation; GroupNorm keeps γ = 1, β = 0.
+    """
+
+    def __init__(self, conv: nn.Module, out_channels: int):
+        super().__init__()
+        self.conv = conv
+        self.gn = nn.GroupNorm(GN_GROUPS, out_channels)
+        nn.init.kaiming_uniform_(self.conv.weight, mode="fan_in", nonlinearity="relu")
+
+    def forward(self, x: Tensor) -> Tensor:
+        return F.relu(self.gn(self.conv(x)), inplace=True)
+
+
+def conv2d_gn_relu(in_channels: int, out_channels: int, kernel_size: int = 3, stride: int = 1,
+                   padding: int | None = None, weight_std: bool = True) -> ConvGNReLU:
+    """2-D conv (no bias; weight-standardised unless ``weight_std=False``) → GN(4) → ReLU.
+
+    ``padding`` defaults to ``kernel_size // 2`` (same size at stride 1).  [B, in, H, W] -> [B, out, H', W'].
+    """
+    conv_cls = WSConv2d if weight_std else nn.Conv2d
+    padding = kernel_size // 2 if padding is None else padding
+    conv = conv_cls(in_channels, out_channels, kernel_size, stride, padding, bias=False)
+    return ConvGNReLU(conv, out_channels)
+
+
+def conv3d_gn_relu(in_channels: int, out_channels: int, kernel_size: int = 3, stride: int = 1,
+                   padding: int | None = None, weight_std: bool = True) -> ConvGNReLU:
+    """3-D conv (no bias; weight-standardised unless ``weight_std=False``) → GN(4) → ReLU.
+
+    ``padding`` defaults to ``kernel_size // 2``.  [B, in, D, H, W] -> [B, out, D', H', W'].
+    """
+    conv_cls = WSConv3d if weight_std else nn.Conv3d
+    padding = kernel_size // 2 if padding is None else padding
+    conv = conv_cls(in_channels, out_channels, kernel_size, stride, padding, bias=False)
+    return ConvGNReLU(conv, out_channels)
+
+
+def deconv3d_gn_relu(in_channels: int, out_channels: int, kernel_size: int = 3, stride: int = 2,
+                     padding: int = 1, output_padding: int = 1, ws_per_output: bool = False) -> ConvGNReLU:
+    """Weight-standardised 3-D transposed conv (no bias) → GN(4) → ReLU; doubles D, H, W with the defaults.
+
+    [B, in, D, H, W] -> [B, out, 2D, 2H, 2W]. See :class:`WSConvTranspose3d` for ``ws_per_output``.
+    """
+    conv = WSConvTranspose3d(in_channels, out_channels, kernel_size, stride, padding, output_padding,
+                             bias=False, ws_per_output=ws_per_output)
+    return ConvGNReLU(conv, out_channels)
+

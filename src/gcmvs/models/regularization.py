@@ -1,0 +1,55 @@
+"""Cost-volume regularisation: the 3-level 3-D U-Net of the reference (``CostRegNet``, one per stage)."""
+
+from __future__ import annotations
+
+from torch import Tensor, nn
+
+from gcmvs.models.layers import conv3d_gn_relu, deconv3d_gn_relu
+
+__all__ = ["CostRegNet"]
+
+
+class CostRegNet(nn.Module):
+    """3-D U-Net: WS Conv3d+GN+ReLU encoder (3 stride-2 levels), WS transposed-conv decoder, additive skips.
+
+    Channels c, 2c, 4c, 8c with c = ``base_channels``; the last layer ``prob`` is a plain 3×3×3 conv to one
+    channel (no bias, no norm). With ``in_channels=1, base_channels=8`` it has 291,312 parameters.
+
+    Args:
+        in_channels: channels of the cost volume (1 for the channel-averaged correlation).
+        base_channels: c.
+        ws_per_output: how the transposed convs standardise their weight (see ``WSConvTranspose3d``);
+            ``False`` reproduces the reference and is required to load its checkpoint.
+    """
+
+    def __init__(self, in_channels: int = 1, base_channels: int = 8, ws_per_output: bool = False):
+        super().__init__()
+        c = base_channels
+        self.conv0 = conv3d_gn_relu(in_channels, c)
+        self.conv1 = conv3d_gn_relu(c, 2 * c, stride=2)
+        self.conv2 = conv3d_gn_relu(2 * c, 2 * c)
+        self.conv3 = conv3d_gn_relu(2 * c, 4 * c, stride=2)
+        self.conv4 = conv3d_gn_relu(4 * c, 4 * c)
+        self.conv5 = conv3d_gn_relu(4 * c, 8 * c, stride=2)
+        self.conv6 = conv3d_gn_relu(8 * c, 8 * c)
+        self.conv7 = deconv3d_gn_relu(8 * c, 4 * c, ws_per_output=ws_per_output)
+        self.conv9 = deconv3d_gn_relu(4 * c, 2 * c, ws_per_output=ws_per_output)
+        self.conv11 = deconv3d_gn_relu(2 * c, c, ws_per_output=ws_per_output)
+        self.prob = nn.Conv3d(c, 1, 3, padding=1, bias=False)
+
+    def forward(self, x: Tensor) -> Tensor:
+        """[B, in, D, h, w] -> [B, 1, D, h, w] (matching cost, before softmax); D, h, w divisible by 8."""
+        if x.dim() != 5 or any(s % 8 for s in x.shape[2:]):
+            raise ValueError(f"CostRegNet needs a [B, C, D, h, w] volume with D, h, w divisible by 8, "
+                             f"got shape {tuple(x.shape)}")
+        conv0 = self.conv0(x)
+        conv2 = self.conv2(self.conv1(conv0))
+        conv4 = self.conv4(self.conv3(conv2))
+        x = conv4 + self.conv7(self.conv6(self.conv5(conv4)))
+        x = conv2 + self.conv9(x)
+        x = conv0 + self.conv11(x)
+        return self.prob(x)
+
+    def reference_keys(self) -> dict[str, str]:
+        """Own state-dict key -> reference key relative to ``cost_regularization.{stage}.`` (same layout)."""
+        return {k: k for k in self.state_dict()}

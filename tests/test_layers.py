@@ -1,0 +1,124 @@
+"""Weight-standardised convolutions and conv+GN+ReLU blocks against their formulas."""
+
+import math
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from gcmvs.models.layers import (
+    ConvGNReLU,
+    WSConv2d,
+    WSConv3d,
+    WSConvTranspose3d,
+    conv2d_gn_relu,
+    conv3d_gn_relu,
+    deconv3d_gn_relu,
+    standardize_weight,
+)
+
+
+def naive_standardize(w: torch.Tensor, dim: int, eps: float = 1e-5) -> torch.Tensor:
+    """Float64 loop over the slices of ``dim``: (w − mean) / (unbiased std + eps)."""
+    w = w.double()
+    out = torch.empty_like(w)
+    for i in range(w.shape[dim]):
+        s = w.select(dim, i)
+        vals = s.flatten().tolist()
+        mean = sum(vals) / len(vals)
+        std = math.sqrt(sum((v - mean) ** 2 for v in vals) / (len(vals) - 1))
+        out.select(dim, i).copy_((s - mean) / (std + eps))
+    return out
+
+
+@pytest.mark.parametrize("shape,dim", [((8, 3, 3, 3), 0), ((16, 8, 3, 3, 3), 0), ((4, 6, 3, 3, 3), 1)])
+def test_standardize_weight_matches_formula(shape, dim):
+    torch.manual_seed(0)
+    w = torch.randn(shape) * 0.3 + 0.1
+    got = standardize_weight(w, dim)
+    assert got.dtype == w.dtype and got.shape == w.shape
+    torch.testing.assert_close(got.double(), naive_standardize(w, dim), rtol=1e-5, atol=1e-5)
+
+
+def test_standardize_weight_eps_is_added_to_the_std():
+    # values ±a with unbiased std a·√2 = 1e-5 = eps: eps on the std halves the result (±1/(2√2)),
+    # eps under the square root would give ≈ ±0.002
+    a = 1e-5 / math.sqrt(2)
+    got = standardize_weight(torch.tensor([[-a, a]], dtype=torch.float64), 0)
+    expected = torch.tensor([[-1.0, 1.0]], dtype=torch.float64) / (2 * math.sqrt(2))
+    torch.testing.assert_close(got, expected, rtol=1e-9, atol=0)
+
+
+def test_ws_conv2d_and_conv3d_use_standardised_weight():
+    torch.manual_seed(1)
+    c2 = WSConv2d(3, 8, 3, padding=1, bias=False).double()
+    x2 = torch.randn(2, 3, 7, 9, dtype=torch.float64)
+    ref2 = F.conv2d(x2, naive_standardize(c2.weight.detach(), 0), padding=1)
+    torch.testing.assert_close(c2(x2), ref2)
+
+    c3 = WSConv3d(4, 6, 3, stride=2, padding=1, bias=False).double()
+    x3 = torch.randn(1, 4, 6, 8, 10, dtype=torch.float64)
+    ref3 = F.conv3d(x3, naive_standardize(c3.weight.detach(), 0), stride=2, padding=1)
+    torch.testing.assert_close(c3(x3), ref3)
+
+
+@pytest.mark.parametrize("ws_per_output,dim", [(False, 0), (True, 1)])
+def test_ws_conv_transpose3d_standardises_per_input_channel_by_default(ws_per_output, dim):
+    torch.manual_seed(2)
+    conv = WSConvTranspose3d(6, 4, 3, stride=2, padding=1, output_padding=1, bias=False,
+                             ws_per_output=ws_per_output).double()
+    x = torch.randn(1, 6, 2, 3, 4, dtype=torch.float64)
+    w = naive_standardize(conv.weight.detach(), dim)
+    ref = F.conv_transpose3d(x, w, stride=2, padding=1, output_padding=1)
+    out = conv(x)
+    assert out.shape == (1, 4, 4, 6, 8)
+    torch.testing.assert_close(out, ref)
+
+
+def test_transpose_variants_differ():
+    torch.manual_seed(3)
+    a = WSConvTranspose3d(6, 4, 3, stride=2, padding=1, output_padding=1, bias=False)
+    b = WSConvTranspose3d(6, 4, 3, stride=2, padding=1, output_padding=1, bias=False, ws_per_output=True)
+    b.load_state_dict(a.state_dict())
+    x = torch.randn(1, 6, 2, 2, 2)
+    assert (a(x) - b(x)).abs().max() > 1e-3
+
+
+def test_gradient_flows_through_standardisation():
+    torch.manual_seed(4)
+    conv = WSConv3d(2, 4, 3, padding=1, bias=False).double()
+    x = torch.randn(1, 2, 3, 4, 5, dtype=torch.float64)
+    assert torch.autograd.gradcheck(lambda w: F.conv3d(x, standardize_weight(w, 0), padding=1),
+                                    (conv.weight.detach().clone().requires_grad_(),))
+
+
+def test_blocks_layout_and_behaviour():
+    torch.manual_seed(5)
+    b2 = conv2d_gn_relu(32, 32, kernel_size=1)
+    assert isinstance(b2, ConvGNReLU) and isinstance(b2.conv, WSConv2d)
+    assert set(b2.state_dict()) == {"conv.weight", "gn.weight", "gn.bias"}
+    assert b2.gn.num_groups == 4 and b2.conv.bias is None
+    y = b2(torch.randn(2, 32, 5, 6))
+    assert y.shape == (2, 32, 5, 6) and (y >= 0).all()
+
+    plain = conv3d_gn_relu(1, 8, kernel_size=1, weight_std=False)
+    assert type(plain.conv) is torch.nn.Conv3d
+    x = torch.randn(2, 1, 4, 5, 6)
+    ref = F.relu(F.group_norm(F.conv3d(x, plain.conv.weight), 4, plain.gn.weight, plain.gn.bias))
+    torch.testing.assert_close(plain(x), ref)
+
+    b3 = conv3d_gn_relu(8, 16, stride=2)
+    assert b3(torch.randn(1, 8, 8, 8, 8)).shape == (1, 16, 4, 4, 4)
+    d3 = deconv3d_gn_relu(16, 8)
+    assert isinstance(d3.conv, WSConvTranspose3d) and not d3.conv.ws_per_output
+    assert d3(torch.randn(1, 16, 2, 3, 4)).shape == (1, 8, 4, 6, 8)
+
+
+def test_kaiming_uniform_init():
+    torch.manual_seed(6)
+    block = conv3d_gn_relu(16, 32)
+    w = block.conv.weight.detach()
+    bound = math.sqrt(6.0 / (16 * 27))  # gain sqrt(2) for ReLU, fan_in = in·k³
+    assert w.abs().max() <= bound
+    assert abs(w.var().item() - bound**2 / 3) < 0.1 * bound**2 / 3
+    assert torch.equal(block.gn.weight, torch.ones(32)) and torch.equal(block.gn.bias, torch.zeros(32))
