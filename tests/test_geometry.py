@@ -250,6 +250,19 @@ def test_homography_warp_matches_naive_loop_in_float64_and_float32():
     torch.testing.assert_close(got32, got.float(), rtol=0, atol=2e-4)
 
 
+def test_homography_warp_keeps_fp32_coordinates_under_autocast():
+    """bf16 matmuls would put the grid pixels off; the warp must equal the fp32 one up to bf16 feature rounding."""
+    src, P_src, P_ref, hypos = warp_case(torch.float32)
+    want = homography_warp(src, P_src, P_ref, hypos)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        got = homography_warp(src, P_src, P_ref, hypos)
+    assert got.dtype == torch.float32
+    torch.testing.assert_close(got, want, rtol=0, atol=1e-6)
+    got_half = homography_warp(src.to(torch.bfloat16), P_src, P_ref, hypos)
+    assert got_half.dtype == torch.float32
+    torch.testing.assert_close(got_half, homography_warp(src.to(torch.bfloat16).float(), P_src, P_ref, hypos))
+
+
 def test_homography_warp_identity_pose_returns_input():
     src, _, P_ref, hypos = warp_case(torch.float64)
     for dtype in (torch.float64, torch.float32):

@@ -205,7 +205,8 @@ def homography_warp(src_feat: Tensor, src_proj: Tensor, ref_proj: Tensor, depth_
         depth_hypos: ``[B, D, h, w]`` reference depth hypotheses.
 
     Returns:
-        ``[B, C, D, h, w]`` warped source features.
+        ``[B, C, D, h, w]`` warped source features, in float32 at least (also for half-precision features and
+        under autocast).
     """
     _check("src_feat", src_feat, 4)
     _check("src_proj", src_proj, 3, (4, 4))
@@ -218,20 +219,25 @@ def homography_warp(src_feat: Tensor, src_proj: Tensor, ref_proj: Tensor, depth_
             f"homography_warp: src_feat {list(src_feat.shape)}, src_proj {list(src_proj.shape)}, ref_proj "
             f"{list(ref_proj.shape)} and depth_hypos {list(depth_hypos.shape)} disagree on B, h or w"
         )
-    with torch.no_grad():
-        proj = src_proj @ _inv(ref_proj)
-        rot_xyz = proj[:, :3, :3] @ pixel_grid(h, w, device=proj.device, dtype=proj.dtype)  # [B, 3, h*w]
-        pts = rot_xyz.unsqueeze(2) * depth_hypos.reshape(b, 1, d, h * w).to(proj.dtype)
+    # Coordinates of a few hundred pixels' reach need fp32 at least: under autocast (fp16/bf16 matmuls) the grid
+    # would be off by pixels, so build it with autocast off and sample the features upcast rather than the grid
+    # cast down.
+    dtype = torch.promote_types(torch.promote_types(src_proj.dtype, src_feat.dtype), torch.float32)
+    with torch.no_grad(), torch.autocast(src_feat.device.type, enabled=False):
+        proj = src_proj.to(dtype) @ _inv(ref_proj.to(dtype))
+        rot_xyz = proj[:, :3, :3] @ pixel_grid(h, w, device=proj.device, dtype=dtype)  # [B, 3, h*w]
+        pts = rot_xyz.unsqueeze(2) * depth_hypos.reshape(b, 1, d, h * w).to(dtype)
         pts += proj[:, :3, 3:].unsqueeze(-1)  # [B, 3, D, h*w]
         z = pts[:, 2:]
         grid = normalize_pixel_coords((pts[:, :2] / z).permute(0, 2, 3, 1), h, w)  # [B, D, h*w, 2]
         # The reference's out-of-image value; also replaces the inf/NaN of z == 0.
         grid.masked_fill_((z < 1e-6).permute(0, 2, 3, 1), -99.0)
-    warped = F.grid_sample(
-        src_feat,
-        grid.reshape(b, d * h, w, 2).to(src_feat.dtype),
-        mode="bilinear",
-        padding_mode="zeros",
-        align_corners=True,
-    )
+    with torch.autocast(src_feat.device.type, enabled=False):
+        warped = F.grid_sample(
+            src_feat.to(dtype),
+            grid.reshape(b, d * h, w, 2),
+            mode="bilinear",
+            padding_mode="zeros",
+            align_corners=True,
+        )
     return warped.reshape(b, c, d, h, w)
