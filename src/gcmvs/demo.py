@@ -8,6 +8,9 @@ Steps (each a function, so later steps such as training and evaluation can be ap
    describes other settings is regenerated, so a half-written dataset is never reused.
 2. :func:`write_preview` draws a few images, their ground-truth depth maps and the DTU camera layout around
    the scanned object.
+3. :func:`train_steps` composes the training config (``conf/train.yaml``: GC-MVSNet, GC-weighted cross-entropy,
+   the paper's GC penalty) and runs a few optimiser steps on the synthetic DTU scans, printing the loss, the
+   depth error and the mean penalty: the whole path from files to gradients, on the CPU.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from gcmvs.data.synthetic.evalgt import atomic_path
 __all__ = ["DEMO_DATASETS", "main", "prepare_datasets", "write_preview"]
 
 MARKER = ".complete"
+CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
 # name -> generate() settings; dtu_train and dtu_test share the seed, so they hold the same scans.
 DEMO_DATASETS = {
     "dtu_train": {"fmt": "dtu", "scenes": 2, "views": 16, "height": 128, "width": 160},
@@ -146,6 +150,46 @@ def write_preview(datasets: dict[str, Path], path: Path, scan: int = 1) -> Path:
     return path
 
 
+def train_steps(dtu_root: Path, steps: int, overrides: list[str] | None = None, num_views_net: int = 3,
+                seed: int = 0) -> list[float]:
+    """A few Adam steps of the configured pipeline on one synthetic DTU sample per step.
+
+    Returns:
+        the loss of every step.
+    """
+    import torch
+    from hydra import compose, initialize_config_dir
+    from hydra.utils import instantiate
+    from tqdm import tqdm
+
+    from gcmvs.data.datasets import DTUTrainDataset
+
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose("train", overrides=overrides or [])
+    torch.manual_seed(seed)
+    model, criterion = instantiate(cfg.model), instantiate(cfg.loss)
+    data = DTUTrainDataset(dtu_root, split_scans=[1, 2], num_views_net=num_views_net,
+                           num_gc_views=cfg.gc.num_gc_views, lights=[3])
+    loader = torch.utils.data.DataLoader(data, batch_size=1, shuffle=True,
+                                         generator=torch.Generator().manual_seed(seed))
+    optimiser = torch.optim.Adam(model.parameters(), lr=1e-3)
+    losses = []
+    bar = tqdm(zip(range(steps), loader), total=steps, desc="[demo] training steps", unit="step")
+    for _, batch in bar:
+        outputs = model({**batch, "imgs": batch["imgs"][:, :num_views_net]})
+        loss, logs = criterion(outputs, batch)
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+        losses.append(loss.item())
+        shown = {"loss": loss.item(), "epe_mm": logs["stage3/epe"].item()}
+        if "mean_penalty" in logs:
+            shown["mean_xi"] = logs["mean_penalty"].item()
+        bar.set_postfix({k: f"{v:.3f}" for k, v in shown.items()})
+    bar.close()
+    return losses
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m gcmvs.demo", description=__doc__.splitlines()[0])
     parser.add_argument("--cache", type=Path, default=Path("cache/demo"),
@@ -153,10 +197,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--outputs", type=Path, default=Path("outputs/demo"),
                         help="figure folder (default: %(default)s)")
     parser.add_argument("--seed", type=int, default=0, help="dataset seed (default: %(default)s)")
+    parser.add_argument("--steps", type=int, default=4, help="training steps to run (default: %(default)s)")
     args = parser.parse_args(argv)
 
     datasets = prepare_datasets(args.cache, args.seed)
     preview = write_preview(datasets, args.outputs / "preview.png")
+    if args.steps > 0:
+        losses = train_steps(datasets["dtu_train"], args.steps, seed=args.seed)
+        print(f"[demo] GC-MVSNet, {args.steps} steps on synthetic DTU: loss {losses[0]:.3f} -> {losses[-1]:.3f}")
 
     print("[demo] datasets:")
     for name, folder in datasets.items():

@@ -1,4 +1,5 @@
-"""GC-MVSNet network: layers, cost volume, 3-D U-Nets, depth hypotheses and the cascade.
+"""GC-MVSNet and the baselines of its Table 6 (CasMVSNet, TransMVSNet): layers, cost volumes, 3-D U-Nets,
+depth hypotheses and the configurable cascade.
 
 Public names are imported lazily so that submodules (e.g. ``layers``, used by the feature network) can be
 imported without pulling in the whole cascade, which would be circular.
@@ -7,7 +8,10 @@ imported without pulling in the whole cascade, which would be circular.
 from importlib import import_module
 
 _EXPORTS = {
+    "CascadeMVSNet": "gcmvs.models.cascade",
+    "CasMVSNet": "gcmvs.models.casmvsnet",
     "GCMVSNet": "gcmvs.models.gcmvsnet",
+    "TransMVSNet": "gcmvs.models.transmvsnet",
     "CostRegNet": "gcmvs.models.regularization",
     "PixelwiseNet": "gcmvs.models.cost_volume",
     "load_reference_checkpoint": "gcmvs.models.reference",

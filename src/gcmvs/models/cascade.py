@@ -25,8 +25,14 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from gcmvs.geometry import homography_warp, projection_matrix, scale_intrinsics
-from gcmvs.models.cost_volume import PixelwiseNet, aggregate_views, source_similarities, upsample_view_weights
+from gcmvs.geometry import projection_matrix, scale_intrinsics
+from gcmvs.models.cost_volume import (
+    PixelwiseNet,
+    aggregate_views,
+    source_similarities,
+    upsample_view_weights,
+    variance_volume,
+)
 from gcmvs.models.feature import DeformableFPN, PlainFPN
 from gcmvs.models.fmt import FMTWithPathway
 from gcmvs.models.hypotheses import base_interval, local_hypotheses, uniform_hypotheses
@@ -42,7 +48,6 @@ __all__ = [
     "CascadeMVSNet",
     "regression_confidence",
     "soft_argmin",
-    "variance_volume",
     "winner_take_all",
 ]
 
@@ -103,34 +108,6 @@ def regression_confidence(prob_volume: Tensor) -> Tensor:
         window = idx + torch.arange(-1, 3, device=idx.device).view(1, 4, 1, 1)  # [B, 4, h, w]
         inside = (window >= 0) & (window < d)
         return (prob_volume.gather(1, window.clamp(0, d - 1)) * inside).sum(dim=1)
-
-
-def variance_volume(ref_feat: Tensor, src_feats: Tensor, ref_proj: Tensor, src_projs: Tensor,
-                    depth_hypos: Tensor) -> Tensor:
-    """Variance cost volume (MVSNet, CasMVSNet): per channel, the variance of the N = S + 1 views' features.
-
-    Source features are warped onto the hypothesis planes (zeros outside the source image, as CasMVSNet);
-    ``Var = Σ_views (f − mean)² / N``, equal to CasMVSNet's ``E[f²] − E[f]²`` in exact arithmetic but free of
-    its cancellation. Computed in at least fp32 (also under autocast). All S views are warped in one call.
-
-    Args:
-        ref_feat: [B, C, h, w] reference feature.
-        src_feats: [B, S, C, h, w].
-        ref_proj: [B, 4, 4] reference projection matrix at this stage's resolution.
-        src_projs: [B, S, 4, 4].
-        depth_hypos: [B, D, h, w].
-
-    Returns:
-        [B, C, D, h, w].
-    """
-    b, s, c, h, w = src_feats.shape
-    warped = homography_warp(src_feats.reshape(b * s, c, h, w), src_projs.reshape(b * s, 4, 4),
-                             ref_proj.repeat_interleave(s, dim=0), depth_hypos.repeat_interleave(s, dim=0))
-    dtype = torch.promote_types(warped.dtype, torch.float32)
-    warped = warped.view(b, s, c, *warped.shape[2:]).to(dtype)
-    ref = ref_feat.to(dtype)[:, :, None]  # [B, C, 1, h, w], the same at every plane
-    mean = (warped.sum(dim=1) + ref) / (s + 1)
-    return ((warped - mean[:, None]).square().sum(dim=1) + (ref - mean).square()) / (s + 1)
 
 
 def _choice(name: str, value: str, options: Sequence[str], owner: str) -> str:
@@ -202,9 +179,6 @@ class CascadeMVSNet(nn.Module):
         if cost_volume == "variance" and view_weight_channels:
             raise ValueError(f"{owner}: view_weight_channels apply to the correlation cost volume only; set "
                              f"them to null (None) with cost_volume='variance'")
-        if ws_per_output and norm != "gn_ws":
-            raise ValueError(f"{owner}: ws_per_output needs norm='gn_ws' (there is no weight "
-                             f"standardisation with {norm!r})")
         self.ndepths = ndepths
         self.depth_interval_ratios = depth_interval_ratios
         self.per_sample_range = per_sample_range

@@ -147,8 +147,8 @@ class PlainFPN(_FPN):
     - laterals ``inner1`` (2b→4b), ``inner2`` (b→4b): 1×1 convs with bias.
 
     48,920 parameters for ``base_channels=8`` (202,915 with ``arf=True``). PyTorch's default
-    initialisation for the plain convs (CasMVSNet's conv wrapper carries an ``init_method`` argument; whether
-    it re-initialises the weights is not verified here).
+    initialisation for the plain convs, as CasMVSNet and TransMVSNet (their conv wrapper takes an
+    ``init_method`` but its re-initialisation call is commented out).
 
     Args:
         base_channels: b.

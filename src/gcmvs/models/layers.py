@@ -1,4 +1,5 @@
-"""Shared layers: weight-standardised convolutions and conv → GroupNorm → ReLU blocks.
+"""Shared layers: weight-standardised convolutions, conv → GroupNorm → ReLU blocks and (for the baseline
+pipelines) conv → BatchNorm → ReLU blocks.
 
 Weight standardisation (WS) recomputes, at every forward pass, ``(w - mean) / (std + eps)`` with the unbiased
 std taken over every axis but one. ``eps`` is added to the std (not under the square root) to match the
@@ -11,12 +12,15 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 __all__ = [
+    "ConvBNReLU",
     "ConvGNReLU",
     "WSConv2d",
     "WSConv3d",
     "WSConvTranspose3d",
     "conv2d_gn_relu",
+    "conv3d_bn_relu",
     "conv3d_gn_relu",
+    "deconv3d_bn_relu",
     "deconv3d_gn_relu",
     "standardize_weight",
 ]
@@ -94,6 +98,22 @@ class ConvGNReLU(nn.Module):
         return F.relu(self.gn(self.conv(x)), inplace=True)
 
 
+class ConvBNReLU(nn.Module):
+    """``conv`` → BatchNorm → ReLU (CasMVSNet, TransMVSNet); submodules ``conv`` and ``bn``.
+
+    PyTorch's default initialisation, as in CasMVSNet and TransMVSNet (their conv wrappers' re-initialisation
+    call is commented out). The BatchNorm is 3-D for a 3-D conv weight, else 2-D.
+    """
+
+    def __init__(self, conv: nn.Module, out_channels: int):
+        super().__init__()
+        self.conv = conv
+        self.bn = nn.BatchNorm3d(out_channels) if conv.weight.dim() == 5 else nn.BatchNorm2d(out_channels)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return F.relu(self.bn(self.conv(x)), inplace=True)
+
+
 def conv2d_gn_relu(in_channels: int, out_channels: int, kernel_size: int = 3, stride: int = 1,
                    padding: int | None = None, weight_std: bool = True) -> ConvGNReLU:
     """2-D conv (no bias; weight-standardised unless ``weight_std=False``) → GN(4) → ReLU.
@@ -128,3 +148,24 @@ def deconv3d_gn_relu(in_channels: int, out_channels: int, kernel_size: int = 3, 
                              bias=False, ws_per_output=ws_per_output)
     return ConvGNReLU(conv, out_channels)
 
+
+def conv3d_bn_relu(in_channels: int, out_channels: int, kernel_size: int = 3, stride: int = 1,
+                   padding: int | None = None) -> ConvBNReLU:
+    """Plain 3-D conv (no bias) → BatchNorm3d → ReLU.
+
+    ``padding`` defaults to ``kernel_size // 2``.  [B, in, D, H, W] -> [B, out, D', H', W'].
+    """
+    padding = kernel_size // 2 if padding is None else padding
+    return ConvBNReLU(nn.Conv3d(in_channels, out_channels, kernel_size, stride, padding, bias=False),
+                      out_channels)
+
+
+def deconv3d_bn_relu(in_channels: int, out_channels: int, kernel_size: int = 3, stride: int = 2,
+                     padding: int = 1, output_padding: int = 1) -> ConvBNReLU:
+    """Plain 3-D transposed conv (no bias) → BatchNorm3d → ReLU; doubles D, H, W with the defaults.
+
+    [B, in, D, H, W] -> [B, out, 2D, 2H, 2W].
+    """
+    conv = nn.ConvTranspose3d(in_channels, out_channels, kernel_size, stride, padding, output_padding,
+                              bias=False)
+    return ConvBNReLU(conv, out_channels)

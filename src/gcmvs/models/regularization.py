@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
+from functools import partial
+
 from torch import Tensor, nn
 
-from gcmvs.models.layers import conv3d_gn_relu, deconv3d_gn_relu
+from gcmvs.models.layers import conv3d_bn_relu, conv3d_gn_relu, deconv3d_bn_relu, deconv3d_gn_relu
 
 __all__ = ["CostRegNet"]
 
 
 class CostRegNet(nn.Module):
     """3-D U-Net: WS Conv3d+GN+ReLU encoder (3 stride-2 levels), WS transposed-conv decoder, additive skips.
+
+    The same U-Net, with BatchNorm, regularises CasMVSNet's (C-channel variance) and TransMVSNet's volumes.
 
     Channels c, 2c, 4c, 8c with c = ``base_channels``; the last layer ``prob`` is a plain 3×3×3 conv to one
     channel (no bias, no norm). With ``in_channels=1, base_channels=8`` it has 291,312 parameters.
@@ -20,21 +24,33 @@ class CostRegNet(nn.Module):
         base_channels: c.
         ws_per_output: how the transposed convs standardise their weight (see ``WSConvTranspose3d``);
             ``False`` reproduces the reference and is required to load its checkpoint.
+        norm: ``"gn_ws"`` (the reference) or ``"bn"``: plain convs with BatchNorm3d, as CasMVSNet's and
+            TransMVSNet's U-Nets (same parameter count).
     """
 
-    def __init__(self, in_channels: int = 1, base_channels: int = 8, ws_per_output: bool = False):
+    def __init__(self, in_channels: int = 1, base_channels: int = 8, ws_per_output: bool = False,
+                 norm: str = "gn_ws"):
         super().__init__()
+        if norm not in ("gn_ws", "bn"):
+            raise ValueError(f"CostRegNet: norm must be 'gn_ws' or 'bn', got {norm!r}")
+        if norm == "bn" and ws_per_output:
+            raise ValueError("CostRegNet: ws_per_output needs norm='gn_ws' (BatchNorm blocks are not "
+                             "weight-standardised)")
+        if norm == "gn_ws":
+            conv, deconv = conv3d_gn_relu, partial(deconv3d_gn_relu, ws_per_output=ws_per_output)
+        else:
+            conv, deconv = conv3d_bn_relu, deconv3d_bn_relu
         c = base_channels
-        self.conv0 = conv3d_gn_relu(in_channels, c)
-        self.conv1 = conv3d_gn_relu(c, 2 * c, stride=2)
-        self.conv2 = conv3d_gn_relu(2 * c, 2 * c)
-        self.conv3 = conv3d_gn_relu(2 * c, 4 * c, stride=2)
-        self.conv4 = conv3d_gn_relu(4 * c, 4 * c)
-        self.conv5 = conv3d_gn_relu(4 * c, 8 * c, stride=2)
-        self.conv6 = conv3d_gn_relu(8 * c, 8 * c)
-        self.conv7 = deconv3d_gn_relu(8 * c, 4 * c, ws_per_output=ws_per_output)
-        self.conv9 = deconv3d_gn_relu(4 * c, 2 * c, ws_per_output=ws_per_output)
-        self.conv11 = deconv3d_gn_relu(2 * c, c, ws_per_output=ws_per_output)
+        self.conv0 = conv(in_channels, c)
+        self.conv1 = conv(c, 2 * c, stride=2)
+        self.conv2 = conv(2 * c, 2 * c)
+        self.conv3 = conv(2 * c, 4 * c, stride=2)
+        self.conv4 = conv(4 * c, 4 * c)
+        self.conv5 = conv(4 * c, 8 * c, stride=2)
+        self.conv6 = conv(8 * c, 8 * c)
+        self.conv7 = deconv(8 * c, 4 * c)
+        self.conv9 = deconv(4 * c, 2 * c)
+        self.conv11 = deconv(2 * c, c)
         self.prob = nn.Conv3d(c, 1, 3, padding=1, bias=False)
 
     def forward(self, x: Tensor) -> Tensor:
