@@ -70,17 +70,7 @@ def run(device: torch.device, repeats: int) -> None:
     threads = f", {torch.get_num_threads()} threads" if device.type == "cpu" else ""
     print(f"device: {label}{threads}")
 
-    train = make_batch(5, 128, 160, device)
-    with torch.no_grad():
-        shapes = {s: o["prob_volume"].shape for s, o in model(train).items()}
-    gen = torch.Generator().manual_seed(1)
-    coeffs = {s: torch.rand(shape, generator=gen).to(device) for s, shape in shapes.items()}
-    model.train()
-    t_train = _median_time(lambda: _train_step(model, train, coeffs), repeats, device)
-    mem = (f"peak CUDA memory {torch.cuda.max_memory_allocated(device) / 2**20:.0f} MiB"
-           if device.type == "cuda" else f"peak RSS {_maxrss_mib():.0f} MiB")
-    print(f"train  B=1 N=5 128x160 forward+backward: median {t_train:.3f} s ({repeats} runs), {mem}")
-
+    # Inference first: the process-wide RSS peak printed after it is its own (maxrss only grows).
     infer = make_batch(3, 64, 96, device, seed=1)
     model.eval()
     with torch.no_grad():
@@ -95,6 +85,19 @@ def run(device: torch.device, repeats: int) -> None:
            if device.type == "cuda" else f"peak RSS {_maxrss_mib():.0f} MiB")
     print(f"infer  B=1 N=3 64x96 no_grad: median {t_infer:.3f} s (features {t_feat:.3f} s, "
           f"cost-volume stages {t_cascade:.3f} s), {mem}")
+
+    if device.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(device)
+    train = make_batch(5, 128, 160, device)
+    with torch.no_grad():
+        shapes = {s: o["prob_volume"].shape for s, o in model(train).items()}
+    gen = torch.Generator().manual_seed(1)
+    coeffs = {s: torch.rand(shape, generator=gen).to(device) for s, shape in shapes.items()}
+    model.train()
+    t_train = _median_time(lambda: _train_step(model, train, coeffs), repeats, device)
+    mem = (f"peak CUDA memory {torch.cuda.max_memory_allocated(device) / 2**20:.0f} MiB"
+           if device.type == "cuda" else f"peak RSS {_maxrss_mib():.0f} MiB")
+    print(f"train  B=1 N=5 128x160 forward+backward: median {t_train:.3f} s ({repeats} runs), {mem}")
 
 
 def profile_train_step(rows: int) -> None:
