@@ -1,1 +1,1 @@
-"""CPU/CUDA benchmarks: run by hand (`make bench` or `python -m benchmarks.bench_<name>`), never as timed tests."""
+"""CPU/CUDA benchmarks, run by hand (`make bench` or `python -m benchmarks.bench_NAME`), never as tests."""

@@ -7,7 +7,8 @@ from pathlib import Path
 
 
 def main() -> None:
-    names = sorted(m.name for m in pkgutil.iter_modules([str(Path(__file__).parent)]) if m.name.startswith("bench_"))
+    found = pkgutil.iter_modules([str(Path(__file__).parent)])
+    names = sorted(m.name for m in found if m.name.startswith("bench_"))
     only = set(sys.argv[1:])
     for name in names:
         if only and name not in only and name.removeprefix("bench_") not in only:

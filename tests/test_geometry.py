@@ -251,7 +251,7 @@ def test_homography_warp_matches_naive_loop_in_float64_and_float32():
 
 
 def test_homography_warp_keeps_fp32_coordinates_under_autocast():
-    """bf16 matmuls would put the grid pixels off; the warp must equal the fp32 one up to bf16 feature rounding."""
+    """bf16 matmuls would put the grid pixels off: the warp must equal the fp32 one (features aside)."""
     src, P_src, P_ref, hypos = warp_case(torch.float32)
     want = homography_warp(src, P_src, P_ref, hypos)
     with torch.autocast("cpu", dtype=torch.bfloat16):

@@ -8,9 +8,9 @@ Steps (each a function, so later steps such as training and evaluation can be ap
    describes other settings is regenerated, so a half-written dataset is never reused.
 2. :func:`write_preview` draws a few images, their ground-truth depth maps and the DTU camera layout around
    the scanned object.
-3. :func:`train_steps` composes the training config (``conf/train.yaml``: GC-MVSNet, GC-weighted cross-entropy,
-   the paper's GC penalty) and runs a few optimiser steps on the synthetic DTU scans, printing the loss, the
-   depth error and the mean penalty: the whole path from files to gradients, on the CPU.
+3. :func:`train_steps` composes the training config (``conf/train.yaml``: GC-MVSNet, GC-weighted
+   cross-entropy, the paper's GC penalty) and runs a few optimiser steps on the synthetic DTU scans,
+   printing the loss, the depth error and the mean penalty: the whole path from files to gradients.
 """
 
 from __future__ import annotations
@@ -21,12 +21,12 @@ import shutil
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 import open3d as o3d
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure  # a bare Figure renders with Agg: no pyplot, no global backend state
 
+from gcmvs.data.datasets import crop_raw_depth
 from gcmvs.data.io import read_cam, read_depth, read_image
 from gcmvs.data.synthetic import GENERATOR_VERSION, generate
 from gcmvs.data.synthetic.evalgt import atomic_path
@@ -77,13 +77,6 @@ def prepare_datasets(cache: Path, seed: int = 0) -> dict[str, Path]:
     return folders
 
 
-def _dtu_crop(raw: np.ndarray, height: int, width: int) -> np.ndarray:
-    """The DTU loaders' ground truth: nearest half-size, then the centre ``height × width`` crop."""
-    half = cv2.resize(raw, (raw.shape[1] // 2, raw.shape[0] // 2), interpolation=cv2.INTER_NEAREST)
-    top, left = (half.shape[0] - height) // 2, (half.shape[1] - width) // 2
-    return half[top:top + height, left:left + width]
-
-
 def _show_depth(ax: Axes, depth: np.ndarray, title: str) -> None:
     ax.imshow(np.ma.masked_equal(depth, 0), cmap="viridis")
     ax.set_facecolor("black")
@@ -119,7 +112,7 @@ def write_preview(datasets: dict[str, Path], path: Path, scan: int = 1) -> Path:
                 f"Tanks and Temples {tnt.parent.name}/{tnt.name} (no GT depth)")
     for col, view in enumerate((0, 1)):
         raw = read_depth(dtu / "Depths_raw" / f"scan{scan}" / f"depth_map_{view:04d}.pfm")
-        _show_depth(fig.add_subplot(grid[1, col]), _dtu_crop(raw, spec["height"], spec["width"]),
+        _show_depth(fig.add_subplot(grid[1, col]), crop_raw_depth(raw, (spec["height"], spec["width"])),
                     f"DTU GT depth view {view} (mm)")
     _show_image(fig.add_subplot(grid[1, 2]), read_image(bmvs / "blended_images" / "00000000.jpg"),
                 f"BlendedMVS {bmvs.name[:8]}...")
@@ -174,7 +167,8 @@ def train_steps(dtu_root: Path, steps: int, overrides: list[str] | None = None, 
                                          generator=torch.Generator().manual_seed(seed))
     optimiser = torch.optim.Adam(model.parameters(), lr=1e-3)
     losses = []
-    bar = tqdm(zip(range(steps), loader), total=steps, desc="[demo] training steps", unit="step")
+    bar = tqdm(zip(range(steps), loader, strict=False), total=steps, desc="[demo] training steps",
+               unit="step")
     for _, batch in bar:
         outputs = model({**batch, "imgs": batch["imgs"][:, :num_views_net]})
         loss, logs = criterion(outputs, batch)
@@ -204,7 +198,8 @@ def main(argv: list[str] | None = None) -> None:
     preview = write_preview(datasets, args.outputs / "preview.png")
     if args.steps > 0:
         losses = train_steps(datasets["dtu_train"], args.steps, seed=args.seed)
-        print(f"[demo] GC-MVSNet, {args.steps} steps on synthetic DTU: loss {losses[0]:.3f} -> {losses[-1]:.3f}")
+        print(f"[demo] GC-MVSNet, {args.steps} steps on synthetic DTU: "
+              f"loss {losses[0]:.3f} -> {losses[-1]:.3f}")
 
     print("[demo] datasets:")
     for name, folder in datasets.items():

@@ -219,9 +219,8 @@ def homography_warp(src_feat: Tensor, src_proj: Tensor, ref_proj: Tensor, depth_
             f"homography_warp: src_feat {list(src_feat.shape)}, src_proj {list(src_proj.shape)}, ref_proj "
             f"{list(ref_proj.shape)} and depth_hypos {list(depth_hypos.shape)} disagree on B, h or w"
         )
-    # Coordinates of a few hundred pixels' reach need fp32 at least: under autocast (fp16/bf16 matmuls) the grid
-    # would be off by pixels, so build it with autocast off and sample the features upcast rather than the grid
-    # cast down.
+    # Pixel coordinates need fp32 at least: under autocast (fp16/bf16 matmuls) the grid would be off by
+    # pixels, so build it with autocast off and sample the features upcast rather than the grid cast down.
     dtype = torch.promote_types(torch.promote_types(src_proj.dtype, src_feat.dtype), torch.float32)
     with torch.no_grad(), torch.autocast(src_feat.device.type, enabled=False):
         proj = src_proj.to(dtype) @ _inv(ref_proj.to(dtype))

@@ -69,6 +69,18 @@ def stage_pyramid(full: np.ndarray) -> dict[str, np.ndarray]:
     return {s: np.ascontiguousarray(full[..., ::k, ::k]) for s, k in _STAGE_STRIDES.items()}
 
 
+def crop_raw_depth(raw: np.ndarray, size: tuple[int, int], path: PathLike = "<array>") -> np.ndarray:
+    """DTU ground truth at image geometry: nearest half-resize of a raw map, then its centre (h, w) crop."""
+    h, w = size
+    half = cv2.resize(raw, (raw.shape[1] // 2, raw.shape[0] // 2), interpolation=cv2.INTER_NEAREST)
+    if half.shape[0] < h or half.shape[1] < w:
+        raise MVSFormatError.at(path, f"{raw.shape[1]}x{raw.shape[0]} map is too small: halved to "
+                                      f"{half.shape[1]}x{half.shape[0]} it cannot be cropped to the "
+                                      f"{w}x{h} images (expected 1600x1200 for 640x512)")
+    top, left = (half.shape[0] - h) // 2, (half.shape[1] - w) // 2
+    return half[top:top + h, left:left + w]
+
+
 def _view_ids_in(folder: Path, pattern: str) -> set[int]:
     """Integer group 1 of the file names in ``folder`` that fully match ``pattern``."""
     if not folder.is_dir():
@@ -177,18 +189,6 @@ class DTUTrainDataset(Dataset):
     def _depth_path(self, scan: str, view: int) -> Path:
         return self.root / "Depths_raw" / scan / f"depth_map_{view:04d}.pfm"
 
-    @staticmethod
-    def _crop(raw: np.ndarray, size: tuple[int, int], path: Path) -> np.ndarray:
-        """Nearest half-resize, then centre crop of a raw ground-truth map to the image ``size`` (h, w)."""
-        h, w = size
-        half = cv2.resize(raw, (raw.shape[1] // 2, raw.shape[0] // 2), interpolation=cv2.INTER_NEAREST)
-        if half.shape[0] < h or half.shape[1] < w:
-            raise MVSFormatError.at(path, f"{raw.shape[1]}x{raw.shape[0]} map is too small: halved to "
-                                          f"{half.shape[1]}x{half.shape[0]} it cannot be cropped to the "
-                                          f"{w}x{h} images (expected 1600x1200 for 640x512)")
-        top, left = (half.shape[0] - h) // 2, (half.shape[1] - w) // 2
-        return half[top:top + h, left:left + w]
-
     def __len__(self) -> int:
         return len(self.samples)
 
@@ -208,8 +208,8 @@ class DTUTrainDataset(Dataset):
             raise MVSFormatError.at(visual_path, f"mask is {visual.shape[1]}x{visual.shape[0]}, the depth "
                                                  f"map {depth_path.name} is "
                                                  f"{raw_depth.shape[1]}x{raw_depth.shape[0]}")
-        depth = self._crop(raw_depth, size, depth_path)
-        mask = self._crop(visual, size, visual_path) > 10
+        depth = crop_raw_depth(raw_depth, size, depth_path)
+        mask = crop_raw_depth(visual, size, visual_path) > 10
         if not mask.any():
             raise MVSFormatError.at(visual_path, f"reference mask is empty: no pixel > 10 in the "
                                                  f"{size[1]}x{size[0]} centre crop")
@@ -217,7 +217,7 @@ class DTUTrainDataset(Dataset):
         src_depths = np.zeros((len(gc_views), *size), np.float32)
         for i, v in enumerate(gc_views):
             path = self._depth_path(scan, v)
-            src_depths[i] = self._crop(read_depth(path), size, path)
+            src_depths[i] = crop_raw_depth(read_depth(path), size, path)
 
         ref_cam = self.cameras[ref]
         interval = ref_cam.depth_interval * self.interval_scale
