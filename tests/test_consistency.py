@@ -400,7 +400,13 @@ def test_cuda_matches_cpu():
         for pt, dt in STAGE_THRESH:
             kw = {"pixel_thresh": pt, "depth_thresh": dt, "count_invalid": count_invalid}
             cpu = gc_penalty(*args_of(scene, est, torch.float32), **kw)
-            gpu = gc_penalty(*args_of(scene, est, torch.float32, "cuda"), **kw)
+            gpu_args = args_of(scene, est, torch.float32, "cuda")
+            torch.cuda.synchronize()
+            torch.cuda.set_sync_debug_mode("error")  # any host synchronisation inside the penalty raises
+            try:
+                gpu = gc_penalty(*gpu_args, **kw)
+            finally:
+                torch.cuda.set_sync_debug_mode("default")
             assert gpu.device.type == "cuda"
             assert (gpu.cpu() == cpu).double().mean() >= 0.999
 
