@@ -12,7 +12,7 @@ script prints the share of pixels where the penalties are equal (|Δ| ≤ 1e-5, 
 largest |Δ|, the shares of pixels at penalty 1 and at the maximum (to show the case is non-trivial) and the
 wall time of each implementation (one call each, noisy on a shared machine).
 
-    python -m benchmarks.compare_reference_gc --reference-repo PATH/TO/GC-MVSNet [--batch 2 --views 8 --seed 0]
+    python -m benchmarks.compare_reference_gc --reference-repo PATH/TO/GC-MVSNet [--batch 2 --views 8]
 
 The reference repository's ``models`` package must be importable (its top-level ``utils`` module and
 ``einops`` too, e.g. on ``PYTHONPATH``). The reference hard-codes ``device='cuda'``; so that it runs on the
@@ -75,25 +75,27 @@ def make_cameras(b: int, m: int, rng: np.random.Generator) -> tuple[np.ndarray, 
         az = np.deg2rad(np.concatenate(([0.0], rng.uniform(-30, 30, m))) + rng.uniform(0, 360))
         el = np.deg2rad(55 + np.concatenate(([0.0], rng.uniform(-12, 12, m))))
         radius = 620 + rng.uniform(-30, 30, m + 1)
-        centres = radius[:, None] * np.stack((np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)), 1)
+        centres = radius[:, None] * np.stack(
+            (np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)), 1
+        )
         for v in range(m + 1):
             E[i, v] = _look_at(centres[v], rng.normal(0, 15, 3))
     return K, E
 
 
 def render_depth(K: np.ndarray, E: np.ndarray, h: int, w: int) -> np.ndarray:
-    """Z-depth ``[..., h, w]`` of the plane Z = 0 (|X|, |Y| ≤ 350) and the box [−80, 80]² × [0, 100] for
+    """Z-depth ``[..., h, w]`` of the plane Z = 0 (|X|, |Y| ≤ 160) and the box [−80, 80]² × [0, 100] for
     cameras ``E`` ``[..., 4, 4]`` with intrinsics ``K`` ``[3, 3]``; 0 outside the depth range or off the
     scene."""
     u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
     rays = np.linalg.inv(K) @ np.stack((u, v, np.ones_like(u))).reshape(3, -1)  # camera z = 1: t = depth
     R = E[..., :3, :3]
     d = np.swapaxes(R, -1, -2) @ rays  # world directions [..., 3, N]
-    c = (-np.swapaxes(R, -1, -2) @ E[..., :3, 3:])  # centres [..., 3, 1]
+    c = -np.swapaxes(R, -1, -2) @ E[..., :3, 3:]  # centres [..., 3, 1]
     with np.errstate(divide="ignore", invalid="ignore"):
         t_plane = -c[..., 2, :] / d[..., 2, :]
         hit = c[..., :2, :] + t_plane[..., None, :] * d[..., :2, :]
-        t_plane = np.where((t_plane > 0) & (np.abs(hit) <= 350).all(-2), t_plane, np.inf)
+        t_plane = np.where((t_plane > 0) & (np.abs(hit) <= 160).all(-2), t_plane, np.inf)
         lo, hi = np.array([-80.0, -80.0, 0.0])[:, None], np.array([80.0, 80.0, 100.0])[:, None]
         t1, t2 = (lo - c) / d, (hi - c) / d
         t_near = np.nanmax(np.minimum(t1, t2), -2)
@@ -115,7 +117,11 @@ def make_stage(K_full: np.ndarray, E: np.ndarray, stage: int, rng: np.random.Gen
     ref = gt[:, 0]
     est = np.where(ref > 0, ref * (1 + rng.normal(0, 0.005, ref.shape)), rng.uniform(*DEPTH_RANGE, ref.shape))
     est[rng.random(est.shape) < 0.01] = 0
-    return {"est": torch.from_numpy(est).float(), "src": torch.from_numpy(src).float(), "mask": torch.from_numpy(ref > 0)}
+    return {
+        "est": torch.from_numpy(est).float(),
+        "src": torch.from_numpy(src).float(),
+        "mask": torch.from_numpy(ref > 0),
+    }
 
 
 def reference_p_mats(K_full: np.ndarray, E: np.ndarray, stage: int) -> torch.Tensor:
@@ -212,8 +218,10 @@ def main(argv: list[str] | None = None) -> int:
         batch["mask"][name] = stages[name]["mask"]
 
     print(f"B={args.batch} M={args.views} seed={args.seed}; torch threads {torch.get_num_threads()}")
-    print(f"{'stage':7}{'size':>9}{'range':>8}{'equal':>10}{'max|Δ|':>9}{'ξ=1':>8}{'ξ=max':>8}"
-          f"{'ref s':>8}{'gcmvs s':>9}")
+    print(
+        f"{'stage':7}{'size':>9}{'range':>8}{'equal':>11}{'max|Δ|':>9}{'ξ=1':>8}{'ξ=max':>8}"
+        f"{'ref s':>8}{'gcmvs s':>9}"
+    )
     ok = True
     for gap, max_penalty in RANGES.items():
         ref, module = build_reference(args.reference_repo, gap, args.views)
@@ -232,10 +240,11 @@ def main(argv: list[str] | None = None) -> int:
             equal = (diff <= EQUAL_TOL).double().mean().item()
             ok &= equal >= args.min_equal
             h, w = STAGE_SIZES[name]
+            at_one = (w_ours == 1).double().mean().item()
+            at_max = (w_ours == max_penalty).double().mean().item()
             print(
-                f"{name:7}{f'{h}x{w}':>9}{f'[1,{max_penalty:g}]':>8}{equal:10.5%}{diff.max().item():9.3f}"
-                f"{(w_ours == 1).double().mean().item():8.1%}{(w_ours == max_penalty).double().mean().item():8.1%}"
-                f"{t1 - t0:8.3f}{t2 - t1:9.4f}"
+                f"{name:7}{f'{h}x{w}':>9}{f'[1,{max_penalty:g}]':>8}{equal:11.5%}{diff.max().item():9.3f}"
+                f"{at_one:8.1%}{at_max:8.1%}{t1 - t0:8.3f}{t2 - t1:9.4f}"
             )
     print("PASS" if ok else f"FAIL: fewer than {args.min_equal:.3%} of the pixels equal")
     return 0 if ok else 1
