@@ -273,7 +273,7 @@ def test_smooth_l1_pooled_equals_casmvsnet_form():
         outputs[s]["depth"] = (
             batch["depth"][s]
             + torch.linspace(-3, 3, batch["depth"][s].numel()).view_as(batch["depth"][s]).double()
-        )
+        ).requires_grad_()
     total, _ = DepthRegressionLoss((0.5, 1.0, 2.0))(outputs, batch)
     ref = sum(
         w
@@ -378,6 +378,15 @@ def test_bad_shapes_and_missing_keys_raise_clearly():
 def test_bad_options_raise(kwargs, match):
     with pytest.raises(ValueError, match=match):
         CrossEntropyLoss(**kwargs)
+
+
+def test_smooth_l1_on_a_winner_take_all_depth_is_an_error():
+    outputs, batch, _ = make_case(seed=8)  # WTA depth (no gradient) beside a trainable probability volume
+    with pytest.raises(ValueError, match="differentiable depth"):
+        DepthRegressionLoss()(outputs, batch)
+    with torch.no_grad():  # evaluation: no gradient anywhere, nothing to complain about
+        total, _ = DepthRegressionLoss()(outputs, batch)
+    assert torch.isfinite(total)
 
 
 def test_bad_regression_options_raise():
@@ -514,6 +523,9 @@ def test_configs_instantiate(name, cls, attrs):
     for key, value in attrs.items():
         assert getattr(loss_fn, key) == value
     outputs, batch, xi = make_case(seed=20)
+    if cls is DepthRegressionLoss:  # regression needs a differentiable (soft-argmin) depth
+        for out in outputs.values():
+            out["depth"] = (out["prob_volume"] * out["depth_values"]).sum(1)
     stub = StubPenalty(xi)
     with_gc = instantiate(cfg, penalty=stub)
     total, logs = with_gc(outputs, batch)

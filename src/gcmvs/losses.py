@@ -336,7 +336,8 @@ class DepthRegressionLoss(MultiStageLoss):
 
     CasMVSNet computes ``smooth_l1_loss(depth[mask], gt[mask], beta=1)`` per stage, i.e.
     ``reduction="pooled"`` (the default here), with stage weights (0.5, 1, 2) by default. The depth must be
-    differentiable (soft-argmin): a winner-takes-all depth gives a loss without gradient.
+    differentiable (soft-argmin): a winner-takes-all depth next to a probability volume that requires a
+    gradient is an error, since the loss would train nothing.
 
     Args:
         stage_weights, penalty, reduction: see :class:`MultiStageLoss`.
@@ -357,6 +358,12 @@ class DepthRegressionLoss(MultiStageLoss):
 
     def pixel_loss(self, out: Mapping[str, Tensor], depth_gt: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
         depth = out["depth"]
+        prob = out.get("prob_volume")
+        if torch.is_grad_enabled() and not depth.requires_grad and prob is not None and prob.requires_grad:
+            # The network trains but its depth is a winner-takes-all gather: this loss would train nothing.
+            raise ValueError("loss=smooth_l1 needs a differentiable depth, but outputs[...]['depth'] has no "
+                             "gradient (a winner-takes-all head): use a regression head (model=casmvsnet, "
+                             "or CascadeMVSNet(head='regression')) or a classification loss (loss=ce|focal)")
         dtype = torch.promote_types(torch.promote_types(depth.dtype, depth_gt.dtype), torch.float32)
         loss = F.smooth_l1_loss(depth.to(dtype), depth_gt.to(dtype), reduction="none", beta=self.beta)
         return loss, mask
