@@ -7,7 +7,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from gcmvs.models.dcn import DeformConv2d, DeformConvGNReLU, ModulatedDeformConv
+from gcmvs.models.dcn import DeformConv2d, DeformConvGNReLU, ModulatedDeformConv, renamed_reference_keys
 from gcmvs.models.feature import DeformableFPN, PlainFPN
 
 STATE_DICT_FILE = Path(__file__).resolve().parents[2] / "shared" / "spec" / "official-state-dict.txt"
@@ -216,6 +216,38 @@ def test_plain_fpn_parameter_count():
     expected = 824 + 7904 + 31424 + 1024 + 4608 + 2304 + 544 + 288
     assert sum(p.numel() for p in PlainFPN(norm="bn").parameters()) == expected == 48_920
     assert sum(p.numel() for p in PlainFPN(norm="gn").parameters()) == expected
+
+
+def _original_fpn_keys(arf: bool) -> set[str]:
+    """State-dict keys of CasMVSNet's (``arch_mode="fpn"``) / TransMVSNet's ``FeatureNet``, written out from
+    their layout: ``Conv2d`` wrappers with children ``conv`` and ``bn``, DCNs with ``conv_offset_mask``."""
+    bn = ("weight", "bias", "running_mean", "running_var", "num_batches_tracked")
+
+    def block(prefix: str) -> set[str]:
+        return {f"{prefix}.conv.weight"} | {f"{prefix}.bn.{k}" for k in bn}
+
+    keys = {k for name, n in (("conv0", 2), ("conv1", 3), ("conv2", 3)) for i in range(n)
+            for k in block(f"{name}.{i}")}
+    keys |= {f"inner{i}.{k}" for i in (1, 2) for k in ("weight", "bias")}
+    for head in ("out1", "out2", "out3"):
+        if not arf:
+            keys.add(f"{head}.weight")
+            continue
+        keys |= block(f"{head}.0")
+        keys |= {f"{head}.{i}.{k}" for i in (1, 4, 7)
+                 for k in ("weight", "bias", "conv_offset_mask.weight", "conv_offset_mask.bias")}
+        keys |= {f"{head}.{i}.{k}" for i in (2, 5) for k in bn}
+    return keys
+
+
+@pytest.mark.parametrize("arf", [False, True])
+def test_plain_fpn_keys_are_the_originals(arf):
+    fpn = PlainFPN(norm="bn", arf=arf)
+    keys = renamed_reference_keys(fpn)
+    assert keys.keys() == fpn.state_dict().keys()
+    assert set(keys.values()) == _original_fpn_keys(arf)
+    if not arf:
+        assert set(fpn.state_dict()) == _original_fpn_keys(arf)
 
 
 def test_bad_input():

@@ -111,7 +111,7 @@ class DeformableFPN(_FPN):
         self.conv0 = nn.Sequential(dcn(3, b), dcn(b, b))
         self.conv1 = nn.Sequential(dcn(b, 2 * b, 5, 2), dcn(2 * b, 2 * b), dcn(2 * b, 2 * b))
         self.conv2 = nn.Sequential(dcn(2 * b, 4 * b, 5, 2), dcn(4 * b, 4 * b), dcn(4 * b, 4 * b))
-        head1 = conv2d_gn_relu(4 * b, 4 * b, 1) if norm == "gn_ws" else _conv_norm_relu(4 * b, 4 * b, 1, 1, n)
+        head1 = conv2d_gn_relu(4 * b, 4 * b, 1) if norm == "gn_ws" else _ConvNormReLU(4 * b, 4 * b, 1, 1, n)
         self.out1 = _deformable_head(head1, 4 * b, 4 * b, n)
         self.inner1 = nn.Conv2d(2 * b, 4 * b, 1)
         self.inner2 = nn.Conv2d(b, 4 * b, 1)
@@ -123,11 +123,23 @@ class DeformableFPN(_FPN):
         return renamed_reference_keys(self)
 
 
-def _conv_norm_relu(in_channels: int, out_channels: int, kernel_size: int, stride: int,
-                    norm: Literal["bn", "gn", "gn_ws"]) -> nn.Sequential:
-    conv_cls = WSConv2d if norm == "gn_ws" else nn.Conv2d
-    conv = conv_cls(in_channels, out_channels, kernel_size, stride, kernel_size // 2, bias=False)
-    return nn.Sequential(conv, _norm2d("bn" if norm == "bn" else "gn", out_channels), nn.ReLU(inplace=True))
+class _ConvNormReLU(nn.Module):
+    """conv (no bias, padding ``kernel_size // 2``) → norm → ReLU with PyTorch's default initialisation.
+
+    Children ``conv`` and ``bn`` (or ``gn``), the names of CasMVSNet's / TransMVSNet's ``Conv2d`` wrapper, so
+    that with BatchNorm the plain FPN's state-dict keys are theirs.
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, kernel_size: int, stride: int,
+                 norm: Literal["bn", "gn", "gn_ws"]):
+        super().__init__()
+        conv_cls = WSConv2d if norm == "gn_ws" else nn.Conv2d
+        self.conv = conv_cls(in_channels, out_channels, kernel_size, stride, kernel_size // 2, bias=False)
+        self.norm_name = "bn" if norm == "bn" else "gn"
+        self.add_module(self.norm_name, _norm2d(self.norm_name, out_channels))
+
+    def forward(self, x: Tensor) -> Tensor:
+        return F.relu(getattr(self, self.norm_name)(self.conv(x)), inplace=True)
 
 
 class PlainFPN(_FPN):
@@ -146,9 +158,12 @@ class PlainFPN(_FPN):
       4b / 2b / b (the DCNv2 layer of :class:`ModulatedDeformConv`);
     - laterals ``inner1`` (2b→4b), ``inner2`` (b→4b): 1×1 convs with bias.
 
-    48,920 parameters for ``base_channels=8`` (202,915 with ``arf=True``). PyTorch's default
-    initialisation for the plain convs, as CasMVSNet and TransMVSNet (their conv wrapper takes an
-    ``init_method`` but its re-initialisation call is commented out).
+    Layer order, kernels, paddings, biases, nearest ×2 upsampling of the pre-head sums and the DCN heads
+    follow ``FeatureNet`` of CasMVSNet (``arch_mode="fpn"``) and of TransMVSNet. 48,920 parameters for
+    ``base_channels=8`` (202,915 with ``arf=True``). With ``norm="bn"`` the state-dict keys are theirs, except
+    ``offset_mask_conv`` for their ``conv_offset_mask`` (see :meth:`ModulatedDeformConv.reference_keys`).
+    PyTorch's default initialisation for the plain convs and BatchNorms, as both originals (their conv
+    wrappers never call their ``init_weights``).
 
     Args:
         base_channels: b.
@@ -162,18 +177,18 @@ class PlainFPN(_FPN):
         if norm not in ("bn", "gn", "gn_ws"):
             raise ValueError(f"PlainFPN: norm must be 'bn', 'gn' or 'gn_ws', got {norm!r}")
         b = base_channels
-        self.conv0 = nn.Sequential(_conv_norm_relu(3, b, 3, 1, norm), _conv_norm_relu(b, b, 3, 1, norm))
-        self.conv1 = nn.Sequential(_conv_norm_relu(b, 2 * b, 5, 2, norm),
-                                   _conv_norm_relu(2 * b, 2 * b, 3, 1, norm),
-                                   _conv_norm_relu(2 * b, 2 * b, 3, 1, norm))
-        self.conv2 = nn.Sequential(_conv_norm_relu(2 * b, 4 * b, 5, 2, norm),
-                                   _conv_norm_relu(4 * b, 4 * b, 3, 1, norm),
-                                   _conv_norm_relu(4 * b, 4 * b, 3, 1, norm))
+        self.conv0 = nn.Sequential(_ConvNormReLU(3, b, 3, 1, norm), _ConvNormReLU(b, b, 3, 1, norm))
+        self.conv1 = nn.Sequential(_ConvNormReLU(b, 2 * b, 5, 2, norm),
+                                   _ConvNormReLU(2 * b, 2 * b, 3, 1, norm),
+                                   _ConvNormReLU(2 * b, 2 * b, 3, 1, norm))
+        self.conv2 = nn.Sequential(_ConvNormReLU(2 * b, 4 * b, 5, 2, norm),
+                                   _ConvNormReLU(4 * b, 4 * b, 3, 1, norm),
+                                   _ConvNormReLU(4 * b, 4 * b, 3, 1, norm))
         if arf:
             head_norm = "bn" if norm == "bn" else "gn"
 
             def head(kernel_size: int, out_channels: int) -> nn.Sequential:
-                first = _conv_norm_relu(4 * b, 4 * b, kernel_size, 1, norm)
+                first = _ConvNormReLU(4 * b, 4 * b, kernel_size, 1, norm)
                 return _deformable_head(first, 4 * b, out_channels, head_norm)
 
             out1, out2, out3 = head(1, 4 * b), head(3, 2 * b), head(3, b)
