@@ -106,6 +106,40 @@ def test_local_hypotheses_detach_do_not_clamp_and_accept_per_sample_ranges():
         assert torch.equal(per[b], local_hypotheses(prev[b:b + 1], 32, half, (8, 8), (4, 4))[0])
 
 
+def test_local_hypotheses_clamp_shifts_windows_into_the_range():
+    prev = torch.tensor([[[426.0, 600.0], [930.0, 1000.0]]], dtype=torch.float64)  # near, inside, near, above
+    half = 32 / 2 * 2.0 * 2.636
+    dmin, dmax = torch.tensor([425.0], dtype=torch.float64), torch.tensor([931.0], dtype=torch.float64)
+    free = local_hypotheses(prev, 32, half, (2, 2), (2, 2))
+    hyp = local_hypotheses(prev, 32, half, (2, 2), (2, 2), (dmin, dmax))
+    assert hyp.min() >= 425.0 - 1e-9 and hyp.max() <= 931.0 + 1e-9
+    torch.testing.assert_close(hyp[..., 0, 1], free[..., 0, 1], rtol=0, atol=0)  # fits: unchanged
+    torch.testing.assert_close(hyp[:, 0, 0, 0], dmin)  # shifted up to start at depth_min
+    torch.testing.assert_close(hyp[:, -1, 1, 1], dmax)  # shifted down to end at depth_max
+    torch.testing.assert_close(hyp[:, 1:] - hyp[:, :-1], free[:, 1:] - free[:, :-1])  # same spacing
+    narrow = local_hypotheses(prev, 32, half, (2, 2), (2, 2), (dmin, dmin + 10))  # window wider than range
+    assert (narrow[:, 0] == 425.0).all()
+
+
+def test_clamp_hypotheses_keeps_every_stage_inside_each_samples_range():
+    from gcmvs.models import GCMVSNet
+
+    torch.manual_seed(0)
+    batch = tiny_batch(b=2)
+    model = GCMVSNet(clamp_hypotheses=True).eval()
+    with torch.no_grad():
+        out = model(batch)
+    lo, hi = batch["depth_values"][:, 0], batch["depth_values"][:, -1]
+    for stage in ("stage2", "stage3"):
+        hyp = out[stage]["depth_values"].flatten(1)
+        assert (hyp.min(1).values >= lo - 1e-3).all() and (hyp.max(1).values <= hi + 1e-3).all()
+    assert model.hparams["clamp_hypotheses"] is True
+    model.clamp_hypotheses = False  # the reference behaviour on the same weights leaves the range here
+    with torch.no_grad():
+        free = model(batch)["stage2"]["depth_values"].flatten(1)
+    assert (free.min(1).values < lo - 1).any() or (free.max(1).values > hi + 1).any()
+
+
 # ----------------------------------------------------------------------------------------------------
 # 3-D U-Net
 

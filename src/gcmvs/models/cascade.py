@@ -144,6 +144,8 @@ class CascadeMVSNet(nn.Module):
             r_1 has no effect: stage 1 always spans the whole file range (as in all three originals).
         per_sample_range: ``False`` takes the interval of batch element 0 for the whole batch (as the
             originals); ``True`` uses each sample's own.
+        clamp_hypotheses: ``False`` (the originals) lets stage-2/3 planes leave the file's depth range;
+            ``True`` shifts each pixel's window inside [first, last] file hypothesis of its sample.
         cr_base_channels: base channels of the three 3-D U-Nets.
         ws_per_output: with ``norm="gn_ws"``, standardise the U-Nets' transposed convs per output filter
             instead of GC-MVSNet's per input channel.
@@ -156,7 +158,7 @@ class CascadeMVSNet(nn.Module):
                  cost_volume: str = "correlation", view_weight_channels: Sequence[int] | None = (8, 16, 8),
                  head: str = "wta", ndepths: Sequence[int] = (48, 32, 8),
                  depth_interval_ratios: Sequence[float] = (2.0, 0.8, 0.4), per_sample_range: bool = False,
-                 cr_base_channels: int = 8, ws_per_output: bool = False):
+                 cr_base_channels: int = 8, ws_per_output: bool = False, clamp_hypotheses: bool = False):
         super().__init__()
         owner = type(self).__name__
         _choice("feature", feature, FEATURES, owner)
@@ -182,6 +184,7 @@ class CascadeMVSNet(nn.Module):
         self.ndepths = ndepths
         self.depth_interval_ratios = depth_interval_ratios
         self.per_sample_range = per_sample_range
+        self.clamp_hypotheses = bool(clamp_hypotheses)
         self.cost_volume = cost_volume
         self.head = head
         view_weight_channels = tuple(int(c) for c in view_weight_channels) if view_weight_channels else None
@@ -190,7 +193,7 @@ class CascadeMVSNet(nn.Module):
                         "head": head, "ndepths": list(ndepths),
                         "depth_interval_ratios": list(depth_interval_ratios),
                         "per_sample_range": per_sample_range, "cr_base_channels": cr_base_channels,
-                        "ws_per_output": ws_per_output}
+                        "ws_per_output": ws_per_output, "clamp_hypotheses": self.clamp_hypotheses}
 
         # registration order = GC-MVSNet's reference state-dict order
         self.feature = build_feature_net(feature, norm)
@@ -280,7 +283,8 @@ class CascadeMVSNet(nn.Module):
                 hypos = uniform_hypotheses(depth_values, ndepth, h, w)
             else:
                 half_range = ndepth / 2 * (self.depth_interval_ratios[s] * interval)
-                hypos = local_hypotheses(depth, ndepth, half_range, (height, width), (h, w))
+                depth_range = (depth_values[:, 0], depth_values[:, -1]) if self.clamp_hypotheses else None
+                hypos = local_hypotheses(depth, ndepth, half_range, (height, width), (h, w), depth_range)
 
             ref_feat = views[0][stage]
             src_feats = torch.stack([v[stage] for v in views[1:]], dim=1)

@@ -28,6 +28,7 @@ class GCMVSNet(CascadeMVSNet):
         cr_base_channels: base channels of the three 3-D U-Nets.
         ws_per_output: weight standardisation of the U-Nets' transposed convs per output filter instead of the
             reference's per input channel (not compatible with the reference checkpoint).
+        clamp_hypotheses: shift stage-2/3 windows inside the file's depth range (the reference does not).
         feature, norm: the paper's "other modifications" as switches (see :class:`CascadeMVSNet`):
             ``feature="arf"`` / ``"plain"`` drop the deformable bottom-up convs, ``norm="bn"`` uses BatchNorm;
             anything but the defaults is incompatible with the reference checkpoint.
@@ -36,12 +37,14 @@ class GCMVSNet(CascadeMVSNet):
     def __init__(self, ndepths: Sequence[int] = (48, 32, 8),
                  depth_interval_ratios: Sequence[float] = (2.0, 0.8, 0.4), per_sample_range: bool = False,
                  cr_base_channels: int = 8, ws_per_output: bool = False, feature: str = "deformable",
-                 norm: str = "gn_ws"):
+                 norm: str = "gn_ws", clamp_hypotheses: bool = False):
         super().__init__(feature=feature, norm=norm, fmt=True, cost_volume="correlation",
                          view_weight_channels=(8, 16, 8), head="wta", ndepths=ndepths,
                          depth_interval_ratios=depth_interval_ratios, per_sample_range=per_sample_range,
-                         cr_base_channels=cr_base_channels, ws_per_output=ws_per_output)
+                         cr_base_channels=cr_base_channels, ws_per_output=ws_per_output,
+                         clamp_hypotheses=clamp_hypotheses)
         self.hparams = {"ndepths": list(self.ndepths),
                         "depth_interval_ratios": list(self.depth_interval_ratios),
                         "per_sample_range": per_sample_range, "cr_base_channels": cr_base_channels,
-                        "ws_per_output": ws_per_output, "feature": feature, "norm": norm}
+                        "ws_per_output": ws_per_output, "feature": feature, "norm": norm,
+                        "clamp_hypotheses": self.clamp_hypotheses}

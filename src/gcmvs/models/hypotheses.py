@@ -1,8 +1,8 @@
 """Depth hypotheses of the cascade (reference ``get_depth_range_samples``), in the reference's float32 order.
 
 Stage 1 spans each sample's file range uniformly. Later stages are centred on the previous stage's (detached)
-depth, bilinearly upsampled to full resolution, with half-width ``(n/2)·r_s·interval`` and no clamping, then
-resampled to the stage resolution with ``trilinear`` interpolation (a 2×2 box average at stage 2, identity at
+depth, bilinearly upsampled to full resolution, with half-width ``(n/2)·r_s·interval`` and no clamping (the
+reference; ``depth_range`` shifts each window into the file range instead), then resampled to the stage resolution with ``trilinear`` interpolation (a 2×2 box average at stage 2, identity at
 stage 3).
 """
 
@@ -57,7 +57,8 @@ def uniform_hypotheses(depth_values: Tensor, num_planes: int, height: int, width
 
 
 def local_hypotheses(prev_depth: Tensor, num_planes: int, half_range: float | Tensor,
-                     full_size: tuple[int, int], stage_size: tuple[int, int]) -> Tensor:
+                     full_size: tuple[int, int], stage_size: tuple[int, int],
+                     depth_range: tuple[Tensor, Tensor] | None = None) -> Tensor:
     """Stage-2/3 planes centred on the previous stage's depth.
 
     Args:
@@ -66,15 +67,22 @@ def local_hypotheses(prev_depth: Tensor, num_planes: int, half_range: float | Te
         half_range: ``(n/2)·r_s·interval``: a float, or a [B] tensor for per-sample intervals.
         full_size: (H, W) of the input image, where the reference builds the planes.
         stage_size: (h, w) of this stage.
+        depth_range: ``None`` (reference: no clamping) or per-sample ``(depth_min [B], depth_max [B])``: each
+            window keeps its width and spacing but is shifted to lie inside the range (starting at depth_min
+            where the window is wider than the range).
 
     Returns:
-        [B, n, h, w]: n planes evenly spaced from ``cur − half_range`` to ``cur + half_range``, no clamping.
+        [B, n, h, w]: n planes evenly spaced from ``cur − half_range`` to ``cur + half_range``.
     """
     cur = F.interpolate(prev_depth.detach()[:, None], size=full_size, mode="bilinear",
                         align_corners=False)[:, 0]
     if isinstance(half_range, Tensor):
         half_range = half_range.to(cur.dtype).view(-1, 1, 1)
-    planes = _planes(cur - half_range, cur + half_range, num_planes)
+    low = cur - half_range
+    if depth_range is not None:
+        dmin, dmax = (d.to(cur.dtype).view(-1, 1, 1) for d in depth_range)
+        low = torch.maximum(torch.minimum(low, dmax - 2 * half_range), dmin)
+    planes = _planes(low, low + 2 * half_range, num_planes)
     if tuple(stage_size) == tuple(full_size):
         return planes
     return F.interpolate(planes[:, None], size=(num_planes, *stage_size), mode="trilinear",
