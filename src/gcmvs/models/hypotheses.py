@@ -2,8 +2,8 @@
 
 Stage 1 spans each sample's file range uniformly. Later stages are centred on the previous stage's (detached)
 depth, bilinearly upsampled to full resolution, with half-width ``(n/2)·r_s·interval`` and no clamping (the
-reference; ``depth_range`` shifts each window into the file range instead), then resampled to the stage resolution with ``trilinear`` interpolation (a 2×2 box average at stage 2, identity at
-stage 3).
+reference; ``depth_range`` shifts each window into the file range instead), then resampled to the stage
+resolution with ``trilinear`` interpolation (a 2×2 box average at stage 2, identity at stage 3).
 """
 
 from __future__ import annotations
