@@ -106,6 +106,18 @@ def test_local_hypotheses_detach_do_not_clamp_and_accept_per_sample_ranges():
         assert torch.equal(per[b], local_hypotheses(prev[b:b + 1], 32, half, (8, 8), (4, 4))[0])
 
 
+def test_local_hypotheses_follow_the_reference_float32_order_bit_for_bit():
+    """Spec §1.7: ``min + k·((max − min)/(n − 1))``, min, max = cur ∓ half in float32 (checkpoint parity)."""
+    g = torch.Generator().manual_seed(3)
+    prev = 425 + 500 * torch.rand(2, 4, 5, generator=g)
+    n, half = 32, 32 / 2 * 0.8 * 2.6361917
+    cur = F.interpolate(prev[:, None], size=(8, 10), mode="bilinear", align_corners=False)[:, 0]
+    lo, hi = cur - half, cur + half
+    k = torch.arange(n, dtype=torch.float32).view(1, n, 1, 1)
+    want = lo[:, None] + k * ((hi - lo) / (n - 1))[:, None]
+    assert torch.equal(local_hypotheses(prev, n, half, (8, 10), (8, 10)), want)
+
+
 def test_local_hypotheses_clamp_shifts_windows_into_the_range():
     prev = torch.tensor([[[426.0, 600.0], [930.0, 1000.0]]], dtype=torch.float64)  # near, inside, near, above
     half = 32 / 2 * 2.0 * 2.636

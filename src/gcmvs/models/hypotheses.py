@@ -78,11 +78,13 @@ def local_hypotheses(prev_depth: Tensor, num_planes: int, half_range: float | Te
                         align_corners=False)[:, 0]
     if isinstance(half_range, Tensor):
         half_range = half_range.to(cur.dtype).view(-1, 1, 1)
-    low = cur - half_range
+    low, high = cur - half_range, cur + half_range  # the reference's float32 order, kept bit for bit
     if depth_range is not None:
         dmin, dmax = (d.to(cur.dtype).view(-1, 1, 1) for d in depth_range)
-        low = torch.maximum(torch.minimum(low, dmax - 2 * half_range), dmin)
-    planes = _planes(low, low + 2 * half_range, num_planes)
+        shifted = torch.maximum(torch.minimum(low, dmax - 2 * half_range), dmin)
+        high = torch.where(shifted == low, high, shifted + 2 * half_range)  # fitting windows stay as they are
+        low = shifted
+    planes = _planes(low, high, num_planes)
     if tuple(stage_size) == tuple(full_size):
         return planes
     return F.interpolate(planes[:, None], size=(num_planes, *stage_size), mode="trilinear",
