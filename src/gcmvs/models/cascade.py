@@ -20,6 +20,7 @@ network, the view-weight network and the 3-D U-Nets.
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Sequence
 
 import torch
@@ -188,12 +189,16 @@ class CascadeMVSNet(nn.Module):
         self.cost_volume = cost_volume
         self.head = head
         view_weight_channels = tuple(int(c) for c in view_weight_channels) if view_weight_channels else None
-        self.hparams = {"feature": feature, "norm": norm, "fmt": bool(fmt), "cost_volume": cost_volume,
-                        "view_weight_channels": list(view_weight_channels) if view_weight_channels else None,
-                        "head": head, "ndepths": list(ndepths),
-                        "depth_interval_ratios": list(depth_interval_ratios),
-                        "per_sample_range": per_sample_range, "cr_base_channels": cr_base_channels,
-                        "ws_per_output": ws_per_output, "clamp_hypotheses": self.clamp_hypotheses}
+        hparams = {"feature": feature, "norm": norm, "fmt": bool(fmt), "cost_volume": cost_volume,
+                   "view_weight_channels": list(view_weight_channels) if view_weight_channels else None,
+                   "head": head, "ndepths": list(ndepths),
+                   "depth_interval_ratios": list(depth_interval_ratios),
+                   "per_sample_range": per_sample_range, "cr_base_channels": cr_base_channels,
+                   "ws_per_output": ws_per_output, "clamp_hypotheses": self.clamp_hypotheses}
+        # The constructor arguments of the class actually built (a preset fixes some): type(self)(**hparams)
+        # rebuilds the same network, and checkpoints store exactly these.
+        own = inspect.signature(type(self).__init__).parameters
+        self.hparams = {k: v for k, v in hparams.items() if k in own}
 
         # registration order = GC-MVSNet's reference state-dict order
         self.feature = build_feature_net(feature, norm)

@@ -43,8 +43,3 @@ class GCMVSNet(CascadeMVSNet):
                          depth_interval_ratios=depth_interval_ratios, per_sample_range=per_sample_range,
                          cr_base_channels=cr_base_channels, ws_per_output=ws_per_output,
                          clamp_hypotheses=clamp_hypotheses)
-        self.hparams = {"ndepths": list(self.ndepths),
-                        "depth_interval_ratios": list(self.depth_interval_ratios),
-                        "per_sample_range": per_sample_range, "cr_base_channels": cr_base_channels,
-                        "ws_per_output": ws_per_output, "feature": feature, "norm": norm,
-                        "clamp_hypotheses": self.clamp_hypotheses}

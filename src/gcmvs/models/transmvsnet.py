@@ -36,7 +36,3 @@ class TransMVSNet(CascadeMVSNet):
                          view_weight_channels=(16, 8), head="wta", ndepths=ndepths,
                          depth_interval_ratios=depth_interval_ratios, per_sample_range=per_sample_range,
                          cr_base_channels=cr_base_channels, clamp_hypotheses=clamp_hypotheses)
-        self.hparams = {"feature": feature, "norm": norm, "ndepths": list(self.ndepths),
-                        "depth_interval_ratios": list(self.depth_interval_ratios),
-                        "per_sample_range": per_sample_range, "cr_base_channels": cr_base_channels,
-                        "clamp_hypotheses": self.clamp_hypotheses}
