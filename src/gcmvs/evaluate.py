@@ -1,10 +1,12 @@
-"""``python -m gcmvs.evaluate {dtu,blendedmvs} ...``: score reconstructions and depth maps.
+"""``python -m gcmvs.evaluate {dtu,blendedmvs,tnt,tnt-package} ...``: score reconstructions and depth maps.
 
 ``dtu`` scores ``mvsnet{scan:03d}_l3.ply`` point clouds (the names the DTU MATLAB driver reads) with the
 official protocol (:mod:`gcmvs.evaluation.dtu`), prints the per-scan table and writes ``dtu_scores.csv`` and
 ``dtu_scores.md`` into ``--out``. ``blendedmvs`` scores the ``gcmvs.test`` depth maps of the validation scenes
-(:mod:`gcmvs.evaluation.blendedmvs`) into ``blendedmvs_scores.json``. Errors print one line on stderr and exit
-with status 1.
+(:mod:`gcmvs.evaluation.blendedmvs`) into ``blendedmvs_scores.json``. ``tnt`` scores ``{scene}.ply`` clouds of
+the Tanks and Temples training scenes (:mod:`gcmvs.evaluation.tnt`) into ``tnt_scores.csv`` and
+``tnt_scores.md``; ``tnt-package`` writes the online submission of the intermediate and advanced scenes
+(``{scene}.ply`` and ``{scene}.log``). Errors print one line on stderr and exit with status 1.
 """
 
 from __future__ import annotations
@@ -45,6 +47,35 @@ def _parser() -> argparse.ArgumentParser:
     bld.add_argument("--num-depth", type=int, default=128,
                      help="planes of the depth range: the interval is (max - min) / this (default: 128)")
     bld.add_argument("--out", required=True, help="folder for blendedmvs_scores.json (created)")
+    tnt = sub.add_parser("tnt", help="Tanks and Temples training scenes: precision, recall, F-score at tau",
+                         description="Score Tanks and Temples point clouds as the official toolbox does "
+                                     "(crop volume, tau/2 voxels, distances both ways).")
+    tnt.add_argument("--recon", required=True,
+                     help="folder holding {scene}.ply files, or a glob of such files, in the reference "
+                          "COLMAP frame")
+    tnt.add_argument("--gt", required=True,
+                     help="the toolbox's ground-truth root: {scene}/{scene}.ply, {scene}/{scene}.json (crop "
+                          "volume) and {scene}/{scene}_trans.txt (COLMAP -> GT alignment)")
+    tnt.add_argument("--scenes", nargs="+", help="scenes to score (default: every reconstruction found)")
+    tnt.add_argument("--out", required=True, help="folder for tnt_scores.csv and tnt_scores.md (created)")
+    tnt.add_argument("--tau", type=float,
+                     help="one threshold for every scene, GT units (default: the toolbox's per-scene tau)")
+    tnt.add_argument("--refine", action="store_true",
+                     help="refine the _trans.txt alignment with the toolbox's three ICP steps before scoring")
+    pkg = sub.add_parser("tnt-package", help="Tanks and Temples online submission: {scene}.ply + {scene}.log",
+                         description="Collect the fused clouds and write the camera logs of the intermediate "
+                                     "and advanced scenes into one submission folder.")
+    pkg.add_argument("--fused", required=True,
+                     help="folder holding {scene}.ply files, or a glob of them (e.g. "
+                          "'outputs/tnt/*/dynamic_fusion/*.ply')")
+    pkg.add_argument("--depth", required=True,
+                     help="the gcmvs.test out_dir: {intermediate,advanced}/{scene}/ or {scene}/ with cams/ "
+                          "and pair.txt")
+    pkg.add_argument("--out", required=True, help="the submission folder (created)")
+    pkg.add_argument("--scenes", nargs="+",
+                     help="scene names, or the groups 'intermediate' and 'advanced' (default: both groups)")
+    pkg.add_argument("--overwrite", action="store_true",
+                     help="replace files of --out that hold other content (default: refuse)")
     return parser
 
 
@@ -114,10 +145,55 @@ def _run_dtu(args: argparse.Namespace) -> None:
           f"and {out / 'dtu_scores.md'}")
 
 
+def _run_tnt(args: argparse.Namespace) -> None:
+    from tqdm import tqdm
+
+    from gcmvs.evaluation.tnt import evaluate_tnt_scenes, find_clouds, format_tnt_markdown, write_tnt_scores
+
+    if not Path(args.gt).is_dir():
+        raise FileNotFoundError(f"--gt {args.gt}: Tanks and Temples ground-truth root not found")
+    found = find_clouds(args.recon)
+    missing = sorted(set(args.scenes or ()) - set(found))
+    if missing:
+        raise FileNotFoundError(f"{args.recon}: no reconstruction of {', '.join(missing)} (expected files "
+                                f"named {missing[0]}.ply)")
+    if not found:
+        raise FileNotFoundError(f"{args.recon}: no {{scene}}.ply reconstructions found")
+    clouds = {s: found[s] for s in args.scenes} if args.scenes else found
+    start = time.perf_counter()
+    with tqdm(total=len(clouds), desc="tnt", unit="scene", disable=None, file=sys.stderr) as bar:
+        def done(row: dict) -> None:
+            bar.set_postfix(scene=row["scene"], fscore=f"{100 * row['fscore']:.2f}")
+            bar.update()
+
+        rows = evaluate_tnt_scenes(clouds, args.gt, tau=args.tau, refine=args.refine, on_scene=done)
+    csv_path, md_path = write_tnt_scores(rows, args.out)
+    print(format_tnt_markdown(rows), end="")
+    print(f"{len(rows)} scene(s) in {time.perf_counter() - start:.1f} s (precision, recall, F in %); scores "
+          f"in {csv_path} and {md_path}")
+
+
+def _run_tnt_package(args: argparse.Namespace) -> None:
+    from tqdm import tqdm
+
+    from gcmvs.evaluation.tnt import find_clouds, package_submission, select_scenes
+
+    scenes = select_scenes(args.scenes)
+    with tqdm(total=len(scenes), desc="tnt-package", unit="scene", disable=None, file=sys.stderr) as bar:
+        rows = package_submission(find_clouds(args.fused), args.depth, args.out, scenes,
+                                  overwrite=args.overwrite, on_scene=lambda row: bar.update())
+    for r in rows:
+        print(f"{r['scene']}: {r['n_points']} points ({r['ply']}), {r['n_views']} poses ({r['log']})")
+    print(f"{len(rows)} scene(s) in {args.out}")
+
+
+_RUNNERS = {"dtu": _run_dtu, "blendedmvs": _run_blendedmvs, "tnt": _run_tnt, "tnt-package": _run_tnt_package}
+
+
 def main(argv: list[str] | None = None) -> None:
     args = _parser().parse_args(argv)
     try:
-        (_run_dtu if args.benchmark == "dtu" else _run_blendedmvs)(args)
+        _RUNNERS[args.benchmark](args)
     except (OSError, ValueError) as err:  # FileNotFoundError, MVSFormatError and bad values
         print(f"gcmvs.evaluate: error: {err}", file=sys.stderr)
         raise SystemExit(1) from None
