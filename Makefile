@@ -4,10 +4,10 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test lint bench clean help
+.PHONY: install demo test lint bench experiments-tiny clean help
 
 help:  ## list the targets
-	@grep -E '^[a-z]+:.*##' $(MAKEFILE_LIST) | sed 's/:.*##/\t/'
+	@grep -E '^[a-z-]+:.*##' $(MAKEFILE_LIST) | sed 's/:.*##/\t/'
 
 install: $(STAMP)  ## create .venv and install gcmvs (editable, with dev extras)
 
@@ -29,6 +29,14 @@ lint: install  ## ruff over the code and tests
 
 bench: install  ## run the CPU benchmarks (numbers go in the closing notes, not in tests)
 	$(PY) -m benchmarks
+
+TABLES := table1 table2 tnt table3 table4 table5 table6 dir
+experiments-tiny: install  ## every paper table's tiny synthetic variant: outputs/experiments/tiny/<table>.{csv,md}
+	@failed=""; for t in $(TABLES); do \
+	  $(PY) -m gcmvs.experiments run $$t --tiny --dir outputs/experiments/tiny/$$t \
+	    --out outputs/experiments/tiny || failed="$$failed $$t"; \
+	done; \
+	if [ -n "$$failed" ]; then echo "experiments-tiny: jobs failed in:$$failed (see the tables)"; exit 1; fi
 
 clean:  ## remove generated caches and outputs (keeps .venv)
 	rm -rf cache outputs logs multirun .pytest_cache

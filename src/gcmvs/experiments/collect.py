@@ -1,0 +1,179 @@
+"""Gather the jobs of a table's multirun folder into a long CSV and a markdown table beside the paper's rows.
+
+Row ``i`` of the table is job folder ``MULTIRUN_DIR/i``. A job is ``ok`` when its ``eval.json`` says so,
+``failed`` when its ``eval.json`` or ``metrics.json`` says so (or it left an ``error.log``), ``incomplete``
+when the folder exists without either (still running, or killed), ``missing`` when there is no folder. Every
+row is written whatever its status: nothing is dropped, and a half-finished sweep collects what is there.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+from omegaconf import OmegaConf
+
+from gcmvs.data.io import atomic_write
+from gcmvs.experiments.tables import Table, TableError
+
+__all__ = ["CSV_HEADER", "EVAL_RECORD", "PLAN", "JobResult", "collect", "read_jobs", "to_csv", "to_markdown",
+           "write_outputs"]
+
+CSV_HEADER = ("table", "row", "job", "status", "metric", "value", "paper", "unit", "better", "synthetic")
+EVAL_RECORD = "eval.json"  # each job's record, written last by gcmvs.experiments.job
+PLAN = "table.json"  # written by `run` into the multirun folder: which table, tiny or not, the command
+SYNTHETIC_WARNING = ("**Synthetic numbers.** This is the tiny CPU-sized variant: a few training steps on "
+                     "generated scenes. Its values only test the table machinery (train, test, fuse, score, "
+                     "collect); they say nothing about the method and must not be compared with the paper.")
+BETTER = {"lower": "↓", "higher": "↑"}
+
+
+@dataclass(frozen=True)
+class JobResult:
+    job: int
+    status: str  # ok | failed | missing | incomplete
+    metrics: dict[str, float | None]
+    reason: str  # why a job is not ok ("" when it is)
+    synthetic: bool | None
+
+
+def _json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        return {}
+    except (OSError, ValueError) as err:
+        return {"status": "failed", "error": f"{path.name} unreadable ({err})"}
+
+
+def _check_overrides(folder: Path, row_override: tuple[str, ...], row: str) -> None:
+    """A job folder of another sweep (or another order) must not be collected as this row."""
+    path = folder / ".hydra" / "overrides.yaml"
+    if not path.is_file():
+        return
+    have = set(OmegaConf.to_container(OmegaConf.load(path)))
+    lacking = [o for o in row_override if o not in have]
+    if lacking:
+        raise TableError(f"{folder}: the job's overrides ({path}) lack {', '.join(lacking)} of row {row!r}: "
+                         "is this folder a sweep of another table?")
+
+
+def _job(folder: Path, job: int) -> JobResult:
+    if not folder.is_dir():
+        return JobResult(job, "missing", {}, f"no job folder {folder}", None)
+    record, train = _json(folder / EVAL_RECORD), _json(folder / "metrics.json")
+    if record.get("status") == "ok":
+        metrics = {k: (None if v is None or not math.isfinite(v) else float(v))
+                   for k, v in (record.get("metrics") or {}).items()}
+        return JobResult(job, "ok", metrics, "", record.get("synthetic"))
+    if record.get("status") == "failed":
+        reason = record.get("error") or f"{EVAL_RECORD}: failed"
+        return JobResult(job, "failed", {}, reason, record.get("synthetic"))
+    if train.get("status") == "failed":
+        return JobResult(job, "failed", {}, f"training failed: {train.get('error', '')}".strip(), None)
+    if (folder / "error.log").is_file():
+        lines = (folder / "error.log").read_text().strip().splitlines()
+        return JobResult(job, "failed", {}, lines[-1] if lines else "error.log", None)
+    state = f"training {train['status']}" if train.get("status") else "no metrics.json yet"
+    return JobResult(job, "incomplete", {}, f"no {EVAL_RECORD} ({state})", None)
+
+
+def read_jobs(table: Table, multirun_dir: str | Path) -> list[JobResult]:
+    """One :class:`JobResult` per row of ``table`` from ``multirun_dir`` (``multirun_dir/i`` is row ``i``).
+
+    Raises:
+        TableError: the folder is not a multirun folder, or a job was made with other overrides.
+    """
+    root = Path(multirun_dir)
+    if not root.is_dir():
+        raise TableError(f"{root}: no such multirun folder")
+    if not (root / "multirun.yaml").is_file() and not any(p.name.isdigit() for p in root.iterdir()):
+        raise TableError(f"{root}: not a Hydra multirun folder (no multirun.yaml, no job folders 0, 1, ...)")
+    results = []
+    for i, row in enumerate(table.rows):
+        folder = root / str(i)
+        if folder.is_dir():
+            _check_overrides(folder, row.override, row.name)
+        results.append(_job(folder, i))
+    return results
+
+
+def _is_synthetic(root: Path, jobs: list[JobResult]) -> bool:
+    plan = _json(root / PLAN)
+    if "tiny" in plan:
+        return bool(plan["tiny"])
+    return any(j.synthetic for j in jobs)
+
+
+def collect(table: Table, multirun_dir: str | Path) -> tuple[list[dict], list[JobResult], bool]:
+    """The long-format records (one per row and metric, :data:`CSV_HEADER`), the jobs, and whether the run
+    is synthetic."""
+    jobs = read_jobs(table, multirun_dir)
+    synthetic = _is_synthetic(Path(multirun_dir), jobs)
+    records = []
+    for row, job in zip(table.rows, jobs, strict=True):
+        for metric in table.metrics.values():
+            records.append({"table": table.name, "row": row.name, "job": job.job, "status": job.status,
+                            "metric": metric.name, "value": job.metrics.get(metric.name),
+                            "paper": row.paper[metric.name], "unit": metric.unit, "better": metric.better,
+                            "synthetic": synthetic})
+    return records, jobs, synthetic
+
+
+def _cell(value: float | None) -> str:
+    return "" if value is None else f"{value:.6g}"
+
+
+def to_csv(records: list[dict]) -> str:
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(CSV_HEADER)
+    for r in records:
+        writer.writerow([r["table"], r["row"], r["job"], r["status"], r["metric"], _cell(r["value"]),
+                         _cell(r["paper"]), r["unit"], r["better"], str(r["synthetic"]).lower()])
+    return buf.getvalue()
+
+
+def to_markdown(table: Table, records: list[dict], jobs: list[JobResult], synthetic: bool,
+                source: str | Path) -> str:
+    """Ours beside the paper's value for every metric, one line per row; then the jobs that are not ok."""
+    lines = [f"# {table.name}: {table.title}", "", f"{table.numbering}. Collected from `{source}`.", ""]
+    if synthetic:
+        lines += [SYNTHETIC_WARNING, ""]
+    head = ["row", "job", "status"]
+    for m in table.metrics.values():
+        head += [f"{m.label} ({m.unit}, {BETTER[m.better]})", "paper"]
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    by_row: dict[str, dict[str, dict]] = {}
+    for r in records:
+        by_row.setdefault(r["row"], {})[r["metric"]] = r
+    for row, job in zip(table.rows, jobs, strict=True):
+        cells = [row.name, str(job.job), job.status]
+        for m in table.metrics:
+            r = by_row[row.name][m]
+            cells += [_cell(r["value"]) or "–", _cell(r["paper"]) or "–"]
+        lines.append("| " + " | ".join(cells) + " |")
+    bad = [(row, job) for row, job in zip(table.rows, jobs, strict=True) if job.status != "ok"]
+    lines += ["", f"{len(jobs) - len(bad)} of {len(jobs)} jobs ok."]
+    if bad:
+        lines += ["", "Jobs not ok:", ""]
+        lines += [f"- job {job.job} ({row.name}): **{job.status}** — {job.reason}" for row, job in bad]
+    notes = [f"{row.name}: {row.note}" for row in table.rows if row.note] + list(table.notes)
+    if notes:
+        lines += ["", "Notes:", ""] + [f"- {n}" for n in notes]
+    return "\n".join(lines) + "\n"
+
+
+def write_outputs(table: Table, multirun_dir: str | Path, out: str | Path) -> tuple[Path, Path, str]:
+    """Collect and write ``out/TABLE.csv`` and ``out/TABLE.md`` atomically; returns both paths and the
+    markdown."""
+    records, jobs, synthetic = collect(table, multirun_dir)
+    out = Path(out)
+    markdown = to_markdown(table, records, jobs, synthetic, multirun_dir)
+    atomic_write(out / f"{table.name}.csv", to_csv(records).encode())
+    atomic_write(out / f"{table.name}.md", markdown.encode())
+    return out / f"{table.name}.csv", out / f"{table.name}.md", markdown

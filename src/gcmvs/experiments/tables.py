@@ -1,0 +1,163 @@
+"""The paper's tables as data: ``experiments/paper_tables.yaml`` read and checked, and the jobs of a sweep.
+
+A table is a list of rows in job order; row ``i`` is job ``i`` of its Hydra multirun (folder ``i``), made by
+the row's ``override`` strings. :func:`sweep_overrides` expands a ``conf/sweep/*.yaml`` file the way Hydra's
+basic sweeper does, so the two can be compared (tests, and ``collect`` for each job folder).
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from omegaconf import OmegaConf
+
+__all__ = ["BENCHMARKS", "PAPER_TABLES", "Metric", "Row", "Table", "TableError", "load_tables",
+           "sweep_overrides"]
+
+REPO = Path(__file__).resolve().parents[3]
+PAPER_TABLES = REPO / "experiments" / "paper_tables.yaml"
+CONF_DIR = REPO / "conf"
+BENCHMARKS = ("dtu", "blendedmvs", "tnt")
+
+
+class TableError(ValueError):
+    """``paper_tables.yaml`` (or a sweep file) is not what the experiments need; the message says where."""
+
+
+@dataclass(frozen=True)
+class Metric:
+    name: str
+    label: str
+    unit: str
+    better: str  # "lower" | "higher"
+
+
+@dataclass(frozen=True)
+class Row:
+    name: str
+    override: tuple[str, ...]
+    paper: dict[str, float | None]
+    note: str | None = None
+
+
+@dataclass(frozen=True)
+class Table:
+    name: str
+    title: str
+    numbering: str
+    benchmark: str
+    experiment: str | None
+    sweep: str | None
+    evaluation: str
+    tiny_size: str
+    tiny_evaluation: str
+    metrics: dict[str, Metric]
+    rows: tuple[Row, ...]
+    notes: tuple[str, ...] = field(default=())
+
+
+def _need(node: dict, key: str, where: str, kind: type | tuple[type, ...]):
+    if key not in node:
+        raise TableError(f"{where}: missing key {key!r}")
+    value = node[key]
+    if not isinstance(value, kind):
+        raise TableError(f"{where}.{key}: expected {getattr(kind, '__name__', kind)}, got {value!r}")
+    return value
+
+
+def _metric(name: str, node, where: str) -> Metric:
+    if not isinstance(node, dict):
+        raise TableError(f"{where}: expected a mapping with label, unit and better")
+    better = _need(node, "better", where, str)
+    if better not in ("lower", "higher"):
+        raise TableError(f"{where}.better: expected lower or higher, got {better!r}")
+    return Metric(name, _need(node, "label", where, str), _need(node, "unit", where, str), better)
+
+
+def _row(node, metrics: dict[str, Metric], where: str) -> Row:
+    if not isinstance(node, dict):
+        raise TableError(f"{where}: expected a mapping with name, override and paper")
+    override = _need(node, "override", where, list)
+    if not all(isinstance(o, str) for o in override):
+        raise TableError(f"{where}.override: expected a list of override strings, got {override!r}")
+    paper = _need(node, "paper", where, dict)
+    if set(paper) != set(metrics):
+        raise TableError(f"{where}.paper: keys {sorted(paper)} differ from the table's metrics "
+                         f"{sorted(metrics)}")
+    for key, value in paper.items():
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int | float)):
+            raise TableError(f"{where}.paper.{key}: expected a number or null, got {value!r}")
+    return Row(_need(node, "name", where, str), tuple(override),
+               {k: None if v is None else float(v) for k, v in paper.items()}, node.get("note"))
+
+
+def _table(name: str, node, where: str) -> Table:
+    if not isinstance(node, dict):
+        raise TableError(f"{where}: expected a mapping")
+    benchmark = _need(node, "benchmark", where, str)
+    if benchmark not in BENCHMARKS:
+        raise TableError(f"{where}.benchmark: expected one of {', '.join(BENCHMARKS)}, got {benchmark!r}")
+    metrics_node = _need(node, "metrics", where, dict)
+    metrics = {k: _metric(k, v, f"{where}.metrics.{k}") for k, v in metrics_node.items()}
+    rows = _need(node, "rows", where, list)
+    if not rows:
+        raise TableError(f"{where}.rows: empty")
+    tiny = _need(node, "tiny", where, dict)
+    experiment, sweep = node.get("experiment"), node.get("sweep")
+    for key, value, group in (("experiment", experiment, "experiment"), ("sweep", sweep, "sweep"),
+                              ("evaluation", node.get("evaluation"), "evaluation"),
+                              ("tiny.size", tiny.get("size"), "size"),
+                              ("tiny.evaluation", tiny.get("evaluation"), "evaluation")):
+        if value is not None and not (CONF_DIR / group / f"{value}.yaml").is_file():
+            raise TableError(f"{where}.{key}: no config conf/{group}/{value}.yaml")
+    return Table(name, _need(node, "title", where, str), _need(node, "numbering", where, str), benchmark,
+                 experiment, sweep, _need(node, "evaluation", where, str),
+                 _need(tiny, "size", f"{where}.tiny", str), _need(tiny, "evaluation", f"{where}.tiny", str),
+                 metrics,
+                 tuple(_row(r, metrics, f"{where}.rows[{i}]") for i, r in enumerate(rows)),
+                 tuple(node.get("notes") or ()))
+
+
+def load_tables(path: str | os.PathLike = PAPER_TABLES) -> dict[str, Table]:
+    """Every table of ``path`` (default: the repository's ``experiments/paper_tables.yaml``), checked.
+
+    Raises:
+        TableError: naming the file and the key that is wrong.
+    """
+    path = Path(path)
+    try:
+        data = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
+    except (OSError, ValueError) as err:
+        raise TableError(f"{path}: cannot read it ({err})") from None
+    tables = data.get("tables") if isinstance(data, dict) else None
+    if not isinstance(tables, dict) or not tables:
+        raise TableError(f"{path}: expected a top-level 'tables' mapping")
+    try:
+        return {name: _table(name, node, f"tables.{name}") for name, node in tables.items()}
+    except TableError as err:
+        raise TableError(f"{path}: {err}") from None
+
+
+def sweep_overrides(sweep: str | None) -> list[tuple[str, ...]]:
+    """The overrides of each job of ``conf/sweep/{sweep}.yaml`` in Hydra's job order (``[()]`` for None).
+
+    Hydra's basic sweeper takes the cartesian product of ``hydra.sweeper.params`` in their order, each
+    expanded by the override parser (``range(4,11)``, comma lists, dict values)."""
+    if sweep is None:
+        return [()]
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    path = CONF_DIR / "sweep" / f"{sweep}.yaml"
+    params = OmegaConf.select(OmegaConf.load(path), "hydra.sweeper.params")
+    if not params:
+        raise TableError(f"{path}: no hydra.sweeper.params")
+    parser = OverridesParser.create()
+    axes = []
+    for key, value in params.items():
+        override = parser.parse_override(f"{key}={value}")
+        values = list(override.sweep_string_iterator()) if override.is_sweep_override() else [str(value)]
+        axes.append([f"{key}={v}" for v in values])
+    return [tuple(job) for job in itertools.product(*axes)]
