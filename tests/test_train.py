@@ -189,6 +189,17 @@ def test_unknown_keys_are_errors(override, expected, tmp_path, synthetic_cache):
         run_inprocess(["+experiment=smoke", override], tmp_path / "run", synthetic_cache)
 
 
+@pytest.mark.parametrize(("overrides", "expected"), [
+    (["data=synthetic_blendedmvs", "data.height=64", "data.width=80"],
+     "data.height=64, data.width=80: the cascade network needs image sizes divisible by 32"),
+    (["data.width=100"], "SyntheticDTUDataModule: data.height, data.width: DTU layouts need"),
+])
+def test_bad_generated_sizes_fail_before_training(overrides, expected, tmp_path, synthetic_cache):
+    with pytest.raises(ConfigError, match=expected):
+        run_inprocess(["+experiment=smoke", *overrides], tmp_path / "run", synthetic_cache)
+    assert not (tmp_path / "run" / "checkpoints").exists()
+
+
 def test_mandatory_init_ckpt_is_named(tmp_path, synthetic_roots):
     with pytest.raises(ConfigError, match="init_ckpt is required here: pass init_ckpt="):
         run_inprocess(["+experiment=bld_finetune", *FAST, f"data.root={synthetic_roots['blendedmvs']}"],

@@ -173,9 +173,21 @@ def _build(node, **kwargs):
     try:
         return instantiate(node, **kwargs)
     except InstantiationException as err:
-        if err.__cause__ is not None:
-            raise err.__cause__ from None
-        raise
+        cause = err.__cause__
+        if cause is None:
+            raise
+        if isinstance(cause, ValueError) and not isinstance(cause, _user_errors()):
+            # a constructor's argument check is a config error: one line for the user, not a traceback
+            raise ConfigError(f"{node.get('_target_', 'config')}: {cause}") from None
+        raise cause from None
+
+
+def _check_image_size(datamodule) -> None:
+    """Generated data has a configurable size; the cascade needs multiples of 32 (say so before training)."""
+    height, width = getattr(datamodule, "height", None), getattr(datamodule, "width", None)
+    if height is not None and width is not None and (height % 32 or width % 32):
+        raise ConfigError(f"data.height={height}, data.width={width}: the cascade network needs image sizes "
+                          f"divisible by 32")
 
 
 # --- the run
@@ -199,6 +211,7 @@ def run(cfg: DictConfig) -> float | None:
     if OmegaConf.is_missing(data_cfg, "root"):
         data_cfg = OmegaConf.merge(data_cfg, {"root": None})  # the DataModule explains what data.root needs
     datamodule = _build(data_cfg)
+    _check_image_size(datamodule)
     model = _build(cfg.model)
     if cfg.init_ckpt:
         load_weights(model, cfg.init_ckpt)
