@@ -1,34 +1,49 @@
-"""DTU scoring timing: ``evaluate_dtu`` against a DTUeval-python-style reference, ~1.2 M vs ~0.4 M points.
+"""DTU scoring timing: ``evaluate_dtu_scans`` against DTUeval-python's ``eval.py`` on the same files, a ~1.2 M
+point reconstruction against ~0.4 M STL points.
 
-Run ``python -m benchmarks.bench_evaluation [--repeats N] [--recon-points N]``.
+Run ``python -m benchmarks.bench_evaluation --dtueval DTUEVAL_CHECKOUT [--repeats N] [--recon-points N]``
+(``pip install -e '.[bench]'`` for ``scikit-learn``, which ``eval.py`` searches neighbours with).
+``DTUEVAL_CHECKOUT`` is a checkout of jzhangbs/DTUeval-python; without ``--dtueval`` only gcmvs is timed.
 
 The scene: a wavy 190 × 190 mm surface as STL ground truth (a jittered 0.3 mm grid, ~0.4 M points) with its
 observation mask and a ground plane. The reconstruction is ~1 M noisy samples of the surface from six
 "views" (each a jittered raster listed row by row, the order fused clouds list points in), with a hole so
 that completeness is not trivial, plus ~0.2 M points outside the mask (a wider table, floating outliers).
 
-The reference does what DTUeval-python's ``eval.py`` does, with ``scipy.spatial.cKDTree`` for sklearn:
-shuffle, a ball query of every point and a Python loop for the greedy 0.2 mm reduction, then 1-NN queries.
-Both use the same visiting order, so they keep the same points; the scores differ only where MATLAB's block
-tiling (which ``evaluate_dtu`` reproduces and DTUeval-python does not) drops a point just below ``BB[0]``.
-Prints wall and CPU times (min over repeats; ``evaluate_dtu`` also on the shuffled reconstruction, which
-loses the file-order locality it exploits), the speed-ups and the relative differences of the scores.
+Both sides read the same files from a temporary folder in the DTU evaluation layout (``Points/stl``,
+``ObsMask``; :func:`~gcmvs.data.synthetic.evalgt.write_dtu_eval_gt`) and the reconstruction as a binary
+float32 PLY (what fusion writes). ``eval.py`` runs as shipped, in this process (``runpy``, so that
+interpreter start-up is not timed; its imports are warm after the first round) with the command line
+``--data PLY --scan 1 --mode pcd --dataset_dir GT --vis_out_dir TMP``; nothing is shimmed. Its three
+numbers are read from the line it prints last. It shuffles with an unseeded generator, so its scores move a
+little between runs; they also differ from ours where it rounds voxel indices half to even and skips
+MATLAB's block tiling (which :func:`~gcmvs.evaluation.evaluate_dtu` reproduces). It also writes two
+visualisation PLYs, as shipped. Prints wall and CPU times (min over rounds, the two taking turns), the
+speed-ups and the relative differences of the scores. Target: >= 5x faster, scores within 0.5 %.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
+import runpy
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
-from gcmvs.data.synthetic.evalgt import observed_volume
-from gcmvs.evaluation.dtu import DTUGroundTruth, evaluate_dtu
+from gcmvs.data.synthetic.evalgt import OBS_MARGIN_MM, OBS_RES_MM, observed_volume, write_dtu_eval_gt
+from gcmvs.evaluation.dtu import RECON_NAME, evaluate_dtu_scans
+from gcmvs.fusion import write_ply
 
 HALF_MM = 95.0
 VIEWS = 6
 GT_SPACING_MM = 0.3
+SCAN = 1
+SCORES = ("acc", "comp", "overall")
 
 
 def _height(xy: np.ndarray) -> np.ndarray:
@@ -44,14 +59,14 @@ def _view_samples(rng: np.random.Generator, count: int, half: float) -> np.ndarr
     return xy + rng.uniform(-step / 2, step / 2, xy.shape)
 
 
-def make_scene(recon_points: int, seed: int = 0) -> tuple[np.ndarray, DTUGroundTruth]:
-    """The reconstruction [N, 3] and the ground truth described in the module docstring."""
+def make_scene(recon_points: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The reconstruction [N, 3], the STL points [M, 3] and the ground plane [4] (module docstring)."""
     rng = np.random.default_rng(seed)
     ticks = np.arange(-HALF_MM, HALF_MM, GT_SPACING_MM)
     xy = np.stack(np.meshgrid(ticks, ticks, indexing="ij"), -1).reshape(-1, 2)
     xy = xy + rng.uniform(-0.04, 0.04, xy.shape)  # jitter < (0.3 - 0.2) / 2: keeps the STL 0.2 mm-reduced
     stl = np.c_[xy, _height(xy)]
-    mask, bb = observed_volume(stl, res=2.0, margin=10.0)
+    _, bb = observed_volume(stl, OBS_RES_MM, OBS_MARGIN_MM)
     plane = np.array([0.0, 0.02, 1.0, 6.0])  # a slanted table: part of the surface lies below it
     n_surface = int(recon_points * 5 / 6)
     surface = np.concatenate([_view_samples(rng, n_surface // VIEWS, HALF_MM) for _ in range(VIEWS)])
@@ -62,37 +77,30 @@ def make_scene(recon_points: int, seed: int = 0) -> tuple[np.ndarray, DTUGroundT
     table_xy = table_xy[np.abs(table_xy).max(axis=1) > HALF_MM + 25][:n_table]
     table = np.c_[table_xy, np.full(len(table_xy), -40.0)] + rng.normal(0, 0.3, (len(table_xy), 3))
     floating = rng.uniform(bb[0] - 30, bb[1] + 30, (recon_points - len(surface) - len(table), 3))
-    recon = np.concatenate([surface, table, floating])
-    return recon, DTUGroundTruth(stl, mask, bb, 2.0, plane)
+    return np.concatenate([surface, table, floating]), stl, plane
 
 
-def reference_scores(points: np.ndarray, gt: DTUGroundTruth, max_dist: float = 20.0, min_dist: float = 0.2,
-                     seed: int = 0) -> dict[str, float]:
-    """DTUeval-python's ``eval.py`` (pcd mode), with cKDTree for sklearn's NearestNeighbors."""
-    order = np.random.default_rng(seed).permutation(len(points))
-    data = points[order]
-    neighbours = cKDTree(data).query_ball_point(data, min_dist, workers=-1, return_sorted=False)
-    keep = np.ones(len(data), bool)
-    for i, ids in enumerate(neighbours):
-        if keep[i]:
-            keep[ids] = False
-            keep[i] = True
-    down = data[keep]
-    data_in = down[((down >= gt.bb[0] - 60) & (down < gt.bb[1] + 120)).all(axis=1)]
-    voxel = np.floor((data_in - gt.bb[0]) / gt.res + 0.5).astype(np.int64)  # MATLAB's rounding
-    in_grid = ((voxel >= 0) & (voxel < gt.obs_mask.shape)).all(axis=1)
-    voxel = voxel[in_grid]
-    data_in_obs = data_in[in_grid][gt.obs_mask[voxel[:, 0], voxel[:, 1], voxel[:, 2]]]
-    d2s = cKDTree(gt.stl).query(data_in_obs, k=1, workers=-1)[0]
-    stl_above = gt.stl[gt.stl @ gt.plane[:3] + gt.plane[3] > 0]
-    s2d = cKDTree(data_in).query(stl_above, k=1, workers=-1)[0]
-    acc, comp = d2s[d2s < max_dist].mean(), s2d[s2d < max_dist].mean()
-    return {"acc": float(acc), "comp": float(comp), "overall": float(acc + comp) / 2}
+def dtueval(checkout: Path, ply: Path, gt_root: Path, out: Path) -> dict[str, float]:
+    """Run DTUeval-python's ``eval.py`` (pcd mode) on ``ply``; its accuracy, completeness and overall."""
+    script = checkout / "eval.py"
+    argv = [str(script), "--data", str(ply), "--scan", str(SCAN), "--mode", "pcd", "--dataset_dir",
+            str(gt_root), "--vis_out_dir", str(out)]
+    printed, saved = io.StringIO(), sys.argv
+    sys.argv = argv
+    try:
+        with contextlib.redirect_stdout(printed), contextlib.redirect_stderr(io.StringIO()):  # tqdm
+            runpy.run_path(str(script), run_name="__main__")
+    except ModuleNotFoundError as err:
+        raise SystemExit(f"{script}: cannot import {err.name!r}; install the benchmark extra: "
+                         f"pip install -e '.[bench]'") from None
+    finally:
+        sys.argv = saved
+    return dict(zip(SCORES, map(float, printed.getvalue().split()[-3:]), strict=True))
 
 
 def _best_times(fns: dict, repeats: int) -> tuple[dict[str, tuple[float, float]], dict]:
-    """Minimum wall and CPU (all threads) seconds of each function over ``repeats`` rounds, and its result.
-    The functions take turns within each round, so that they see the same load on a shared machine."""
+    """Minimum wall and CPU (all threads) seconds of each function over ``repeats`` rounds, and its last
+    result. The functions take turns within each round, so that they see the same load on a shared machine."""
     times: dict[str, list[tuple[float, float]]] = {name: [] for name in fns}
     out = {}
     for _ in range(repeats):
@@ -104,33 +112,42 @@ def _best_times(fns: dict, repeats: int) -> tuple[dict[str, tuple[float, float]]
 
 
 def _cells(t: tuple[float, float]) -> str:
-    return f"{t[0]:5.2f} s wall {t[1]:5.2f} s CPU"
+    return f"{t[0]:6.2f} s wall {t[1]:6.2f} s CPU"
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--dtueval", type=Path, help="a DTUeval-python checkout to time against")
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--recon-points", type=int, default=1_200_000)
     args = parser.parse_args()
-    recon, gt = make_scene(args.recon_points)
-    print(f"reconstruction {len(recon):,} points, STL {len(gt.stl):,} points, ObsMask {gt.obs_mask.shape}")
-    shuffled = np.random.default_rng(1).permutation(recon)
-    times, out = _best_times({"ours": lambda: evaluate_dtu(recon, gt),
-                              "shuffled": lambda: evaluate_dtu(shuffled, gt),
-                              "ref": lambda: reference_scores(recon, gt)}, args.repeats)
-    ours, ref = out["ours"], out["ref"]
-    print(f"  evaluate_dtu                  {_cells(times['ours'])}  acc {ours['acc']:.5f}  "
-          f"comp {ours['comp']:.5f}  overall {ours['overall']:.5f}  ({ours['n_points']:,} points after the "
-          f"0.2 mm reduction)")
-    print(f"  evaluate_dtu, shuffled input  {_cells(times['shuffled'])}")
-    print(f"  reference (cKDTree)           {_cells(times['ref'])}  acc {ref['acc']:.5f}  "
-          f"comp {ref['comp']:.5f}  overall {ref['overall']:.5f}")
-    diffs = "  ".join(f"{k} {100 * (ours[k] - ref[k]) / ref[k]:+.4f} %" for k in ("acc", "comp", "overall"))
-    (ref_wall, ref_cpu) = times["ref"]
-    speed = "; ".join(f"{label} {ref_wall / times[k][0]:.1f}x wall, {ref_cpu / times[k][1]:.1f}x CPU"
-                      for label, k in (("file order", "ours"), ("shuffled", "shuffled")))
-    print(f"  speed-up (min of {args.repeats}): {speed}")
-    print(f"  relative differences: {diffs}")
+    if args.dtueval and not (args.dtueval / "eval.py").is_file():
+        raise SystemExit(f"{args.dtueval / 'eval.py'}: not found; --dtueval must be a checkout of "
+                         f"DTUeval-python")
+    recon, stl, plane = make_scene(args.recon_points)
+    with tempfile.TemporaryDirectory() as tmp:
+        gt_root, ply = Path(tmp) / "gt", Path(tmp) / "recon" / RECON_NAME.format(scan=SCAN)
+        write_dtu_eval_gt(gt_root, SCAN, stl, plane)
+        write_ply(ply, recon, np.zeros(recon.shape, np.uint8))
+        print(f"reconstruction {len(recon):,} points, STL {len(stl):,} points")
+        fns = {"ours": lambda: evaluate_dtu_scans({SCAN: ply}, gt_root, [SCAN])[0]}
+        if args.dtueval:
+            fns["ref"] = lambda: dtueval(args.dtueval.resolve(), ply, gt_root, Path(tmp))
+        else:
+            print("no --dtueval checkout given: timing gcmvs only")
+        times, out = _best_times(fns, args.repeats)
+    ours = out["ours"]
+    print(f"  evaluate_dtu_scans  {_cells(times['ours'])}  acc {ours['acc']:.5f}  comp {ours['comp']:.5f}  "
+          f"overall {ours['overall']:.5f}  ({ours['n_points']:,} points after the 0.2 mm reduction)")
+    if "ref" not in out:
+        return
+    ref = out["ref"]
+    print(f"  DTUeval-python      {_cells(times['ref'])}  acc {ref['acc']:.5f}  comp {ref['comp']:.5f}  "
+          f"overall {ref['overall']:.5f}")
+    (ref_wall, ref_cpu), (wall, cpu) = times["ref"], times["ours"]
+    diffs = "  ".join(f"{k} {100 * (ours[k] - ref[k]) / ref[k]:+.4f} %" for k in SCORES)
+    print(f"  speed-up (min of {args.repeats}): {ref_wall / wall:.1f}x wall, {ref_cpu / cpu:.1f}x CPU")
+    print(f"  relative differences (last round): {diffs}")
 
 
 if __name__ == "__main__":

@@ -1,41 +1,57 @@
 """Fusion timing: ``normal`` and ``dynamic`` fusion of a 49-view synthetic DTU-like scan at 432×576, gcmvs
-(batched torch) against a plain numpy/cv2 transcription of the reference's loops on the same files.
+(batched torch) against the reference implementation's own fusion functions on the same files.
 
-Run ``python -m benchmarks.bench_fusion [--views 49] [--ref-views N] [--repeats R] [--device cpu|cuda]``.
+Run ``python -m benchmarks.bench_fusion --reference REF_CHECKOUT [--views 49] [--repeats R] [--device D]``
+(``pip install -e '.[bench]'`` for ``plyfile``, which the reference writes its clouds with). ``REF_CHECKOUT``
+is a checkout of vkvats/GC-MVSNet; without ``--reference`` only gcmvs is timed.
 
 The scan is built once into ``cache/bench/``: the synthetic DTU test scan (cameras, images, pair.txt) with
 its cameras scaled to 432×576, ray-cast depth with 0.2 % relative noise and 3 % outliers, and a confidence
-that is low on outliers. Both sides read the same files and return points and colours (no PLY writing). The
-reference loop is, per reference view and per source view, one forward-backward reprojection in float64
-numpy with ``cv2.remap``, then the masks and the average (``test.py::filter_depth``, ``dynamic_fusion.py``);
-``--ref-views N`` times it on the first N reference views only and extrapolates to all of them (said so in
-the output). Prints the best of R runs of each side, the speed-up and the point counts. Target: gcmvs >= 10x
-faster, point counts within 1 %.
+that is low on outliers (the folder layout of :mod:`gcmvs.fusion.scene`, which is the reference's output
+layout).
+
+The reference runs as shipped, loaded from the checkout at run time: ``test.py::filter_depth`` (normal;
+``conf`` 0.03, ``thres_view`` 5 from its command line) and ``dynamic_fusion.py::filter_depth`` (dynamic;
+photometric threshold 0.3 as its DTU worker passes, ``thres_view`` 5 as ``dfusion.sh``). Shims, all at run
+time and outside the checkout:
+
+- both scripts parse ``sys.argv`` when imported: it is set to the arguments above (``test.py`` also needs
+  its required ``--interval_scale``, unused by the fusion);
+- ``test.py`` imports its whole network with ``from models import *`` (which needs ``einops``, unused by
+  the fusion): an empty module stands in for ``models`` in ``sys.modules`` while it is imported;
+- the reference writes mask PNGs next to the depth maps: it reads the scan through a temporary folder of
+  symbolic links, so that the cached scan stays untouched.
+
+Nothing else is patched (its ``np.bool`` exists again in numpy >= 2; its printing is silenced).
+
+Each side reads the files and writes one binary PLY (gcmvs: :func:`~gcmvs.fusion.fuse_scene` then
+:meth:`~gcmvs.fusion.FusedCloud.write`; the reference: its ``filter_depth``, which also writes three mask
+PNGs per view, as shipped). Prints the best of R runs of each side, the speed-up, the point counts and how
+close the two clouds are (nearest reference point of a sample of gcmvs points: distance, equal colour).
+Target: gcmvs >= 10x faster, point counts within 1 %.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import importlib.util
+import io
 import os
 import shutil
+import sys
+import tempfile
 import time
+import types
 from pathlib import Path
 
 import cv2
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
 from gcmvs.data.cache import ensure_synthetic
-from gcmvs.data.io import (
-    read_cam,
-    read_image,
-    read_pair,
-    read_pfm,
-    write_cam,
-    write_image,
-    write_pair,
-    write_pfm,
-)
+from gcmvs.data.io import read_cam, read_image, read_pair, write_cam, write_image, write_pair, write_pfm
 from gcmvs.data.synthetic import Renderer, synthetic_scene
 from gcmvs.fusion import fuse_scene
 from gcmvs.geometry import scale_intrinsics
@@ -45,6 +61,7 @@ HEIGHT, WIDTH = 432, 576
 BASE = (128, 160)  # the synthetic DTU test scan's training size: its test images are 300×400
 NOISE, OUTLIERS = 0.002, 0.03
 SETTINGS = {"normal": {"conf": 0.03, "thres_view": 5}, "dynamic": {"photo_threshold": 0.3, "thres_view": 5}}
+SAMPLE = 100_000  # gcmvs points whose nearest reference point is looked up
 
 
 # ------------------------------------------------------------------------------------------------------------
@@ -82,132 +99,150 @@ def build_scan(views: int, seed: int = 0) -> Path:
 
 
 # ------------------------------------------------------------------------------------------------------------
-# the reference's loops, transcribed to plain numpy / cv2
+# the reference, loaded from its checkout
 
 
-def ref_reproject(depth_ref, K_ref, E_ref, depth_src, K_src, E_src):
-    """One source view: lift, move, project, remap the source depth, lift, move back, project."""
-    h, w = depth_ref.shape
-    x_ref, y_ref = np.meshgrid(np.arange(w), np.arange(h))
-    x_ref, y_ref = x_ref.reshape(-1), y_ref.reshape(-1)
-    xyz_ref = np.linalg.inv(K_ref) @ (np.vstack((x_ref, y_ref, np.ones_like(x_ref))) * depth_ref.reshape(-1))
-    xyz_src = (E_src @ np.linalg.inv(E_ref) @ np.vstack((xyz_ref, np.ones_like(x_ref))))[:3]
-    k_xyz_src = K_src @ xyz_src
-    xy_src = k_xyz_src[:2] / k_xyz_src[2:3]
-    x_src = xy_src[0].reshape(h, w).astype(np.float32)
-    y_src = xy_src[1].reshape(h, w).astype(np.float32)
-    sampled = cv2.remap(depth_src, x_src, y_src, interpolation=cv2.INTER_LINEAR)
-    xyz_src = np.linalg.inv(K_src) @ (np.vstack((xy_src, np.ones_like(x_ref))) * sampled.reshape(-1))
-    xyz_back = (E_ref @ np.linalg.inv(E_src) @ np.vstack((xyz_src, np.ones_like(x_ref))))[:3]
-    depth_back = xyz_back[2].reshape(h, w).astype(np.float32)
-    k_xyz_back = K_ref @ xyz_back
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xy_back = k_xyz_back[:2] / k_xyz_back[2:3]
-        dist = np.sqrt((xy_back[0].reshape(h, w) - x_ref.reshape(h, w)) ** 2
-                       + (xy_back[1].reshape(h, w) - y_ref.reshape(h, w)) ** 2)
-        rel = np.abs(depth_back - depth_ref) / depth_ref
-    return dist, rel, depth_back
-
-
-def ref_fuse(folder: Path, method: str, ref_views: list[int]) -> tuple[np.ndarray, np.ndarray]:
-    """The reference's fusion of the given reference views, files read as it reads them (per view)."""
-    pairs = read_pair(folder / "pair.txt")
-    params = SETTINGS[method]
-    points, colours = [], []
-    for ref in ref_views:
-        cam = read_cam(folder / "cams" / f"{ref:08d}_cam.txt")
-        image = read_image(folder / "images" / f"{ref:08d}.jpg")
-        depth = read_pfm(folder / "depth_est" / f"{ref:08d}.pfm")
-        conf = read_pfm(folder / "confidence" / f"{ref:08d}.pfm")
-        sources = [s for s, _ in pairs[ref]]
-        total = np.zeros_like(depth)
-        if method == "normal":
-            count = np.zeros(depth.shape, np.int64)
-            for src in sources:
-                src_cam = read_cam(folder / "cams" / f"{src:08d}_cam.txt")
-                src_depth = read_pfm(folder / "depth_est" / f"{src:08d}.pfm")
-                dist, rel, back = ref_reproject(depth, cam.intrinsic, cam.extrinsic, src_depth,
-                                                src_cam.intrinsic, src_cam.extrinsic)
-                mask = np.logical_and(dist < 1, rel < 0.01)
-                back[~mask] = 0
-                total += back
-                count += mask
-            geo = count >= params["thres_view"]
-            photo = conf > params["conf"]
+def load_script(checkout: Path, script: str, argv: list[str]) -> types.ModuleType:
+    """Import ``checkout/script`` as a module, its command line being ``argv`` (module docstring: shims)."""
+    path = checkout / script
+    if not path.is_file():
+        raise SystemExit(f"{path}: not found; --reference must be a checkout of GC-MVSNet")
+    if str(checkout) not in sys.path:
+        sys.path.insert(0, str(checkout))
+    spec = importlib.util.spec_from_file_location(f"reference_{path.stem}", path)
+    module = importlib.util.module_from_spec(spec)
+    saved_argv, saved_models = sys.argv, sys.modules.get("models")
+    sys.argv = [str(path), *argv]
+    sys.modules["models"] = types.ModuleType("models")  # the network: unused by the fusion
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):  # both print their arguments
+            spec.loader.exec_module(module)
+    except ModuleNotFoundError as err:
+        raise SystemExit(f"{path}: cannot import {err.name!r}; install the benchmark extra: "
+                         f"pip install -e '.[bench]'") from None
+    finally:
+        sys.argv = saved_argv
+        if saved_models is None:
+            sys.modules.pop("models", None)
         else:
-            sums = [np.zeros(depth.shape, np.int64) for _ in range(2, 11)]
-            for src in sources:
-                src_cam = read_cam(folder / "cams" / f"{src:08d}_cam.txt")
-                src_depth = read_pfm(folder / "depth_est" / f"{src:08d}.pfm")
-                dist, rel, back = ref_reproject(depth, cam.intrinsic, cam.extrinsic, src_depth,
-                                                src_cam.intrinsic, src_cam.extrinsic)
-                masks = [np.logical_and(dist < i / 4, rel < i / 1300) for i in range(2, 11)]
-                mask = masks[-1]
-                back[~mask] = 0
-                total += back
-                for k, m in enumerate(masks):
-                    sums[k] += m
-            count = sums[-1]
-            geo = count >= params["thres_view"]
-            for i in range(2, 1 + len(sources)):
-                geo = np.logical_or(geo, sums[i - 2] >= i)
-            photo = conf > params["photo_threshold"]
-        fused = (total + depth) / (count + 1)
-        final = photo & geo
-        h, w = depth.shape
-        x, y = np.meshgrid(np.arange(w), np.arange(h))
-        valid_x, valid_y, d = x[final], y[final], fused[final]
-        xyz_cam = np.linalg.inv(cam.intrinsic) @ (np.vstack((valid_x, valid_y, np.ones_like(valid_x))) * d)
-        xyz_world = (np.linalg.inv(cam.extrinsic) @ np.vstack((xyz_cam, np.ones_like(valid_x))))[:3]
-        points.append(xyz_world.T.astype(np.float32))
-        colours.append(image[final])
-    return np.concatenate(points), np.concatenate(colours)
+            sys.modules["models"] = saved_models
+    return module
+
+
+def reference_fusions(checkout: Path) -> dict:
+    """``{method: fuse(scan_folder, work_dir, ply_path)}`` running the reference's ``filter_depth``."""
+    normal = load_script(checkout, "test.py", ["--interval_scale", "1.06",
+                                               "--conf", str(SETTINGS["normal"]["conf"]),
+                                               "--thres_view", str(SETTINGS["normal"]["thres_view"])])
+    dynamic = load_script(checkout, "dynamic_fusion.py",
+                          ["--test_dataset", "dtu", "--thres_view", str(SETTINGS["dynamic"]["thres_view"])])
+
+    def linked(scan: Path, work: Path) -> str:
+        """``work/scan1`` with links to the scan's files: the reference writes its masks there."""
+        folder = work / scan.name
+        folder.mkdir(exist_ok=True)
+        for name in ("cams", "images", "depth_est", "confidence", "pair.txt"):
+            if not (folder / name).exists():
+                (folder / name).symlink_to(scan / name)
+        return str(folder)
+
+    def run_normal(scan: Path, work: Path, ply: Path) -> None:
+        folder = linked(scan, work)
+        normal.filter_depth(folder, folder, folder, str(ply))
+
+    def run_dynamic(scan: Path, work: Path, ply: Path) -> None:
+        folder = linked(scan, work)
+        dynamic.filter_depth(folder, folder, os.path.join(folder, "pair.txt"), str(ply),
+                             SETTINGS["dynamic"]["photo_threshold"])
+
+    return {"normal": run_normal, "dynamic": run_dynamic}
 
 
 # ------------------------------------------------------------------------------------------------------------
 
 
-def _best_time(fn, repeats: int) -> tuple[float, object]:
-    """Shortest wall time of ``repeats`` calls (robust against other load on the machine) and a result."""
-    best, out = float("inf"), None
+def read_cloud(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """``[P, 3]`` float32 points and ``[P, 3]`` uint8 colours of the reference's PLY file."""
+    from plyfile import PlyData
+
+    v = PlyData.read(str(path))["vertex"].data
+    return (np.stack([v["x"], v["y"], v["z"]], 1).astype(np.float32),
+            np.stack([v["red"], v["green"], v["blue"]], 1))
+
+
+def closeness(ours: tuple[np.ndarray, np.ndarray], ref: tuple[np.ndarray, np.ndarray]) -> str:
+    """Nearest reference point of a sample of gcmvs points: distance percentiles and equal colours."""
+    pick = np.random.default_rng(0).choice(len(ours[0]), min(SAMPLE, len(ours[0])), replace=False)
+    dist, idx = cKDTree(ref[0], balanced_tree=False).query(ours[0][pick], k=1, workers=-1)
+    same = (ours[1][pick] == ref[1][idx]).all(axis=1).mean()
+    p50, p999 = np.percentile(dist, [50, 99.9])
+    return (f"nearest reference point of {len(pick):,} gcmvs points: median {p50:.2e}, 99.9 % {p999:.2e} "
+            f"scene units, same colour {100 * same:.2f} %")
+
+
+def _best_times(fns: dict, repeats: int) -> dict[str, tuple[float, float]]:
+    """Shortest wall and CPU (all threads) seconds of each function over ``repeats`` rounds. The functions
+    take turns within each round, so that they see the same load on a shared machine."""
+    times: dict[str, list[tuple[float, float]]] = {name: [] for name in fns}
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
+        for name, fn in fns.items():
+            wall, cpu = time.perf_counter(), time.process_time()
+            fn()
+            times[name].append((time.perf_counter() - wall, time.process_time() - cpu))
+    return {name: (min(w for w, _ in t), min(c for _, c in t)) for name, t in times.items()}
+
+
+def bench_method(method: str, folder: Path, dev: torch.device, work: Path, reference, repeats: int) -> str:
+    """One method: gcmvs timed (and the reference, when given one), the result lines."""
+    params = SETTINGS[method]
+    ours_ply, ref_ply = work / f"gcmvs_{method}.ply", work / f"reference_{method}.ply"
+
+    last = {}
+
+    def ours() -> None:
+        last["cloud"] = fuse_scene(folder, method, dev, progress=False, **params)
+        last["cloud"].write(ours_ply)  # on the host: also waits for the device
+
+    def ref() -> None:
+        with contextlib.redirect_stdout(io.StringIO()), np.errstate(all="ignore"):  # it prints per view
+            reference(folder, work, ref_ply)
+
+    times = _best_times({"gcmvs": ours} | ({"reference": ref} if reference else {}), repeats)
+    ours_cloud = last["cloud"].points, last["cloud"].colours
+    line = f"{method:8s} gcmvs     {times['gcmvs'][0]:6.2f} s wall {times['gcmvs'][1]:6.2f} s CPU, " \
+           f"{len(ours_cloud[0])} points"
+    if reference is None:
+        return line
+    ref_cloud = read_cloud(ref_ply)
+    n_ours, n_ref = len(ours_cloud[0]), len(ref_cloud[0])
+    (ref_wall, ref_cpu), (wall, cpu) = times["reference"], times["gcmvs"]
+    return (f"{line}\n         reference {ref_wall:6.2f} s wall {ref_cpu:6.2f} s CPU, {n_ref} points\n"
+            f"         speed-up {ref_wall / wall:.1f}x wall, {ref_cpu / cpu:.1f}x CPU; points "
+            f"{n_ours - n_ref:+d} ({100 * (n_ours - n_ref) / max(n_ref, 1):+.4f} %)\n         "
+            f"{closeness(ours_cloud, ref_cloud)}")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--reference", type=Path, help="a GC-MVSNet checkout to time against")
     parser.add_argument("--views", type=int, default=49, help="views of the scan (default: 49)")
-    parser.add_argument("--ref-views", type=int, help="time the reference loop on the first N views only")
     parser.add_argument("--repeats", type=int, default=2, help="timed runs per side (default 2)")
     parser.add_argument("--device", default="cpu", help="gcmvs device (default: cpu)")
     args = parser.parse_args()
 
     folder = build_scan(args.views)
-    views = list(read_pair(folder / "pair.txt"))
-    subset = views[: args.ref_views] if args.ref_views else views
+    reference = reference_fusions(args.reference.resolve()) if args.reference else {}
     dev = torch.device(args.device)
-    sync = torch.cuda.synchronize if dev.type == "cuda" else (lambda: None)
-    print(f"scan: {folder.relative_to(CACHE.parents[1])} ({len(views)} views, {HEIGHT}x{WIDTH}); gcmvs on "
-          f"{dev} with {torch.get_num_threads()} torch threads; best of {args.repeats} runs; load average "
+    print(f"scan: {folder.relative_to(CACHE.parents[1])} ({args.views} views, {HEIGHT}x{WIDTH}); gcmvs on "
+          f"{dev} with {torch.get_num_threads()} torch threads; min of {args.repeats} runs; load average "
           f"{os.getloadavg()[0]:.1f}")
+    if not reference:
+        print("no --reference checkout given: timing gcmvs only")
     fuse_scene(folder, "normal", dev, progress=False, **SETTINGS["normal"])  # warm-up
-    for method, params in SETTINGS.items():
-        def ours(method=method, params=params):
-            cloud = fuse_scene(folder, method, dev, progress=False, **params)
-            sync()
-            return cloud
-
-        ours_time, cloud = _best_time(ours, args.repeats)
-        ref_time, (points, _) = _best_time(lambda m=method: ref_fuse(folder, m, subset), args.repeats)
-        ref_time *= len(views) / len(subset)
-        ours_count = sum(cloud.kept[v] for v in subset)
-        note = "" if len(subset) == len(views) else f" (extrapolated from {len(subset)} reference views)"
-        print(f"{method:8s} gcmvs {ours_time:6.2f} s | reference loop {ref_time:6.2f} s{note} | speed-up "
-              f"{ref_time / ours_time:5.1f}x | points gcmvs {ours_count} vs reference {len(points)} "
-              f"({100 * (ours_count - len(points)) / max(len(points), 1):+.3f} %)")
+    with tempfile.TemporaryDirectory() as tmp:
+        for method in SETTINGS:
+            line = bench_method(method, folder, dev, Path(tmp), reference.get(method), args.repeats)
+            print(line, flush=True)
     print(f"load average at the end {os.getloadavg()[0]:.1f}")
 
 

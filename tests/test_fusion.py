@@ -28,9 +28,12 @@ from gcmvs.fusion import (
     fuse_scene,
     gipuma_fuse,
     normal_filter,
+    pixel_points,
     ply_name,
     reproject,
+    reproject_pixels,
     scene_files,
+    world_points,
     write_ply,
 )
 from gcmvs.fusion.__main__ import main as cli
@@ -142,6 +145,28 @@ def test_reproject_plane_exact():
     assert (dep[:, inside] - 10).abs().max() < 1e-12
     # Columns 0–1 land left of the image: zeros outside make them inconsistent.
     assert (dist[:, :2] > 1).all() and (rel[:, :2] > 0.01).all()
+
+
+def test_reproject_pixels_matches_naive_float64_loop():
+    """Chosen pixels in any order, holes included, against the naive loop; pixel_points against numpy."""
+    K, E, D = random_scene(2)
+    h, w = D.shape[1:]
+    index = torch.from_numpy(np.random.default_rng(2).permutation(h * w)[:97])
+    assert (D[0].reshape(-1)[index.numpy()] == 0).any()  # holes among the chosen pixels
+    rp = reproject_pixels(*as_batch(K, E, D)[:1], index, *as_batch(K, E, D)[1:])
+    assert rp.dist.shape == (1, 3, 97)
+    ys, xs = np.divmod(index.numpy(), w)
+    for j in range(1, len(E)):
+        for got, want in zip(rp, naive_reproject(K, E[0], E[j], D[0], D[j]), strict=True):
+            np.testing.assert_allclose(got[0, j - 1].numpy(), want[ys, xs], rtol=1e-9, atol=1e-9)
+
+    depth = torch.from_numpy(D[0].reshape(-1)[index.numpy()])
+    lifted = np.linalg.inv(K) @ (np.stack([xs, ys, np.ones_like(xs)]) * depth.numpy())
+    world = (np.linalg.inv(E[0]) @ np.vstack([lifted, np.ones_like(xs)]))[:3].T
+    got = pixel_points(index, depth, w, torch.from_numpy(K), torch.from_numpy(E[0]))
+    np.testing.assert_allclose(got.numpy(), world, rtol=1e-12, atol=1e-9)
+    with pytest.raises(ValueError, match="index must be"):
+        reproject_pixels(*as_batch(K, E, D)[:1], torch.tensor([h * w]), *as_batch(K, E, D)[1:])
 
 
 def test_reproject_no_sources_and_bad_shapes():
@@ -284,6 +309,44 @@ def test_gt_depth_fuses_to_gt_surface(gt_scan, method):
     covered, _ = cKDTree(pts).query(gt)
     assert np.median(to_gt) < GT_SPACING_MM
     assert (covered < GT_SPACING_MM).mean() > 0.8
+
+
+@pytest.mark.parametrize("method", ["normal", "dynamic"])
+def test_fuse_scene_matches_dense_filter(small_scan, method):
+    """Only pixels with depth and confidence are reprojected, views in parallel: the same cloud as filtering
+    every pixel of every view in turn with the public reproject / filter / world_points."""
+    rng = np.random.default_rng(0)
+    views = range(8)
+    for v in views:  # noisy depth with outliers and holes, random confidence: every mask matters
+        path = small_scan / "depth_est" / f"{v:08d}.pfm"
+        depth = read_pfm(path)
+        depth = depth * (1 + rng.normal(0, 0.003, depth.shape)) * (rng.random(depth.shape) > 0.05)
+        write_pfm(path, depth.astype(np.float32))
+        write_pfm(small_scan / "confidence" / f"{v:08d}.pfm", rng.random(depth.shape).astype(np.float32))
+    pairs = {ref: sources for ref, sources in scene_files(small_scan).pairs.items() if ref < 3}  # time
+    write_pair(small_scan / "pair.txt", pairs)
+    params = {"normal": {"conf": 0.3, "thres_view": 2}, "dynamic": {"photo_threshold": 0.3, "thres_view": 2}}
+    cloud = fuse_scene(small_scan, method, "cpu", progress=False, **params[method])
+
+    filt = normal_filter if method == "normal" else dynamic_filter
+    cams = {v: read_cam(small_scan / "cams" / f"{v:08d}_cam.txt") for v in views}
+    depths = {v: torch.from_numpy(read_pfm(small_scan / "depth_est" / f"{v:08d}.pfm"))[None] for v in views}
+    start = 0
+    for ref, sources in pairs.items():
+        src = [s for s, _ in sources]
+        K, E = (torch.from_numpy(getattr(cams[ref], a))[None] for a in ("intrinsic", "extrinsic"))
+        sK, sE = (torch.from_numpy(np.stack([getattr(cams[s], a) for s in src]))[None]
+                  for a in ("intrinsic", "extrinsic"))
+        rp = reproject(depths[ref], K, E, torch.cat([depths[s] for s in src])[None], sK, sE)
+        conf = torch.from_numpy(read_pfm(small_scan / "confidence" / f"{ref:08d}.pfm"))[None]
+        keep, fused = filt(rp, depths[ref], conf, **params[method])
+        want = world_points(fused, K, E)[0][:, keep[0]].T.numpy()
+        assert cloud.kept[ref] == len(want) > 0
+        np.testing.assert_allclose(cloud.points[start : start + len(want)], want, rtol=1e-6, atol=1e-4)
+        image = read_image(small_scan / "images" / f"{ref:08d}.jpg")
+        np.testing.assert_array_equal(cloud.colours[start : start + len(want)], image[keep[0].numpy()])
+        start += len(want)
+    assert start == len(cloud.points)
 
 
 def test_float64_agrees_with_float32(gt_scan):

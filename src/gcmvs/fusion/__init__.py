@@ -9,9 +9,10 @@ from gcmvs.fusion.dynamic import DYNAMIC_DEFAULTS, dynamic_filter
 from gcmvs.fusion.gipuma import GIPUMA_DEFAULTS, export_gipuma, gipuma_fuse
 from gcmvs.fusion.normal import NORMAL_DEFAULTS, normal_filter
 from gcmvs.fusion.ply import ply_name, write_ply
-from gcmvs.fusion.reproject import Reprojection, reproject, world_points
+from gcmvs.fusion.reproject import Reprojection, pixel_points, reproject, reproject_pixels, world_points
 from gcmvs.fusion.scene import METHODS, FusedCloud, SceneFiles, fuse_scene, fusion_params, scene_files
 
 __all__ = ["DYNAMIC_DEFAULTS", "GIPUMA_DEFAULTS", "METHODS", "NORMAL_DEFAULTS", "FusedCloud", "Reprojection",
            "SceneFiles", "dynamic_filter", "export_gipuma", "fuse_scene", "fusion_params", "gipuma_fuse",
-           "normal_filter", "ply_name", "reproject", "scene_files", "world_points", "write_ply"]
+           "normal_filter", "pixel_points", "ply_name", "reproject", "reproject_pixels", "scene_files",
+           "world_points", "write_ply"]

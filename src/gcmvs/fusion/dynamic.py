@@ -53,15 +53,16 @@ def dynamic_filter(rp: Reprojection, ref_depth: Tensor, confidence: Tensor, *, p
     """Keep mask and fused depth of reference pixels (module docstring).
 
     Args:
-        rp: the reference's :func:`~gcmvs.fusion.reproject.reproject` through its S sources, ``[B, S, H, W]``.
-        ref_depth: ``[B, H, W]`` reference depth (0 = none).
-        confidence: ``[B, H, W]`` the reference's confidence map.
+        rp: the reference's :func:`~gcmvs.fusion.reproject.reproject` through its S sources, ``[B, S, *]``
+            (``*``: ``H, W``, or ``n`` chosen pixels of :func:`~gcmvs.fusion.reproject.reproject_pixels`).
+        ref_depth: ``[B, *]`` reference depth (0 = none).
+        confidence: ``[B, *]`` the reference's confidence map.
         photo_threshold: ``confidence > photo_threshold``.
         thres_view: sources needed at the loosest level.
         dist_base, rel_base: level ``i`` thresholds are ``i·dist_base`` px and ``i·rel_base``.
 
     Returns:
-        ``keep`` ``[B, H, W]`` bool (never true where ``ref_depth <= 0``) and the fused depth ``[B, H, W]``.
+        ``keep`` ``[B, *]`` bool (never true where ``ref_depth <= 0``) and the fused depth ``[B, *]``.
     """
     # Agreeing at level i ⇔ dist < i·dist_base and rel < i·rel_base ⇔ level < i (up to rounding at the
     # thresholds): one float pass, then one comparison and one count per level.

@@ -22,7 +22,7 @@ NORMAL_DEFAULTS = {"conf": 0.03, "thres_view": 5}
 
 
 def count_true(mask: Tensor) -> Tensor:
-    """``[B, S, H, W]`` bool → ``[B, H, W]`` int16 number of true sources (S ≤ 255).
+    """``[B, S, *]`` bool → ``[B, *]`` int16 number of true sources (S ≤ 255).
 
     Summed as uint8 over a uint8 view: no bool → integer copy of the whole mask (2–3x faster on the CPU).
     """
@@ -37,16 +37,17 @@ def normal_filter(rp: Reprojection, ref_depth: Tensor, confidence: Tensor, *, co
     """Keep mask and fused depth of reference pixels.
 
     Args:
-        rp: the reference's :func:`~gcmvs.fusion.reproject.reproject` through its S sources, ``[B, S, H, W]``.
-        ref_depth: ``[B, H, W]`` reference depth (0 = none).
-        confidence: ``[B, H, W]`` the reference's confidence map.
+        rp: the reference's :func:`~gcmvs.fusion.reproject.reproject` through its S sources, ``[B, S, *]``
+            (``*``: ``H, W``, or ``n`` chosen pixels of :func:`~gcmvs.fusion.reproject.reproject_pixels`).
+        ref_depth: ``[B, *]`` reference depth (0 = none).
+        confidence: ``[B, *]`` the reference's confidence map.
         conf: photometric threshold, ``confidence > conf``.
         thres_view: agreeing sources needed.
         pixel_thresh, rel_thresh: agreement thresholds (reference: 1 px, 0.01).
 
     Returns:
-        ``keep`` ``[B, H, W]`` bool (never true where ``ref_depth <= 0``; the reference would keep such pixels
-        only with ``thres_view = 0``, as points at the camera centre) and the fused depth ``[B, H, W]``.
+        ``keep`` ``[B, *]`` bool (never true where ``ref_depth <= 0``; the reference would keep such pixels
+        only with ``thres_view = 0``, as points at the camera centre) and the fused depth ``[B, *]``.
     """
     agree = (rp.dist < pixel_thresh) & (rp.rel < rel_thresh)
     count = count_true(agree)

@@ -33,11 +33,10 @@ def write_ply(path: str | os.PathLike, points: np.ndarray, colours: np.ndarray) 
                          f"{colours.shape}")
     if colours.dtype != np.uint8:
         raise ValueError(f"{os.fspath(path)}: colours must be uint8, got {colours.dtype}")
-    vertices = np.empty(len(points), PLY_VERTEX)
-    for i, axis in enumerate("xyz"):
-        vertices[axis] = points[:, i]
-    for i, channel in enumerate(("red", "green", "blue")):
-        vertices[channel] = colours[:, i]
+    # the packed records as bytes: two block copies instead of one strided copy per field
+    vertices = np.empty((len(points), PLY_VERTEX.itemsize), np.uint8)
+    vertices[:, :12] = np.ascontiguousarray(points, "<f4").view(np.uint8)
+    vertices[:, 12:] = colours
     properties = "".join(f"property {_PLY_TYPES[PLY_VERTEX[n].str]} {n}\n" for n in PLY_VERTEX.names)
     header = f"ply\nformat binary_little_endian 1.0\nelement vertex {len(points)}\n{properties}end_header\n"
     path = Path(path)

@@ -27,9 +27,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from gcmvs.geometry import backproject, pixel_grid, relative_pose, transform_points
+from gcmvs.geometry import backproject, relative_pose, transform_points
 
-__all__ = ["Reprojection", "reproject", "world_points"]
+__all__ = ["Reprojection", "pixel_points", "reproject", "reproject_pixels", "world_points"]
 
 #: Source depth (scene units) at or below which a projected point is treated as behind the source camera.
 MIN_SRC_DEPTH = 1e-6
@@ -75,8 +75,7 @@ def reproject(ref_depth: Tensor, ref_K: Tensor, ref_E: Tensor, src_depths: Tenso
         ref_K: ``[B, 3, 3]``; ref_E: ``[B, 4, 4]`` world → camera.
         src_depths: ``[B, S, H, W]`` the sources' estimated depths at the same size, 0 = none.
         src_K: ``[B, S, 3, 3]``; src_E: ``[B, S, 4, 4]``.
-        rows: ``(r0, r1)``: reproject only reference rows ``r0:r1`` (bands keep CPU temporaries
-            cache-sized); the sources are sampled whole.
+        rows: ``(r0, r1)``: reproject only reference rows ``r0:r1``; the sources are sampled whole.
 
     Returns:
         :class:`Reprojection` of ``[B, S, r1 − r0, W]`` (default ``[B, S, H, W]``) tensors, float64 for
@@ -87,12 +86,34 @@ def reproject(ref_depth: Tensor, ref_K: Tensor, ref_E: Tensor, src_depths: Tenso
     r0, r1 = rows if rows is not None else (0, h)
     if not 0 <= r0 < r1 <= h:
         raise ValueError(f"reproject: rows {rows} outside the {h} rows of the map")
-    s, hb = src_depths.shape[1], r1 - r0
-    n = hb * w
+    index = torch.arange(r0 * w, r1 * w, device=ref_depth.device)
+    rp = reproject_pixels(ref_depth, index, ref_K, ref_E, src_depths, src_K, src_E)
+    return Reprojection(*(t.reshape(b, -1, r1 - r0, w) for t in rp))
+
+
+@torch.no_grad()
+def reproject_pixels(ref_depth: Tensor, index: Tensor, ref_K: Tensor, ref_E: Tensor, src_depths: Tensor,
+                     src_K: Tensor, src_E: Tensor) -> Reprojection:
+    """:func:`reproject` of the reference pixels ``index`` only (fusion skips the pixels it cannot keep).
+
+    Args:
+        ref_depth: ``[B, H, W]`` reference depth, 0 = none.
+        index: ``[n]`` int64 row-major pixel indices ``y·W + x`` into ``H·W``, shared by the batch.
+        ref_K, ref_E, src_depths, src_K, src_E: as :func:`reproject`.
+
+    Returns:
+        :class:`Reprojection` of ``[B, S, n]`` tensors (dtype and device as :func:`reproject`).
+    """
+    _check(ref_depth, ref_K, ref_E, src_depths, src_K, src_E)
+    b, h, w = ref_depth.shape
+    s, n = src_depths.shape[1], len(index)
+    if index.ndim != 1 or (n and not 0 <= int(index.min()) <= int(index.max()) < h * w):
+        raise ValueError(f"reproject_pixels: index must be [n] pixel indices in [0, {h * w}), "
+                         f"got shape {list(index.shape)}")
     dtype = torch.promote_types(ref_depth.dtype, torch.float32)
     dev = ref_depth.device
     if s == 0:
-        empty = ref_depth.new_empty((b, 0, hb, w), dtype=dtype)
+        empty = ref_depth.new_empty((b, 0, n), dtype=dtype)
         return Reprojection(empty, empty, empty)
 
     # Per-view constants composed in float64 (tiny) and cast once.
@@ -107,13 +128,13 @@ def reproject(ref_depth: Tensor, ref_K: Tensor, ref_E: Tensor, src_depths: Tenso
                      to_grid @ K_src @ ref_to_src[..., :3, 3:]), dim=-1).to(dtype).reshape(b, 3 * s, 4)
     centre = (K_ref[:, None] @ torch.linalg.inv(ref_to_src)[..., :3, 3:]).to(dtype)  # c = K_ref·C, [B,S,3,1]
 
-    d = ref_depth[:, r0:r1].to(dtype).reshape(b, 1, n)
-    pix = pixel_grid(hb, w, device=dev, dtype=dtype)
-    pix[1] += r0
+    d = ref_depth.reshape(b, h * w)[:, index].to(dtype).reshape(b, 1, n)
+    x, y = (index % w).to(dtype), (index // w).to(dtype)
+    pix = torch.stack((x, y, torch.ones_like(x)))  # [3, n]
     q = torch.bmm(fwd, torch.cat((pix * d, torch.ones_like(d)), dim=1)).reshape(b, s, 3, n)
     # 1/z, and 0 at or behind the source camera: there the grid is 0 and λ = d_s / z = 0, all finite.
     inv_z = F.threshold(q[:, :, 2], MIN_SRC_DEPTH, float("inf")).reciprocal_()
-    grid = (q[:, :, :2] * inv_z.unsqueeze(2)).permute(0, 1, 3, 2).reshape(b * s, hb, w, 2)
+    grid = (q[:, :, :2] * inv_z.unsqueeze(2)).transpose(2, 3).reshape(b * s, 1, n, 2)
     del q
     sampled = F.grid_sample(src_depths.to(dtype).reshape(b * s, 1, h, w), grid, "bilinear", "zeros",
                             align_corners=True).reshape(b, s, n)
@@ -123,19 +144,21 @@ def reproject(ref_depth: Tensor, ref_K: Tensor, ref_E: Tensor, src_depths: Tenso
     step = (centre[:, :, 2] - d).mul_(shrink)  # d'' − d = s (c_z − d)
     depth = step + d
     rel = step.abs_().div_(d)
-    # ‖c_xy − p·c_z‖ is separable: a per-column and a per-row term; |s|·‖…‖/|d''| = |s·‖…‖/d''|.
-    ex = (centre[:, :, 0] - pix[0, :w] * centre[:, :, 2]).reshape(b, s, 1, w)
-    ey = (centre[:, :, 1] - pix[1, ::w] * centre[:, :, 2]).reshape(b, s, hb, 1)
-    dist = torch.hypot(ex, ey).reshape(b, s, n).mul_(shrink).div_(depth).abs_()
+    # |s|·‖c_xy − p·c_z‖/|d''| = |s·‖…‖/d''|
+    ex = torch.addcmul(centre[:, :, 0], x, centre[:, :, 2], value=-1)
+    ey = torch.addcmul(centre[:, :, 1], y, centre[:, :, 2], value=-1)
+    dist = torch.hypot(ex, ey).mul_(shrink).div_(depth).abs_()
 
     bad = d <= 0
-    return Reprojection(dist.masked_fill_(bad, float("inf")).reshape(b, s, hb, w),
-                        rel.masked_fill_(bad, float("inf")).reshape(b, s, hb, w),
-                        depth.masked_fill_(bad, 0).reshape(b, s, hb, w))
+    if bad.any():  # [B, 1, n]: cheap to test, and fusion passes none
+        dist.masked_fill_(bad, float("inf"))
+        rel.masked_fill_(bad, float("inf"))
+        depth.masked_fill_(bad, 0)
+    return Reprojection(dist, rel, depth)
 
 
 def world_points(depth: Tensor, K: Tensor, E: Tensor) -> Tensor:
-    """World points ``E⁻¹ · K⁻¹ [p, 1] d`` of a depth map (the fusion's output points).
+    """World points ``E⁻¹ · K⁻¹ [p, 1] d`` of every pixel of a depth map.
 
     Args:
         depth: ``[B, H, W]``; K: ``[B, 3, 3]``; E: ``[B, 4, 4]`` world → camera.
@@ -145,3 +168,23 @@ def world_points(depth: Tensor, K: Tensor, E: Tensor) -> Tensor:
     """
     cam_to_world = torch.linalg.inv(E.double()).to(depth.dtype)
     return transform_points(cam_to_world, backproject(depth, K.to(depth.dtype)))
+
+
+def pixel_points(index: Tensor, depth: Tensor, width: int, K: Tensor, E: Tensor) -> Tensor:
+    """World points ``E⁻¹ · K⁻¹ [p, 1] d`` of chosen pixels (the fusion's output points).
+
+    Args:
+        index: ``[n]`` row-major pixel indices ``y·width + x``.
+        depth: ``[n]`` their depths.
+        width: the map's width.
+        K: ``[3, 3]``; E: ``[4, 4]`` world → camera.
+
+    Returns:
+        ``[n, 3]`` in the dtype of ``depth``.
+    """
+    x, y = (index % width).to(depth.dtype), (index // width).to(depth.dtype)
+    pix = torch.stack((x, y, torch.ones_like(depth)))
+    cam_to_world = torch.linalg.inv(E.double())
+    lift = torch.cat((cam_to_world[:3, :3] @ torch.linalg.inv(K.double()), cam_to_world[:3, 3:]), 1)  # [3, 4]
+    lift = lift.to(depth.dtype)
+    return torch.addmm(lift[:, 3], (pix * depth).T, lift[:, :3].T)

@@ -17,6 +17,8 @@ from __future__ import annotations
 import inspect
 import os
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,13 +31,13 @@ from gcmvs.data.io import Pairs, read_cam, read_depth, read_image, read_pair, re
 from gcmvs.fusion.dynamic import DYNAMIC_DEFAULTS, dynamic_filter
 from gcmvs.fusion.normal import NORMAL_DEFAULTS, normal_filter
 from gcmvs.fusion.ply import write_ply
-from gcmvs.fusion.reproject import reproject, world_points
+from gcmvs.fusion.reproject import pixel_points, reproject_pixels
 
 __all__ = ["METHODS", "FusedCloud", "SceneFiles", "fuse_scene", "fusion_params", "scene_files"]
 
 METHODS = ("normal", "dynamic")
 PathLike = str | os.PathLike
-#: Pixel-source pairs per band of rows on the CPU: cache-sized temporaries, ~2x faster than one pass.
+#: Pixel-source pairs per band on the CPU: cache-sized temporaries, ~2x faster than one pass.
 _CPU_BAND = 2**19
 
 
@@ -152,19 +154,68 @@ def fusion_params(method: str, **params) -> tuple[Callable, dict]:
     return filt, {**defaults, **params}
 
 
-def _filter_view(filt: Callable, kwargs: dict, ref_depth: torch.Tensor, conf: torch.Tensor, K: torch.Tensor,
-                 E: torch.Tensor, src_depths: torch.Tensor, src_K: torch.Tensor, src_E: torch.Tensor
-                 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Keep mask and fused depth ``[1, H, W]`` of one reference view (arguments as :func:`reproject`, B = 1),
-    in bands of rows on the CPU and in one pass elsewhere."""
-    h, w = ref_depth.shape[1:]
-    rows = max(1, _CPU_BAND // (max(1, src_depths.shape[1]) * w)) if ref_depth.device.type == "cpu" else h
-    parts = []
-    for r0 in range(0, h, rows):
-        band = slice(r0, min(h, r0 + rows))
-        rp = reproject(ref_depth, K, E, src_depths, src_K, src_E, rows=(band.start, band.stop))
-        parts.append(filt(rp, ref_depth[:, band], conf[:, band], **kwargs))
-    return torch.cat([k for k, _ in parts], 1), torch.cat([f for _, f in parts], 1)
+#: The photometric threshold parameter of each filter: pixels below it are never kept, so not reprojected.
+_PHOTO_PARAM = {normal_filter: "conf", dynamic_filter: "photo_threshold"}
+
+
+@dataclass(frozen=True)
+class _Scene:
+    """What every reference view reads: cameras ``[V, 3, 3]`` / ``[V, 4, 4]`` float64 and depths ``[V, H, W]``
+    on the device, views in the order of ``row``."""
+
+    files: SceneFiles
+    row: dict[int, int]
+    K: torch.Tensor
+    E: torch.Tensor
+    depths: torch.Tensor
+
+
+def _fuse_view(scene: _Scene, ref: int, filt: Callable, kwargs: dict, band: int | None
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Points ``[P, 3]`` float32 and colours ``[P, 3]`` uint8 of one reference view.
+
+    Only the pixels with depth and above the photometric threshold are reprojected (the filters keep no
+    others), ``band`` of them at a time (None: all at once).
+    """
+    files, depths = scene.files, scene.depths
+    size = tuple(depths.shape[1:])
+    conf_path, image_path = files.confidence(ref), files.image(ref)
+    conf = read_pfm(conf_path)
+    if conf.ndim != 2:
+        raise MVSFormatError.at(conf_path, "expected a single-channel confidence map ('Pf')")
+    _check_size(conf_path, conf.shape, size, "the confidence map")
+    image = read_image(image_path)
+    _check_size(image_path, image.shape, size, "the image")
+
+    i = scene.row[ref]
+    src = torch.tensor([scene.row[s] for s, _ in files.pairs[ref]], dtype=torch.long, device=depths.device)
+    ref_depth, src_depths = depths[i : i + 1], depths[src][None]
+    K, E, src_K, src_E = scene.K[i : i + 1], scene.E[i : i + 1], scene.K[src][None], scene.E[src][None]
+    depth = ref_depth.reshape(1, -1)
+    confidence = torch.from_numpy(conf).to(depths).reshape(1, -1)
+    index = torch.nonzero((depth[0] > 0) & (confidence[0] > kwargs[_PHOTO_PARAM[filt]])).squeeze(1)
+    kept, fused = [], []
+    step = band or max(1, len(index))
+    for start in range(0, len(index), step):
+        idx = index[start : start + step]
+        rp = reproject_pixels(ref_depth, idx, K, E, src_depths, src_K, src_E)
+        keep, avg = filt(rp, depth[:, idx], confidence[:, idx], **kwargs)
+        kept.append(idx[keep[0]])
+        fused.append(avg[0, keep[0]])
+    kept_idx = torch.cat(kept) if kept else index
+    xyz = pixel_points(kept_idx, torch.cat(fused) if fused else depth[0, :0], size[1], K[0], E[0])
+    return xyz.float().cpu().numpy(), image.reshape(-1, 3)[kept_idx.cpu().numpy()]
+
+
+@contextmanager
+def _intra_op_threads(n: int):
+    """Torch's intra-op threads set to ``n`` for the block (process-wide), restored after."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def fuse_scene(folder: PathLike, method: str = "normal", device: torch.device | str | None = None, *,
@@ -182,42 +233,38 @@ def fuse_scene(folder: PathLike, method: str = "normal", device: torch.device | 
     Returns:
         :class:`FusedCloud`; points of all reference views in pair.txt order.
 
-    Every depth map of the scene is read (and checked) first and held on the device: ``V·H·W`` values.
+    Every depth map of the scene is read (and checked) first and held on the device: ``V·H·W`` values. On the
+    CPU the reference views are fused in parallel, one per torch thread, each op single-threaded (torch's
+    thread count is 1 during the call): many small ops with a barrier each stall when the machine is busy.
     """
     filt, kwargs = fusion_params(method, **params)
     files = scene_files(folder)
     dev = torch.device(device if device is not None else "cuda" if torch.cuda.is_available() else "cpu")
 
     views = files.views
-    row = {v: i for i, v in enumerate(views)}
     cams = [read_cam(files.cam(v)) for v in views]
-    K = torch.from_numpy(np.stack([c.intrinsic for c in cams])).to(dev)  # [V, 3, 3] float64
-    E = torch.from_numpy(np.stack([c.extrinsic for c in cams])).to(dev)
     maps = [read_depth(files.depth(v)) for v in views]
-    size = maps[0].shape
     for v, m in zip(views, maps, strict=True):
-        _check_size(files.depth(v), m.shape, size, "the depth map")
-    depths = torch.from_numpy(np.stack(maps)).to(dev, dtype)  # [V, H, W]
+        _check_size(files.depth(v), m.shape, maps[0].shape, "the depth map")
+    scene = _Scene(files, {v: i for i, v in enumerate(views)},
+                   torch.from_numpy(np.stack([c.intrinsic for c in cams])).to(dev),  # float64
+                   torch.from_numpy(np.stack([c.extrinsic for c in cams])).to(dev),
+                   torch.from_numpy(np.stack(maps)).to(dev, dtype))
     del maps
 
-    points, colours, kept = [], [], {}
-    for ref in tqdm(files.pairs, desc=f"{method} fusion", unit="view", disable=not progress):
-        conf_path, image_path = files.confidence(ref), files.image(ref)
-        conf = read_pfm(conf_path)
-        if conf.ndim != 2:
-            raise MVSFormatError.at(conf_path, "expected a single-channel confidence map ('Pf')")
-        _check_size(conf_path, conf.shape, size, "the confidence map")
-        image = read_image(image_path)
-        _check_size(image_path, image.shape, size, "the image")
+    refs = list(files.pairs)
+    cpu = dev.type == "cpu"
+    band = max(1, _CPU_BAND // max(1, *(len(s) for s in files.pairs.values()))) if cpu else None
 
-        i = row[ref]
-        src = torch.tensor([row[s] for s, _ in files.pairs[ref]], dtype=torch.long, device=dev)
-        ref_depth = depths[i : i + 1]
-        keep, fused = _filter_view(filt, kwargs, ref_depth, torch.from_numpy(conf).to(dev, dtype)[None],
-                                   K[i : i + 1], E[i : i + 1], depths[src][None], K[src][None], E[src][None])
-        xyz = world_points(fused, K[i : i + 1], E[i : i + 1])[0]  # [3, H, W]
-        keep = keep[0]
-        points.append(xyz[:, keep].T.float().cpu().numpy())
-        colours.append(image[keep.cpu().numpy()])
-        kept[ref] = len(points[-1])
-    return FusedCloud(np.concatenate(points).reshape(-1, 3), np.concatenate(colours).reshape(-1, 3), kept)
+    def fuse(ref: int) -> tuple[np.ndarray, np.ndarray]:
+        return _fuse_view(scene, ref, filt, kwargs, band)
+
+    results = []
+    workers = torch.get_num_threads() if cpu else 1
+    with _intra_op_threads(1) if cpu else nullcontext(), ThreadPoolExecutor(workers) as pool:
+        for result in tqdm(pool.map(fuse, refs), f"{method} fusion", len(refs), unit="view",
+                           disable=not progress):
+            results.append(result)
+    points = [p for p, _ in results]
+    return FusedCloud(np.concatenate(points).reshape(-1, 3), np.concatenate([c for _, c in results]),
+                      {ref: len(p) for ref, p in zip(refs, points, strict=True)})
