@@ -2,7 +2,10 @@
 # loss/ (per-pixel losses), gc/ (the GC penalty), module/ (the LightningModule: optimiser, schedule, metrics),
 # trainer/, callbacks/, logger/, paths/, hydra/. Experiments are `# @package _global_` files selected with
 # `+experiment=NAME` (deliberately no `experiment: null` default, so `+experiment=` works); ablation grids
-# are `+sweep=NAME` (Hydra multirun). Every key is checked: an unknown one is an error.
+# are `+sweep=NAME` (Hydra multirun). Opt-in callbacks are groups below callbacks/ that add one entry:
+# `+callbacks/pointcloud=synthetic` (data=synthetic) or `=dtu` (needs callbacks.pointcloud.scenes_root and
+# .gt_root) adds callbacks.pointcloud, the DTU point-cloud metrics val/pointcloud/* (gcmvs.lit.pointcloud).
+# Every key is checked: an unknown one is an error.
 defaults:
   - data: synthetic
   - model: gcmvsnet

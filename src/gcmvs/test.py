@@ -12,13 +12,17 @@ For every reference view of every scene it writes, under ``out_dir/{scene}/`` (w
 Views already written are skipped (rerun to continue an interrupted run; ``overwrite=true`` redoes them);
 every file is written atomically. The checkpoint may be a ``gcmvs.train`` checkpoint, a converted one or the
 reference's released one; the cascade's test settings (planes, depth-interval ratios) come from the config.
+:func:`infer_views` is the loop itself, for use in a process that already holds the network (the
+point-cloud metrics of training, ``gcmvs.lit.pointcloud``).
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import shutil
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -29,6 +33,9 @@ from gcmvs.config import ConfigError, check_config, register_resolvers
 
 if TYPE_CHECKING:
     import torch
+    from torch import nn
+
+    from gcmvs.data.testsets import MVSTestDataset
 
 log = logging.getLogger("gcmvs.test")
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
@@ -64,45 +71,88 @@ def confidence_product(outputs: dict) -> torch.Tensor:
     return conf
 
 
-def run(cfg: DictConfig) -> Path:
-    import numpy as np
+def inference_model(model: nn.Module, ndepths: Sequence[int] | None = None,
+                    depth_interval_ratios: Sequence[float] | None = None) -> nn.Module:
+    """A new network of ``model``'s class with the test-time cascade settings and the same weights.
+
+    Args:
+        model: a gcmvs network (its ``hparams`` rebuild it).
+        ndepths, depth_interval_ratios: planes and interval ratios per stage; ``None`` keeps ``model``'s.
+
+    Returns:
+        the new network, on the CPU, in training mode (move it and call ``eval()``).
+    """
     import torch
-    from hydra.utils import instantiate
-    from tqdm import tqdm
 
-    from gcmvs.data.io import Camera, write_cam, write_image, write_pfm
-    from gcmvs.lit.checkpoint import load_model
+    cascade = {k: list(v) for k, v in (("ndepths", ndepths), ("depth_interval_ratios", depth_interval_ratios))
+               if v is not None}
+    # ordinary parameters even when called under inference mode (a Lightning validation hook): inference
+    # tensors could not be updated in place outside it
+    with torch.inference_mode(False):
+        copy = type(model)(**{**model.hparams, **cascade})
+        copy.load_state_dict(model.state_dict())
+    return copy
 
-    check_config(cfg, ROOT_KEYS)
-    out = Path(cfg.out_dir)
-    dataset = instantiate(cfg.scenes)
-    trained = load_model(cfg.ckpt_path)
-    model = type(trained)(**{**trained.hparams, **cfg.cascade})  # test-time planes and ratios, same weights
-    model.load_state_dict(trained.state_dict())
-    auto = "cuda" if torch.cuda.is_available() else "cpu"
-    device = torch.device(auto if cfg.device == "auto" else cfg.device)
-    model = model.to(device).eval()
-    dtype = {"32": None, "bf16": torch.bfloat16, "16": torch.float16}.get(str(cfg.precision), "bad")
+
+def autocast_dtype(precision: str | int) -> torch.dtype | None:
+    """The autocast dtype of ``precision`` ``32`` (none), ``bf16`` or ``16``."""
+    import torch
+
+    dtype = {"32": None, "bf16": torch.bfloat16, "16": torch.float16}.get(str(precision), "bad")
     if dtype == "bad":
-        raise ConfigError(f"precision={cfg.precision}: expected 32, bf16 or 16")
+        raise ConfigError(f"precision={precision}: expected 32, bf16 or 16")
+    return dtype
 
-    todo = [i for i, (scene, ref, _) in enumerate(dataset.samples)
-            if cfg.overwrite or not _done(out / scene, ref)]
-    log.info("%d of %d views to infer (%d already written) into %s", len(todo), len(dataset.samples),
-             len(dataset.samples) - len(todo), out)
-    for scene in dataset.scenes:  # the scene's view selection and one depth colour scale per scene
-        (out / scene).mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(dataset.root / scene / dataset.pair_file, out / scene / "pair.txt")
+
+def _depth_ranges(dataset: MVSTestDataset) -> dict[str, tuple[float, float]]:
+    """Per scene ``(lo, hi)``: one depth colour scale for the scene's previews."""
     ranges = {}
     for scene, cams in dataset.cameras.items():
         lo = min(c.depth_min for c in cams.values())
         hi = max(c.depth_max or c.depth_min + c.depth_interval * (c.depth_num or dataset.num_depth)
                  for c in cams.values())
         ranges[scene] = (lo, hi)
+    return ranges
 
-    loader = torch.utils.data.DataLoader(torch.utils.data.Subset(dataset, todo), batch_size=cfg.batch_size,
-                                         num_workers=cfg.num_workers, shuffle=False)
-    with torch.no_grad(), tqdm(total=len(todo), desc="inference", unit="view") as bar:
+
+def infer_views(model: nn.Module, dataset: MVSTestDataset, out: str | os.PathLike, device: torch.device,
+                dtype: torch.dtype | None = None, batch_size: int = 1, num_workers: int = 0,
+                overwrite: bool = False, progress: bool = True) -> int:
+    """Infer every reference view of ``dataset`` and write the per-view outputs (module docstring).
+
+    Args:
+        model: the network, already on ``device`` and in eval mode (e.g. :func:`inference_model`).
+        dataset: the test scenes.
+        out: output folder; each scene goes to ``out / scene``.
+        device: where the network runs.
+        dtype: autocast dtype (:func:`autocast_dtype`); ``None``: float32.
+        batch_size, num_workers: of the DataLoader over the views to infer.
+        overwrite: infer views that are already written too.
+        progress: show a progress bar.
+
+    Returns:
+        the number of views inferred.
+    """
+    import numpy as np
+    import torch
+    from tqdm import tqdm
+
+    from gcmvs.data.io import Camera, write_cam, write_image, write_pfm
+
+    out = Path(out)
+    todo = [i for i, (scene, ref, _) in enumerate(dataset.samples)
+            if overwrite or not _done(out / scene, ref)]
+    log.info("%d of %d views to infer (%d already written) into %s", len(todo), len(dataset.samples),
+             len(dataset.samples) - len(todo), out)
+    for scene in dataset.scenes:  # the scene's view selection
+        (out / scene).mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(dataset.root / scene / dataset.pair_file, out / scene / "pair.txt")
+    ranges = _depth_ranges(dataset)
+
+    # its own generator: iterating draws a seed, which must not come from (and shift) a training run's RNG
+    loader = torch.utils.data.DataLoader(torch.utils.data.Subset(dataset, todo), batch_size=batch_size,
+                                         num_workers=num_workers, shuffle=False, generator=torch.Generator())
+    with torch.no_grad(), tqdm(total=len(todo), desc="inference", unit="view", disable=not progress) as bar:
         for batch in loader:
             tensors = {k: v.to(device) for k, v in batch.items() if isinstance(v, torch.Tensor)}
             with torch.autocast(device.type, dtype=dtype, enabled=dtype is not None):
@@ -127,6 +177,24 @@ def run(cfg: DictConfig) -> Path:
                 write_image(folder / "images" / f"{ref:08d}.jpg", image)
                 write_cam(folder / "cams" / f"{ref:08d}_cam.txt", cam)  # last: marks the view as done
                 bar.update()
+    return len(todo)
+
+
+def run(cfg: DictConfig) -> Path:
+    import torch
+    from hydra.utils import instantiate
+
+    from gcmvs.lit.checkpoint import load_model
+
+    check_config(cfg, ROOT_KEYS)
+    out = Path(cfg.out_dir)
+    dataset = instantiate(cfg.scenes)
+    model = inference_model(load_model(cfg.ckpt_path), **cfg.cascade)  # test-time planes and ratios
+    auto = "cuda" if torch.cuda.is_available() else "cpu"
+    device = torch.device(auto if cfg.device == "auto" else cfg.device)
+    model = model.to(device).eval()
+    dtype = autocast_dtype(cfg.precision)
+    infer_views(model, dataset, out, device, dtype, cfg.batch_size, cfg.num_workers, cfg.overwrite)
     log.info("depth maps in %s", out)
     return out
 
