@@ -162,3 +162,16 @@ def test_blendedmvs_scenes_through_inference_and_scoring(random_weights, tmp_pat
     assert scores["n_images"] == 16 and scores["scenes"] == [scene]
     assert 0 <= scores["e3_pct_above_3_intervals"] <= scores["e1_pct_above_1_interval"] <= 100
     assert scores["epe_intervals"] > 0
+
+
+def test_synthetic_preset_generates_the_same_scans_with_their_ground_truth(scan, random_weights, tmp_path):
+    out = tmp_path / "out"
+    run_test(["scenes=synthetic", f"paths.cache_dir={tmp_path / 'cache'}", "scenes.scenes=1",
+              "scenes.views=4", f"ckpt_path={random_weights}", "scenes.max_size=[96,128]"], out)
+    generated = next((tmp_path / "cache").glob("dtu_test_*"))
+    assert (generated / "Points" / "stl" / "stl001_total.ply").is_file()  # scorable with evaluate dtu
+    for v in range(4):  # the settings of the `scan` fixture: the same rig
+        ours, fixture = (read_cam(root / "cams" / f"{v:08d}_cam.txt")
+                         for root in (generated / "scan1", scan / "scan1"))
+        np.testing.assert_array_equal(ours.extrinsic, fixture.extrinsic)
+        assert read_pfm(out / "scan1" / "depth_est" / f"{v:08d}.pfm").shape == (96, 128)

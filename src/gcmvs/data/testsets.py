@@ -28,7 +28,7 @@ from gcmvs.data.datasets import depth_hypotheses
 from gcmvs.data.errors import DatasetLayoutError, MVSFormatError
 from gcmvs.data.io import Camera, read_cam, read_image, read_pair
 
-__all__ = ["MVSTestDataset", "mvs_input_size", "inference_hypotheses"]
+__all__ = ["MVSTestDataset", "inference_hypotheses", "mvs_input_size", "synthetic_test_set"]
 
 PathLike = str | os.PathLike
 
@@ -185,3 +185,19 @@ class MVSTestDataset(Dataset):
             "scan": scene, "ref_view": ref, "view_ids": torch.tensor(view_ids),
             "original_size": torch.tensor([height, width]),
         }
+
+
+def synthetic_test_set(cache_dir: PathLike, scenes: int = 3, views: int = 16, height: int = 128,
+                       width: int = 160, generator_seed: int = 0, **kwargs) -> MVSTestDataset:
+    """:class:`MVSTestDataset` on the synthetic DTU-test-layout scans ``scan1..scan{scenes}``, generated once
+    into ``cache_dir`` (with their evaluation ground truth, ``Points/`` and ``ObsMask/``, in the same folder).
+    The generator settings are those of ``data=synthetic``: the same values give the same scenes and rigs.
+
+    Args:
+        cache_dir, scenes, views, height, width, generator_seed: as :class:`SyntheticDTUDataModule`.
+        **kwargs: the other :class:`MVSTestDataset` arguments (not ``root``).
+    """
+    from gcmvs.data.cache import ensure_synthetic
+
+    root = ensure_synthetic(cache_dir, "dtu_test", scenes, views, height, width, generator_seed)
+    return MVSTestDataset(root, **kwargs)
