@@ -1,5 +1,6 @@
 # Root config of `python -m gcmvs.test`: depth maps of test scenes from a checkpoint. Scene presets are
-# `scenes=dtu_test|tnt|custom` (each sets the reference's test settings); every key is checked.
+# `scenes=dtu_test|tnt|custom|blendedmvs` (each sets the reference's test settings) or
+# `scenes=synthetic` (generated scans, no data needed); every key is checked.
 defaults:
   - _self_
   - scenes: dtu_test
