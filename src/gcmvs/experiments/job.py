@@ -127,14 +127,14 @@ def _synthetic_tnt_gt(spec: dict) -> dict[str, object]:
     import numpy as np
 
     from gcmvs.data.synthetic import synthetic_scene
-    from gcmvs.data.synthetic.layouts import _scene_name  # the generator's own index -> folder naming
+    from gcmvs.data.synthetic.layouts import scene_name
     from gcmvs.data.synthetic.scene import sample_surface
 
     gt = {}
     for index in range(spec["scenes"]):
         scene, _ = synthetic_scene("tnt", spec["seed"], index, spec["views"], spec["height"], spec["width"])
         rng = np.random.default_rng(index)
-        gt["/".join(_scene_name("tnt", spec["seed"], index))] = sample_surface(scene, rng, spacing_mm=5.0,
+        gt["/".join(scene_name("tnt", spec["seed"], index))] = sample_surface(scene, rng, spacing_mm=5.0,
                                                                                ground_radius_mm=200.0)
     return gt
 

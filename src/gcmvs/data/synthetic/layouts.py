@@ -56,6 +56,7 @@ __all__ = [
     "Rig",
     "dtu_crop",
     "generate",
+    "scene_name",
     "synthetic_scene",
 ]
 
@@ -289,7 +290,7 @@ def _write_dtu_test_view(out: Path, scan: int, v: int, scene: Scene, hits: Hits,
     write_cam(folder / "cams" / f"{v:08d}_cam.txt", camera)
 
 
-def _scene_name(fmt: str, seed: int, index: int) -> tuple[str, ...]:
+def scene_name(fmt: str, seed: int, index: int) -> tuple[str, ...]:
     """Folder parts of scene ``index``: a 24-hex-digit id (BlendedMVS) or ``(group, name)`` (TnT)."""
     if fmt == "blendedmvs":
         return (_rng(fmt, seed, index + 1, 9).bytes(12).hex(),)
@@ -305,7 +306,7 @@ def _generate_orbit(out: Path, fmt: str, scenes: int, views: int, height: int, w
     with _progress(fmt, scenes * views, progress) as bar:
         for index in range(scenes):
             scene, rig = synthetic_scene(fmt, seed, index, views, height, width)
-            folder = out.joinpath(*_scene_name(fmt, seed, index))
+            folder = out.joinpath(*scene_name(fmt, seed, index))
             rng = _rng(fmt, seed, index + 1, 1)
             light = light_directions(scene, rng.uniform(0, 360, 1), rng.uniform(50, 80, 1))
             renderer = Renderer(scene)
