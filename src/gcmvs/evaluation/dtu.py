@@ -63,6 +63,7 @@ __all__ = [
     "points_in_mask",
     "read_points",
     "reduce_points",
+    "require_file",
     "reduction_index",
     "write_scores_csv",
     "write_scores_markdown",
@@ -230,7 +231,8 @@ def dtu_gt_files(gt_root: str | os.PathLike, scan: int) -> tuple[Path, Path, Pat
             root / "ObsMask" / f"Plane{scan}.mat")
 
 
-def _require_file(path: Path, what: str) -> None:
+def require_file(path: Path, what: str) -> None:
+    """A clear FileNotFoundError naming ``path`` and what it should have been."""
     if not path.is_file():
         raise FileNotFoundError(f"{path}: {what} not found")
 
@@ -238,7 +240,7 @@ def _require_file(path: Path, what: str) -> None:
 def read_points(path: str | os.PathLike, what: str = "point cloud") -> np.ndarray:
     """The vertices of a PLY file as [N, 3] float64 (N ≥ 1); errors name the file."""
     path = Path(path)
-    _require_file(path, what)
+    require_file(path, what)
     with open(path, "rb") as f:
         magic = f.read(4)
     # checked here because open3d's PLY parser reports a bad file only on stderr and returns no points
@@ -252,7 +254,7 @@ def read_points(path: str | os.PathLike, what: str = "point cloud") -> np.ndarra
 
 
 def _load_mat(path: Path, names: Sequence[str], what: str) -> dict[str, np.ndarray]:
-    _require_file(path, what)
+    require_file(path, what)
     try:
         data = scipy.io.loadmat(path)
     except Exception as err:  # scipy raises assorted types for corrupt files (MatReadError, IndexError, ...)
@@ -318,7 +320,7 @@ def find_reconstructions(recon: str | os.PathLike, scans: Iterable[int] | None =
         if scans is not None:
             found = {s: Path(recon) / RECON_NAME.format(scan=s) for s in scans}
             for s, path in found.items():
-                _require_file(path, f"reconstruction of scan {s}")
+                require_file(path, f"reconstruction of scan {s}")
             return found
         matches = [p for p in Path(recon).iterdir() if name.fullmatch(p.name)]
     elif glob.has_magic(recon):
@@ -475,10 +477,10 @@ def evaluate_dtu_scans(recon: str | os.PathLike | Mapping[int, str | os.PathLike
     if not paths:
         raise ValueError("no scans to evaluate")
     for scan, recon_path in paths.items():
-        _require_file(recon_path, f"reconstruction of scan {scan}")
+        require_file(recon_path, f"reconstruction of scan {scan}")
         for path, what in zip(dtu_gt_files(gt_root, scan), ("STL ground truth", "observation mask",
                                                              "ground plane"), strict=True):
-            _require_file(path, f"{what} of scan {scan}")
+            require_file(path, f"{what} of scan {scan}")
     rows = []
     for scan, path in sorted(paths.items()):
         gt = load_dtu_gt(gt_root, scan)

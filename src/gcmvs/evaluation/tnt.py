@@ -28,9 +28,7 @@ import filecmp
 import glob
 import io
 import os
-import shutil
 import tempfile
-import uuid
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 
@@ -39,7 +37,7 @@ import open3d as o3d
 
 from gcmvs.data.errors import MVSFormatError
 from gcmvs.data.io import atomic_write, read_cam, read_pair
-from gcmvs.evaluation.dtu import read_points
+from gcmvs.evaluation.dtu import read_points, require_file
 
 __all__ = ["TAU", "TNT_SCENES", "evaluate_tnt", "evaluate_tnt_scenes", "find_clouds", "format_tnt_markdown",
            "package_submission", "ply_vertex_count", "read_crop", "read_transform", "refine_alignment",
@@ -196,11 +194,6 @@ def find_clouds(source: str | os.PathLike) -> dict[str, Path]:
     return found
 
 
-def _require_file(path: Path, what: str) -> None:
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: {what} not found")
-
-
 def _scene_tau(scene: str, tau: float | None) -> float:
     if tau is not None:
         return tau
@@ -232,10 +225,10 @@ def evaluate_tnt_scenes(clouds: Mapping[str, str | os.PathLike], gt_root: str | 
         raise ValueError("no scenes to evaluate")
     taus = {scene: _scene_tau(scene, tau) for scene in clouds}
     for scene, path in clouds.items():
-        _require_file(Path(path), f"reconstruction of {scene}")
+        require_file(Path(path), f"reconstruction of {scene}")
         for file, what in zip(tnt_gt_files(gt_root, scene), ("ground-truth points", "crop volume",
                                                              "alignment (COLMAP -> GT)"), strict=True):
-            _require_file(file, f"{what} of {scene}")
+            require_file(file, f"{what} of {scene}")
     rows = []
     for scene, path in clouds.items():
         gt_path, crop_path, trans_path = tnt_gt_files(gt_root, scene)
@@ -377,7 +370,7 @@ def scene_extrinsics(folder: str | os.PathLike) -> list[np.ndarray]:
                                                      f"one pose per image, in image order")
     cams = [folder / "cams" / f"{v:08d}_cam.txt" for v in views]
     for v, cam in zip(views, cams, strict=True):
-        _require_file(cam, f"camera of view {v} (the log needs a pose for every view of pair.txt)")
+        require_file(cam, f"camera of view {v} (the log needs a pose for every view of pair.txt)")
     return [read_cam(cam).extrinsic for cam in cams]
 
 
@@ -386,16 +379,6 @@ def _scene_folder(depth_root: Path, scene: str) -> Path | None:
     groups = [g for g, scenes in TNT_SCENES.items() if scene in scenes]
     candidates = [depth_root / g / scene for g in groups] + [depth_root / scene]
     return next((p for p in candidates if p.is_dir()), None)
-
-
-def _copy_atomic(src: Path, dst: Path) -> None:
-    tmp = dst.with_name(f".{dst.name}.{uuid.uuid4().hex}.tmp")
-    try:
-        shutil.copyfile(src, tmp)
-        os.replace(tmp, dst)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 def package_submission(clouds: Mapping[str, Path], depth_root: str | os.PathLike, out: str | os.PathLike,
@@ -451,7 +434,7 @@ def package_submission(clouds: Mapping[str, Path], depth_root: str | os.PathLike
     rows = []
     for scene, ply, log, n_points, n_views, text in plan:
         if not same_ply[scene]:
-            _copy_atomic(clouds[scene], ply)
+            atomic_write(ply, clouds[scene].read_bytes())
         if not same_log[scene]:
             atomic_write(log, text)
         rows.append({"scene": scene, "n_points": n_points, "n_views": n_views,
