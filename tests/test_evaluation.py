@@ -361,7 +361,7 @@ def test_reconstruction_errors_name_the_file(plane_gt, tmp_path):
     with pytest.raises(MVSFormatError, match=r"mvsnet007_l3\.ply: reconstruction: not a PLY file"):
         evaluate_dtu_scans(tmp_path / "rec", root)
     _write_ply(empty, np.full((4, 3), np.nan))
-    with pytest.raises(MVSFormatError, match=r"mvsnet007_l3\.ply: reconstruction has no points.*4 NaN"):
+    with pytest.raises(MVSFormatError, match=r"mvsnet007_l3\.ply: reconstruction: 4 of 4 vertices have NaN"):
         evaluate_dtu_scans(tmp_path / "rec", root)
     with pytest.raises(FileNotFoundError, match=r"mvsnet009_l3\.ply: reconstruction of scan 9 not found"):
         evaluate_dtu_scans(tmp_path / "rec", root, scans=[9])
@@ -411,13 +411,14 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
 
 
 def test_cli_end_to_end(synthetic_gt, noisy_recon, tmp_path):
-    _write_ply(tmp_path / "fused" / "mvsnet001_l3.ply", noisy_recon)
+    finite = noisy_recon[np.isfinite(noisy_recon).all(axis=1)]  # a PLY with NaN points is refused as corrupt
+    _write_ply(tmp_path / "fused" / "mvsnet001_l3.ply", finite)
     proc = _cli("dtu", "--recon", str(tmp_path / "fused"), "--gt", str(synthetic_gt), "--scans", "1",
                 "--out", str(tmp_path / "scores"))
     assert proc.returncode == 0, proc.stderr
     table = list(csv.reader((tmp_path / "scores" / "dtu_scores.csv").open()))
     # the PLY stores float64 points, so the scores equal the in-process ones
-    expected = evaluate_dtu(noisy_recon, load_dtu_gt(synthetic_gt, 1))
+    expected = evaluate_dtu(finite, load_dtu_gt(synthetic_gt, 1))
     assert table[1][0] == "1" and float(table[1][1]) == pytest.approx(expected["acc"], abs=1e-6)
     assert float(table[2][3]) == pytest.approx(expected["overall"], abs=1e-6)
     assert "| 1 |" in proc.stdout and "| mean |" in proc.stdout

@@ -1,4 +1,5 @@
-"""Readers and writers for the MVSNet family of file formats: PFM, ``cam.txt``, ``pair.txt`` and images.
+"""Readers and writers for the MVSNet family of file formats: PFM, ``cam.txt``, ``pair.txt``, images, and the
+points of PLY clouds.
 
 Readers validate what they read and raise :class:`MVSFormatError` naming the file, the line when known and
 what was expected; a missing file raises the usual :class:`FileNotFoundError`. Writers replace their target
@@ -12,6 +13,7 @@ import math
 import os
 import re
 import uuid
+import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +27,8 @@ from gcmvs.data.errors import MVSFormatError
 __all__ = [
     "Camera",
     "MVSFormatError",
+    "PlyElement",
+    "PlyHeader",
     "atomic_write",
     "check_pair_views",
     "read_cam",
@@ -33,6 +37,8 @@ __all__ = [
     "read_image",
     "read_pair",
     "read_pfm",
+    "read_ply_header",
+    "read_ply_points",
     "write_cam",
     "write_image",
     "write_pair",
@@ -469,6 +475,173 @@ def check_pair_views(pairs: Mapping[int, Sequence[tuple[int, float]]], existing_
         raise MVSFormatError.at(pair_path, f"{len(missing)} listed view id(s) have no image file{where}: "
                                            f"{shown} (view {first} is used by reference view "
                                            f"{missing[first]})")
+
+
+# --- PLY point clouds
+_PLY_FORMATS = {"ascii": "", "binary_little_endian": "<", "binary_big_endian": ">"}  # -> byte order
+_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
+              "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+              "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
+_PLY_HEADER_MAX = 1 << 16  # bytes searched for 'end_header'; real headers are a few hundred
+_PLY_END = re.compile(rb"\nend_header[ \t]*\r?\n")
+
+
+@dataclass(frozen=True)
+class PlyElement:
+    """One element of a PLY header: its ``name``, ``count`` items and ``properties`` as ``(name, numpy type
+    code)``, the code ``None`` for a list property."""
+
+    name: str
+    count: int
+    properties: tuple[tuple[str, str | None], ...]
+
+    def record(self, byte_order: str) -> np.dtype | None:
+        """The packed binary record of one item; None when a list property makes its size vary."""
+        if any(code is None for _, code in self.properties):
+            return None
+        return np.dtype([(name, byte_order + code) for name, code in self.properties])
+
+
+@dataclass(frozen=True)
+class PlyHeader:
+    """A parsed PLY header: ``format`` (a key of the PLY formats: ascii, binary_little_endian,
+    binary_big_endian), the ``elements`` in file order, and ``body_offset``, the header's length in bytes."""
+
+    format: str
+    elements: tuple[PlyElement, ...]
+    body_offset: int
+
+
+def _ply_error(path: PathLike, what: str, problem: str, line: int | None = None) -> MVSFormatError:
+    return MVSFormatError.at(path, f"{what}: {problem}", line)
+
+
+def _ply_property(path: PathLike, what: str, number: int, words: list[str]) -> tuple[str, str | None]:
+    """``(name, numpy type code)`` of a ``property TYPE NAME`` or ``property list COUNT ITEM NAME`` line."""
+    if len(words) == 3 and words[1] in _PLY_TYPES:
+        return words[2], _PLY_TYPES[words[1]]
+    if len(words) == 5 and words[1] == "list" and words[2] in _PLY_TYPES and words[3] in _PLY_TYPES:
+        return words[4], None
+    raise _ply_error(path, what, f"bad PLY property line {' '.join(words)!r} (expected 'property TYPE NAME' "
+                                 f"or 'property list COUNT_TYPE ITEM_TYPE NAME', TYPE one of "
+                                 f"{', '.join(_PLY_TYPES)})", number)
+
+
+def read_ply_header(path: PathLike, what: str = "point cloud") -> PlyHeader:
+    """Parse the header of a PLY file (``ply``, ``format``, ``element`` / ``property`` lines, ``end_header``).
+
+    Raises:
+        MVSFormatError: not a PLY file, or a header line that is not PLY (named with its line number).
+    """
+    with open(path, "rb") as f:
+        head = f.read(_PLY_HEADER_MAX)
+    if not head.startswith((b"ply\n", b"ply\r\n")):
+        raise _ply_error(path, what, "not a PLY file (it does not start with 'ply')")
+    end = _PLY_END.search(head)
+    if end is None:
+        raise _ply_error(path, what, f"no 'end_header' line in the first {_PLY_HEADER_MAX} bytes: not a PLY "
+                                     f"header (truncated or corrupt)")
+    fmt, elements = None, []  # elements: [name, count, properties]
+    for number, raw in enumerate(head[:end.start()].split(b"\n")[1:], start=2):
+        words = raw.decode("ascii", "replace").split()
+        if not words or words[0] in ("comment", "obj_info"):
+            continue
+        if words[0] == "format" and len(words) == 3 and words[1] in _PLY_FORMATS and fmt is None:
+            fmt = words[1]
+        elif words[0] == "element" and len(words) == 3 and words[2].isdigit():
+            elements.append((words[1], int(words[2]), []))
+        elif words[0] == "property" and elements:
+            elements[-1][2].append(_ply_property(path, what, number, words))
+        else:
+            raise _ply_error(path, what, f"unexpected PLY header line {raw.decode('ascii', 'replace')!r} "
+                                         f"(expected format ascii|binary_little_endian|binary_big_endian 1.0, "
+                                         f"comment, element NAME COUNT, property ...)", number)
+    if fmt is None:
+        raise _ply_error(path, what, "the PLY header has no 'format' line")
+    return PlyHeader(fmt, tuple(PlyElement(n, c, tuple(p)) for n, c, p in elements), end.end())
+
+
+def _ply_vertex(path: PathLike, what: str, header: PlyHeader) -> tuple[PlyElement, list[PlyElement],
+                                                                       list[PlyElement]]:
+    """The vertex element with x, y, z properties, and the elements before and after it."""
+    names = [e.name for e in header.elements]
+    if "vertex" not in names or header.elements[names.index("vertex")].count == 0:
+        raise _ply_error(path, what, "the PLY file has no points")
+    at = names.index("vertex")
+    vertex, before, after = header.elements[at], list(header.elements[:at]), list(header.elements[at + 1:])
+    types = dict(vertex.properties)
+    if any(types.get(axis) is None for axis in "xyz"):
+        raise _ply_error(path, what, f"the vertex element has no x, y, z number properties (it has "
+                                     f"{', '.join(types) or 'none'})")
+    if vertex.record("") is None or any(e.record("") is None for e in before):
+        raise _ply_error(path, what, "list properties in or before the vertex element are not supported")
+    return vertex, before, after
+
+
+def _ply_binary_points(path: PathLike, what: str, header: PlyHeader) -> np.ndarray:
+    vertex, before, after = _ply_vertex(path, what, header)
+    order = _PLY_FORMATS[header.format]
+    record = vertex.record(order)
+    start = header.body_offset + sum(e.count * e.record(order).itemsize for e in before)
+    stop = start + vertex.count * record.itemsize
+    # the elements after the vertices (e.g. faces) fix the file size too unless their items vary in size
+    rest = [e.record(order) for e in after]
+    expected = None if None in rest else stop + sum(e.count * r.itemsize for e, r in zip(after, rest))
+    size = os.stat(path).st_size
+    if size < stop or (expected is not None and size != expected):
+        raise _ply_error(path, what, f"{size} bytes, but its header declares {vertex.count} vertices of "
+                                     f"{record.itemsize} bytes ({expected or stop} bytes): truncated or corrupt")
+    records = np.fromfile(path, record, count=vertex.count, offset=start)
+    return np.stack([records[axis] for axis in "xyz"], axis=1).astype(np.float64)
+
+
+def _ply_ascii_points(path: PathLike, what: str, header: PlyHeader) -> np.ndarray:
+    vertex, before, _ = _ply_vertex(path, what, header)
+    names = [name for name, _ in vertex.properties]
+    with open(path, "rb") as f:
+        f.seek(header.body_offset)
+        for _ in range(sum(e.count for e in before)):
+            f.readline()
+        try:
+            with warnings.catch_warnings():  # blank lines are skipped, and numpy says so
+                warnings.simplefilter("ignore", UserWarning)
+                values = np.loadtxt(f, np.float64, comments=None, max_rows=vertex.count, ndmin=2)
+        except ValueError as err:
+            raise _ply_error(path, what, f"vertex data is not {len(names)} numbers per line ({err})") from None
+    if len(values) < vertex.count:
+        raise _ply_error(path, what, f"truncated: its header declares {vertex.count} vertices, the file holds "
+                                     f"{len(values)}")
+    if values.shape[1] != len(names):
+        raise _ply_error(path, what, f"vertex lines hold {values.shape[1]} numbers, the header declares "
+                                     f"{len(names)} properties ({' '.join(names)})")
+    return values[:, [names.index(axis) for axis in "xyz"]]
+
+
+def read_ply_points(path: PathLike, what: str = "point cloud") -> np.ndarray:
+    """The vertex coordinates of a PLY file, checked: the body holds every vertex its header declares (binary:
+    the file size is exactly what the header implies; ascii: enough lines of the declared width) and every
+    coordinate is finite. Any other properties (colours, normals) are skipped.
+
+    Args:
+        path: a ``.ply`` file (ascii or binary of either byte order; no list properties in or before the
+            vertex element).
+        what: what the file is, for the error messages (e.g. ``"reconstruction"``).
+
+    Returns:
+        ``[N, 3]`` float64, N ≥ 1, in file order.
+
+    Raises:
+        MVSFormatError: ``"<path>: <what>: <problem>"`` for a bad header, a truncated or overlong body, no
+            points, or NaN / infinite coordinates.
+    """
+    header = read_ply_header(path, what)
+    read = _ply_ascii_points if header.format == "ascii" else _ply_binary_points
+    points = read(path, what, header)
+    bad = ~np.isfinite(points).all(axis=1)
+    if bad.any():
+        raise _ply_error(path, what, f"{int(bad.sum())} of {len(points)} vertices have NaN or infinite "
+                                     f"coordinates (the first is vertex {int(np.argmax(bad))}): corrupt")
+    return points
 
 
 # --- images

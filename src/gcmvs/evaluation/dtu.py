@@ -38,12 +38,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import open3d as o3d
 import scipy.io
 from scipy.spatial import cKDTree
 
 from gcmvs.data.errors import MVSFormatError
-from gcmvs.data.io import atomic_write
+from gcmvs.data.io import atomic_write, read_ply_points
 
 __all__ = [
     "BLOCK_MM",
@@ -73,7 +72,9 @@ DTU_TEST_SCANS = (1, 4, 9, 10, 11, 12, 13, 15, 23, 24, 29, 32, 33, 34, 48, 49, 6
 RECON_NAME = "mvsnet{scan:03d}_l3.ply"
 BLOCK_MM = 60.0  # MaxDistCP's block size (and the distance it gives unmatched points)
 SCORE_KEYS = ("acc", "comp", "overall", "n_points", "n_points_in_mask", "n_gt_above_plane", "n_nan_dropped")
-_REDUCE_CHUNK = 1 << 21  # points per reduction chunk (bounds the memory)
+_REDUCE_CHUNK = 1 << 21  # points per reduction chunk
+_MAX_PAIRS = 1 << 25  # neighbour pairs per reduction step: ~40 B each at the peak, so ~1.3 GB
+_CELL_HASH = np.array([0x9E3779B1, 0x85EBCA77, 1], np.int64)  # cell (i, j, k) -> i·a + j·b + k (wraps)
 _MIN_SLAB = 100_000  # fewest points per parallel neighbour search
 
 
@@ -137,23 +138,63 @@ def _neighbour_pairs(points: np.ndarray, radius: float, workers: int) -> tuple[n
     return pairs[:, 0], pairs[:, 1]
 
 
+def _pairs_at_most(points: np.ndarray, radius: float, limit: int) -> bool:
+    """Whether the pairs of ``points`` [N, 3] within ``radius`` are provably at most ``limit``; O(N) time and
+    memory, never enumerating a pair.
+
+    Two points within ``radius`` lie in the same or adjacent cells of a grid of side ``radius`` (widened by
+    1e-6 so that rounding cannot put them two cells apart), so the pairs are at most half the sum over the
+    points of the other points in their 3 × 3 × 3 cells: the first bound. With ``n`` points per cell and
+    ``n·m ≤ (n² + m²) / 2``, that is at most (27 Σ n² - N) / 2, a looser bound that needs no neighbour look-up
+    and suffices for ordinary clouds. Cells are told apart by a hash (:data:`_CELL_HASH`); a collision merges
+    cells and so only raises the bounds.
+    """
+    if len(points) < 2 or len(points) * (len(points) - 1) // 2 <= limit:
+        return True
+    cells = np.floor((points - points.min(axis=0)) / (radius * (1 + 1e-6)))
+    keys, counts = np.unique(np.minimum(cells, 2.0 ** 40).astype(np.int64) @ _CELL_HASH, return_counts=True)
+    if (27 * counts @ counts - len(points)) // 2 <= limit:
+        return True
+    mask = (1 << (4 * len(keys)).bit_length()) - 1
+    table = np.bincount(keys & mask, weights=counts, minlength=mask + 1).astype(np.int64)
+    around = sum(table[(keys + (np.array([di, dj, dk]) @ _CELL_HASH)) & mask]
+                 for di in (-1, 0, 1) for dj in (-1, 0, 1) for dk in (-1, 0, 1))
+    return (counts @ around - len(points)) // 2 <= limit
+
+
+def _visiting_prefix(points: np.ndarray, idx: np.ndarray, rank: np.ndarray, radius: float,
+                     max_pairs: int) -> np.ndarray:
+    """The first points of ``idx`` in visiting order whose pairs within ``radius`` are provably at most
+    ``max_pairs`` (:func:`_pairs_at_most`): all of ``idx``, its first half, its first quarter, ... (one point
+    has none). ``idx``: [S] int point indices, returned as a prefix of ``idx`` sorted by ``rank``."""
+    by_rank = idx[np.argsort(rank[idx])]
+    size = len(by_rank)
+    while not _pairs_at_most(points[by_rank[:size]], radius, max_pairs):
+        size //= 2
+    return by_rank[:size]
+
+
 def reduction_index(points: np.ndarray, min_dist: float = 0.2, seed: int = 0, chunk: int = _REDUCE_CHUNK,
-                    workers: int | None = None) -> np.ndarray:
+                    workers: int | None = None, max_pairs: int = _MAX_PAIRS) -> np.ndarray:
     """Indices of the points that DTU's greedy minimum-spacing reduction (``reducePts_haa.m``) keeps.
 
     The points are visited in the order ``np.random.default_rng(seed).permutation(N)``; a point is kept unless
     a point kept before it lies within ``min_dist`` (distance ≤ ``min_dist``). So kept points are more than
     ``min_dist`` apart, and every dropped point has a kept point within ``min_dist``. The visiting order is
-    cut into chunks: a chunk is first checked against a KD-tree of the points kept so far, then its survivors
-    are resolved among themselves (:func:`_greedy_on_pairs`). Memory per chunk: the chunk and its neighbour
-    pairs, about ``chunk² · π min_dist² / (2 · surface area)``.
+    cut into steps of at most ``chunk`` points: a step's points are first checked against a KD-tree of the
+    points kept so far, then its survivors are resolved among themselves (:func:`_greedy_on_pairs`). Where
+    the survivors are dense (a cluster of coincident points, or simply many points within ``min_dist``), the
+    step is cut to its first points in visiting order whose neighbour pairs stay within ``max_pairs``
+    (:func:`_visiting_prefix`); the next step starts at the first point left out. Cutting the order anywhere
+    gives the same result, so memory is O(N + max_pairs) whatever the density.
 
     Args:
         points: [N, 3] finite points.
         min_dist: minimum spacing, > 0.
         seed: seed of the visiting order.
-        chunk: points per chunk (memory knob; the result does not depend on it).
+        chunk: most points per step (the result does not depend on it).
         workers: threads of the neighbour search (None: one per CPU); the result does not depend on it.
+        max_pairs: most neighbour pairs per step (memory knob; the result does not depend on it).
 
     Returns:
         [K] int64 indices into ``points``, ascending.
@@ -171,19 +212,27 @@ def reduction_index(points: np.ndarray, min_dist: float = 0.2, seed: int = 0, ch
     tree = None
     # query() takes a strict bound; widen it a little and test "≤ min_dist" as query_pairs does
     bound = min_dist * (1 + 1e-6)
-    for start in range(0, len(order), chunk):
+    start = 0
+    while start < len(order):
+        stop = min(start + chunk, len(order))
         # searched in file order, not visiting order: fused clouds come view by view in pixel order, and
         # that locality makes the trees faster to build and search
-        in_chunk = np.zeros(len(points), bool)
-        in_chunk[order[start:start + chunk]] = True
-        idx = np.flatnonzero(in_chunk)
+        in_step = np.zeros(len(points), bool)
+        in_step[order[start:stop]] = True
+        idx = np.flatnonzero(in_step)
         if tree is not None:
             dist, _ = tree.query(points[idx], k=1, distance_upper_bound=bound, workers=-1)
             idx = idx[dist > min_dist]
+        if not _pairs_at_most(points[idx], min_dist, max_pairs):
+            prefix = _visiting_prefix(points, idx, rank, min_dist, max_pairs)
+            if len(prefix) < len(idx):
+                stop = rank[prefix[-1]] + 1
+            idx = np.sort(prefix)
         a, b = _neighbour_pairs(points[idx], min_dist, workers)
         swap = rank[idx[a]] > rank[idx[b]]
         kept.append(idx[_greedy_on_pairs(len(idx), np.where(swap, b, a), np.where(swap, a, b))])
-        if start + chunk < len(order):
+        start = stop
+        if start < len(order):
             tree = _kd_tree(points[np.concatenate(kept)])
     return np.sort(np.concatenate(kept)) if kept else np.zeros(0, np.int64)
 
@@ -238,19 +287,12 @@ def require_file(path: Path, what: str) -> None:
 
 
 def read_points(path: str | os.PathLike, what: str = "point cloud") -> np.ndarray:
-    """The vertices of a PLY file as [N, 3] float64 (N ≥ 1); errors name the file."""
+    """The vertices of a PLY file as [N, 3] float64 (N ≥ 1, finite), checked against its header
+    (:func:`gcmvs.data.io.read_ply_points`: a truncated or corrupt file is refused, not read as zeros);
+    errors name the file."""
     path = Path(path)
     require_file(path, what)
-    with open(path, "rb") as f:
-        magic = f.read(4)
-    # checked here because open3d's PLY parser reports a bad file only on stderr and returns no points
-    if magic not in (b"ply\n", b"ply\r"):
-        raise MVSFormatError.at(path, f"{what}: not a PLY file (it does not start with 'ply')")
-    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-        points = np.asarray(o3d.io.read_point_cloud(str(path), format="ply").points)
-    if len(points) == 0:
-        raise MVSFormatError.at(path, f"{what}: the PLY file has no points")
-    return points
+    return read_ply_points(path, what)
 
 
 def _load_mat(path: Path, names: Sequence[str], what: str) -> dict[str, np.ndarray]:
@@ -292,8 +334,6 @@ def load_dtu_gt(gt_root: str | os.PathLike, scan: int) -> DTUGroundTruth:
     """
     stl_path, mask_path, plane_path = dtu_gt_files(gt_root, scan)
     stl = read_points(stl_path, "STL ground truth")
-    if not np.isfinite(stl).all():
-        raise MVSFormatError.at(stl_path, "STL ground truth: has NaN or infinite points")
     m = _load_mat(mask_path, ("ObsMask", "BB", "Res"), "observation mask")
     mask, bb, res = _check_obs_mask(mask_path, m["ObsMask"], m["BB"], m["Res"])
     plane = _load_mat(plane_path, ("P",), "ground plane")["P"]
