@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import os
 import pickle
+import re
 import struct
 from pathlib import Path
 
 import cv2
 import numpy as np
+import open3d as o3d
 import pytest
 
 from gcmvs.data import io
@@ -22,6 +24,8 @@ from gcmvs.data.io import (
     read_image,
     read_pair,
     read_pfm,
+    read_ply_header,
+    read_ply_points,
     write_cam,
     write_image,
     write_pair,
@@ -397,6 +401,134 @@ def test_image_errors(tmp_path):
         write_image(tmp_path / "a.png", np.zeros((4, 4, 3), np.float32))
     with pytest.raises(ValueError, match="a.xyz: cannot encode"):
         write_image(tmp_path / "a.xyz", np.zeros((4, 4, 3), np.uint8))
+
+
+# --- PLY points
+_XYZ = "property float x\nproperty float y\nproperty float z\n"
+
+
+def _ply(path: Path, fmt: str, count: int, properties: str, body: bytes, extra: str = "") -> Path:
+    """A PLY file written by hand: header (``count`` vertices, then ``extra`` header lines), then ``body``."""
+    header = f"ply\nformat {fmt} 1.0\ncomment by hand\nelement vertex {count}\n{properties}{extra}end_header\n"
+    path.write_bytes(header.encode() + body)
+    return path
+
+
+def _open3d_points(path: Path) -> np.ndarray:
+    return np.asarray(o3d.io.read_point_cloud(str(path), format="ply").points)
+
+
+def test_ply_points_read_as_open3d_reads_them(tmp_path):
+    from gcmvs.fusion import write_ply
+
+    rng = np.random.default_rng(0)
+    points = rng.normal(0, 300, (500, 3))
+    # the fusion writer: float32 x, y, z + uchar colours, little-endian
+    write_ply(tmp_path / "fused.ply", points, rng.integers(0, 256, (500, 3), dtype=np.uint8))
+    got = read_ply_points(tmp_path / "fused.ply")
+    assert got.dtype == np.float64 and got.shape == (500, 3)
+    np.testing.assert_array_equal(got, points.astype(np.float32).astype(np.float64))
+    np.testing.assert_array_equal(got, _open3d_points(tmp_path / "fused.ply"))
+    # open3d's own writers: binary double with normals, and ascii
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    cloud.normals = o3d.utility.Vector3dVector(rng.normal(size=(500, 3)))
+    for ascii_ in (False, True):
+        path = tmp_path / f"o3d_{ascii_}.ply"
+        assert o3d.io.write_point_cloud(str(path), cloud, write_ascii=ascii_)
+        np.testing.assert_array_equal(read_ply_points(path), _open3d_points(path))
+    np.testing.assert_array_equal(read_ply_points(tmp_path / "o3d_False.ply"), points)
+    # big-endian doubles, CRLF header, a face element after the vertices
+    faces = b"".join(struct.pack(">Biii", 3, i, i + 1, i + 2) for i in range(10))
+    face_header = "element face 10\nproperty list uchar int vertex_indices\n"
+    for names in (("x", "y", "z", "red", "green", "blue"), ("intensity", "z", "y", "x")):
+        record = np.dtype([(n, "u1" if n in ("red", "green", "blue") else ">f8") for n in names])
+        body = np.zeros(500, record)
+        body["x"], body["y"], body["z"] = points.T
+        props = "".join(f"property {'double' if record[n].kind == 'f' else 'uchar'} {n}\n" for n in names)
+        path = _ply(tmp_path / "be.ply", "binary_big_endian", 500, props, body.tobytes() + faces, face_header)
+        head, data = path.read_bytes().split(b"end_header\n", 1)
+        path.write_bytes(head.replace(b"\n", b"\r\n") + b"end_header\r\n" + data)
+        header = read_ply_header(path)
+        assert header.format == "binary_big_endian" and [e.name for e in header.elements] == ["vertex", "face"]
+        np.testing.assert_array_equal(read_ply_points(path), points)
+        if names[0] == "x":  # open3d returns garbage (with a warning) when x, y, z are not first
+            np.testing.assert_array_equal(read_ply_points(path), _open3d_points(path))
+
+
+def _binary_xyz(points) -> bytes:
+    return np.asarray(points, "<f4").tobytes()
+
+
+@pytest.mark.parametrize("cut", ["mid-record", "record boundary", "header only", "one byte more"])
+def test_ply_truncated_or_overlong_binary_is_refused(tmp_path, cut):
+    body = _binary_xyz(np.ones((100, 3)))
+    body = {"mid-record": body[:-5], "record boundary": body[:-12], "header only": b"",
+            "one byte more": body + b"\0"}[cut]
+    path = _ply(tmp_path / "cut.ply", "binary_little_endian", 100, _XYZ, body)
+    size = path.stat().st_size
+    with pytest.raises(MVSFormatError, match=rf"cut\.ply: point cloud: {size} bytes, but its header declares "
+                                             rf"100 vertices of 12 bytes .*truncated or corrupt"):
+        read_ply_points(path)
+
+
+def test_ply_header_count_larger_than_body_is_refused(tmp_path):
+    # a binary body one vertex short of its header, and an ascii one: what an interrupted copy leaves
+    path = _ply(tmp_path / "bin.ply", "binary_little_endian", 11, _XYZ, _binary_xyz(np.ones((10, 3))))
+    with pytest.raises(MVSFormatError, match=r"bin\.ply: .*declares 11 vertices"):
+        read_ply_points(path)
+    lines = b"".join(b"%d 2.5 3\n" % i for i in range(8))
+    path = _ply(tmp_path / "text.ply", "ascii", 10, _XYZ, lines)
+    with pytest.raises(MVSFormatError, match=r"text\.ply: point cloud: truncated: its header declares 10 "
+                                             r"vertices, the file holds 8"):
+        read_ply_points(path, "point cloud")
+    # cut inside a line: the last vertex has two numbers
+    path = _ply(tmp_path / "cut.ply", "ascii", 8, _XYZ, lines[:-3])
+    with pytest.raises(MVSFormatError, match=r"cut\.ply: reconstruction: vertex data is not 3 numbers"):
+        read_ply_points(path, "reconstruction")
+    # the complete ascii file reads, blank lines and CRLF included
+    path = _ply(tmp_path / "ok.ply", "ascii", 8, _XYZ, lines.replace(b"\n", b"\r\n") + b"\n\n")
+    np.testing.assert_array_equal(read_ply_points(path), np.c_[np.arange(8), np.full(8, 2.5), np.full(8, 3)])
+
+
+@pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
+def test_ply_non_finite_coordinates_are_refused(tmp_path, value):
+    points = np.ones((50, 3))
+    points[17, 1] = value
+    path = _ply(tmp_path / "bin.ply", "binary_little_endian", 50, _XYZ, _binary_xyz(points))
+    with pytest.raises(MVSFormatError, match=r"bin\.ply: point cloud: 1 of 50 vertices have NaN or infinite "
+                                             r"coordinates \(the first is vertex 17\)"):
+        read_ply_points(path)
+    text = "".join(f"{x} {y} {z}\n" for x, y, z in points).encode()  # 'nan', 'inf', '-inf'
+    path = _ply(tmp_path / "text.ply", "ascii", 50, _XYZ, text)
+    with pytest.raises(MVSFormatError, match=r"text\.ply: .*1 of 50 vertices have NaN or infinite"):
+        read_ply_points(path)
+
+
+@pytest.mark.parametrize(("head", "line", "match"), [
+    (b"solid ascii\n", None, "not a PLY file"),
+    (b"ply\nformat binary_little_endian 1.0\nelement vertex 3\n" + bytes(range(256)) * 300,
+     None, "no 'end_header' line"),
+    (b"ply\nformat binary_little_endian 1.0\nelement vertex abc\nend_header\n", 3,
+     "unexpected PLY header line 'element vertex abc'"),
+    (b"ply\nformat binary_little_endian 1.0\nelement vertex 2\nproperty half x\nend_header\n",
+     4, "bad PLY property line 'property half x'"),
+    (b"ply\nformat binary_middle_endian 1.0\nelement vertex 1\nend_header\n", 2, "unexpected"),
+    (b"ply\nelement vertex 1\n" + _XYZ.encode() + b"end_header\n" + bytes(12), None, "no 'format' line"),
+    (b"ply\n\x93\xff\x00garbage\nend_header\n", 2, "unexpected PLY header line"),
+    (b"ply\nformat ascii 1.0\nelement vertex 0\n" + _XYZ.encode() + b"end_header\n", None, "has no points"),
+    (b"ply\nformat ascii 1.0\nelement face 1\nproperty list uchar int v\nend_header\n3 0 1 2\n",
+     None, "has no points"),
+    (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nend_header\n1 2\n",
+     None, "no x, y, z number properties"),
+    (b"ply\nformat binary_little_endian 1.0\nelement vertex 1\n" + _XYZ.encode()
+     + b"property list uchar int n\nend_header\n" + bytes(14), None, "list properties"),
+])
+def test_ply_bad_header_is_refused(tmp_path, head, line, match):
+    path = tmp_path / "bad.ply"
+    path.write_bytes(head)
+    where = re.escape(str(path)) + ("" if line is None else f", line {line}")
+    with pytest.raises(MVSFormatError, match=rf"^{where}: STL: .*{match}"):
+        read_ply_points(path, "STL")
 
 
 # --- atomic writes

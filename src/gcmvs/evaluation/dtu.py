@@ -138,39 +138,50 @@ def _neighbour_pairs(points: np.ndarray, radius: float, workers: int) -> tuple[n
     return pairs[:, 0], pairs[:, 1]
 
 
-def _pairs_at_most(points: np.ndarray, radius: float, limit: int) -> bool:
-    """Whether the pairs of ``points`` [N, 3] within ``radius`` are provably at most ``limit``; O(N) time and
-    memory, never enumerating a pair.
+def _pair_bound(points: np.ndarray, radius: float, limit: int) -> int:
+    """An upper bound on the number of pairs of ``points`` [N, 3] within ``radius``, in O(N) time and memory
+    (no pair is enumerated); the cheaper, looser one when that is at most ``limit``.
 
     Two points within ``radius`` lie in the same or adjacent cells of a grid of side ``radius`` (widened by
     1e-6 so that rounding cannot put them two cells apart), so the pairs are at most half the sum over the
-    points of the other points in their 3 × 3 × 3 cells: the first bound. With ``n`` points per cell and
-    ``n·m ≤ (n² + m²) / 2``, that is at most (27 Σ n² - N) / 2, a looser bound that needs no neighbour look-up
-    and suffices for ordinary clouds. Cells are told apart by a hash (:data:`_CELL_HASH`); a collision merges
-    cells and so only raises the bounds.
+    points of the other points in their 3 × 3 × 3 cells. With ``n`` points per cell and ``n·m ≤ (n² + m²) / 2``
+    that is at most (27 Σ n² - N) / 2, which needs no neighbour look-up and suffices for ordinary clouds. Cells
+    are told apart by a hash (:data:`_CELL_HASH`); a collision merges cells and so only raises the bounds.
     """
-    if len(points) < 2 or len(points) * (len(points) - 1) // 2 <= limit:
-        return True
+    n = len(points)
+    if n * (n - 1) // 2 <= limit:
+        return n * (n - 1) // 2
     cells = np.floor((points - points.min(axis=0)) / (radius * (1 + 1e-6)))
     keys, counts = np.unique(np.minimum(cells, 2.0 ** 40).astype(np.int64) @ _CELL_HASH, return_counts=True)
-    if (27 * counts @ counts - len(points)) // 2 <= limit:
-        return True
+    loose = int(27 * counts @ counts - n) // 2
+    if loose <= limit:
+        return loose
     mask = (1 << (4 * len(keys)).bit_length()) - 1
     table = np.bincount(keys & mask, weights=counts, minlength=mask + 1).astype(np.int64)
     around = sum(table[(keys + (np.array([di, dj, dk]) @ _CELL_HASH)) & mask]
                  for di in (-1, 0, 1) for dj in (-1, 0, 1) for dk in (-1, 0, 1))
-    return (counts @ around - len(points)) // 2 <= limit
+    return int(counts @ around - n) // 2
 
 
-def _visiting_prefix(points: np.ndarray, idx: np.ndarray, rank: np.ndarray, radius: float,
+def _visiting_prefix(points: np.ndarray, by_rank: np.ndarray, bound: int, radius: float,
                      max_pairs: int) -> np.ndarray:
-    """The first points of ``idx`` in visiting order whose pairs within ``radius`` are provably at most
-    ``max_pairs`` (:func:`_pairs_at_most`): all of ``idx``, its first half, its first quarter, ... (one point
-    has none). ``idx``: [S] int point indices, returned as a prefix of ``idx`` sorted by ``rank``."""
-    by_rank = idx[np.argsort(rank[idx])]
+    """The first points of ``by_rank`` whose pairs within ``radius`` are at most ``max_pairs`` by
+    :func:`_pair_bound`.
+
+    Args:
+        points: [N, 3] points.
+        by_rank: [S] int indices into ``points``, in visiting order.
+        bound: :func:`_pair_bound` of all of ``by_rank``.
+        radius, max_pairs: as :func:`_pair_bound`.
+
+    Returns:
+        [S'] int, a prefix of ``by_rank`` (at least one point, which has no pair).
+    """
     size = len(by_rank)
-    while not _pairs_at_most(points[by_rank[:size]], radius, max_pairs):
-        size //= 2
+    while bound > max_pairs:
+        # the points come in random order, so a prefix's pairs grow as its size squared: aim a little below
+        size = max(1, min(size - 1, int(0.9 * size * math.sqrt(max_pairs / bound))))
+        bound = _pair_bound(points[by_rank[:size]], radius, max_pairs)
     return by_rank[:size]
 
 
@@ -183,10 +194,10 @@ def reduction_index(points: np.ndarray, min_dist: float = 0.2, seed: int = 0, ch
     ``min_dist`` apart, and every dropped point has a kept point within ``min_dist``. The visiting order is
     cut into steps of at most ``chunk`` points: a step's points are first checked against a KD-tree of the
     points kept so far, then its survivors are resolved among themselves (:func:`_greedy_on_pairs`). Where
-    the survivors are dense (a cluster of coincident points, or simply many points within ``min_dist``), the
-    step is cut to its first points in visiting order whose neighbour pairs stay within ``max_pairs``
-    (:func:`_visiting_prefix`); the next step starts at the first point left out. Cutting the order anywhere
-    gives the same result, so memory is O(N + max_pairs) whatever the density.
+    the survivors may have more than ``max_pairs`` neighbour pairs (:func:`_pair_bound`: a cluster of
+    coincident points, or simply many points within ``min_dist``), the step is cut to its first survivors in
+    visiting order with at most ``max_pairs / 16`` (:func:`_visiting_prefix`), and the next step starts after
+    them. Cutting the order anywhere gives the same result, so memory is O(N + max_pairs) whatever the density.
 
     Args:
         points: [N, 3] finite points.
@@ -223,11 +234,14 @@ def reduction_index(points: np.ndarray, min_dist: float = 0.2, seed: int = 0, ch
         if tree is not None:
             dist, _ = tree.query(points[idx], k=1, distance_upper_bound=bound, workers=-1)
             idx = idx[dist > min_dist]
-        if not _pairs_at_most(points[idx], min_dist, max_pairs):
-            prefix = _visiting_prefix(points, idx, rank, min_dist, max_pairs)
-            if len(prefix) < len(idx):
-                stop = rank[prefix[-1]] + 1
-            idx = np.sort(prefix)
+        bound = _pair_bound(points[idx], min_dist, max_pairs)
+        if bound > max_pairs:
+            # dense: a small first step, whose kept points then remove most of the dense points from the
+            # next step before their pairs are enumerated (the slow part, ~0.1 µs per pair)
+            by_rank = idx[np.argsort(rank[idx])]
+            idx = _visiting_prefix(points, by_rank, bound, min_dist, max_pairs // 16)
+            stop = rank[idx[-1]] + 1
+            idx = np.sort(idx)
         a, b = _neighbour_pairs(points[idx], min_dist, workers)
         swap = rank[idx[a]] > rank[idx[b]]
         kept.append(idx[_greedy_on_pairs(len(idx), np.where(swap, b, a), np.where(swap, a, b))])
