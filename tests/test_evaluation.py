@@ -184,6 +184,47 @@ def test_reduction_equals_naive_loop(seed, monkeypatch):
     np.testing.assert_array_equal(reduce_points(points, 0.2, seed), points[expected])
 
 
+def test_dense_reduction_equals_naive_loop(monkeypatch):
+    # coincident points (a degenerate depth map), a 0.06 mm ball and ordinary points; a small max_pairs cuts
+    # the visiting order into many steps, whose first points are kept or dropped against the kept tree
+    rng = np.random.default_rng(7)
+    ordinary = rng.uniform(0, [3.0, 3.0, 0.3], (1200, 3))
+    coincident = np.repeat([[1.0, 1.0, 0.1]], 400, axis=0)
+    ball = [2.0, 0.5, 0.2] + rng.uniform(-0.03, 0.03, (400, 3))
+    points = rng.permutation(np.concatenate([ordinary, coincident, ball]))
+    cuts, visiting_prefix = [], dtu._visiting_prefix
+
+    def prefix(*args):
+        cuts.append(visiting_prefix(*args))
+        return cuts[-1]
+
+    monkeypatch.setattr(dtu, "_visiting_prefix", prefix)
+    for seed in (0, 3):
+        expected = naive_reduction(points, 0.2, seed)
+        steps = {}
+        for max_pairs in (64, 5000, 10**9):
+            cuts.clear()
+            np.testing.assert_array_equal(reduction_index(points, 0.2, seed, max_pairs=max_pairs), expected)
+            steps[max_pairs] = len(cuts)
+        assert steps[10**9] == 0 and 1 <= steps[5000] < steps[64]
+
+
+@pytest.mark.parametrize("name", ["uniform", "grid", "ball", "coincident and far"])
+def test_pair_bound_is_an_upper_bound(name):
+    rng = np.random.default_rng(8)
+    points = {"uniform": lambda: rng.uniform(0, 10, (5000, 3)),
+              "grid": lambda: np.stack(np.meshgrid(*[np.arange(12) * 0.2] * 3), -1).reshape(-1, 3),
+              "ball": lambda: rng.uniform(0, 0.05, (300, 3)),
+              "coincident and far": lambda: np.r_[np.zeros((200, 3)), rng.uniform(0, 1, (500, 3)),
+                                                  [[1e12, -1e12, 3.0]]]}[name]()
+    n, pairs = len(points), len(cKDTree(points).query_pairs(0.2, output_type="ndarray"))
+    tight = dtu._pair_bound(points, 0.2, 0)  # limit 0: the neighbour-cell bound
+    loose = dtu._pair_bound(points, 0.2, n * (n - 1) // 2 - 1)  # the 27 Σ n² one where that is below
+    assert pairs <= tight <= loose
+    if name == "ball":  # inside 2 x 2 x 2 cells: every point is in every other's 3 x 3 x 3 cells
+        assert tight == pairs == n * (n - 1) // 2
+
+
 def test_reduction_spacing_coverage_determinism(monkeypatch):
     monkeypatch.setattr(dtu, "_MIN_SLAB", 5000)
     rng = np.random.default_rng(1)

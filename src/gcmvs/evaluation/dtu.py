@@ -156,8 +156,9 @@ def _pair_bound(points: np.ndarray, radius: float, limit: int) -> int:
     loose = int(27 * counts @ counts - n) // 2
     if loose <= limit:
         return loose
-    mask = (1 << (4 * len(keys)).bit_length()) - 1
-    table = np.bincount(keys & mask, weights=counts, minlength=mask + 1).astype(np.int64)
+    # 8-16 buckets per cell: a look-up lands in another cell's bucket about once in 8-16
+    mask = max(1 << (8 * len(keys)).bit_length(), 1 << 10) - 1
+    table = np.bincount(keys & mask, weights=counts, minlength=mask + 1)  # float64: exact below 2^53
     around = sum(table[(keys + (np.array([di, dj, dk]) @ _CELL_HASH)) & mask]
                  for di in (-1, 0, 1) for dj in (-1, 0, 1) for dk in (-1, 0, 1))
     return int(counts @ around - n) // 2
