@@ -476,6 +476,22 @@ def test_cli_errors_are_one_line(tmp_path):
     assert proc.stderr.strip().count("\n") == 0
 
 
+def test_cli_truncated_ply_is_one_line(plane_gt, tmp_path):
+    # an interrupted copy: the header declares every vertex, the body holds a third of them
+    from gcmvs.fusion import write_ply
+
+    root, stl = plane_gt
+    path = tmp_path / "fused" / "mvsnet007_l3.ply"
+    write_ply(path, stl, np.zeros(stl.shape, np.uint8))
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 3])
+    proc = _cli("dtu", "--recon", str(tmp_path / "fused"), "--gt", str(root), "--out", str(tmp_path / "out"))
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().count("\n") == 0
+    assert proc.stderr.startswith(f"gcmvs.evaluate: error: {path}: reconstruction: ")
+    assert f"declares {len(stl)} vertices" in proc.stderr and "truncated" in proc.stderr
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+
+
 # --- BlendedMVS
 def test_blendedmvs_matches_naive_loop():
     rng = np.random.default_rng(0)
