@@ -1,7 +1,7 @@
 """Scoring in bounded memory whatever the cloud: the peak resident memory of a child process that scores a
-reconstruction with a dense cluster (coincident points, what fusing a degenerate depth map gives) — DTU through
-the real command line (the point-cloud callback scores with the same ``evaluate_dtu``), TnT through its scorer —
-and a truncated cloud refused on the TnT path as on the DTU one."""
+reconstruction with a dense cluster (coincident points, what fusing a degenerate depth map gives) — DTU
+through the real command line (the point-cloud callback scores with the same ``evaluate_dtu``), TnT through
+its scorer — and a truncated cloud refused on the TnT path as on the DTU one."""
 
 from __future__ import annotations
 
@@ -59,7 +59,7 @@ def test_dtu_scoring_of_a_dense_cluster_stays_small(tmp_path):
 
 def test_tnt_scoring_of_a_dense_cluster_stays_small():
     # voxel_down_sample merges the cluster into one voxel before the distance queries: the peak is that of an
-    # ordinary cloud of the same size (measured 0.41 GB for both at 1.2 M points)
+    # ordinary cloud of as many points (360 MiB measured for both; 0.41 GiB for both at 1.2 M points)
     code = ("import numpy as np\n"
             "from gcmvs.evaluation.tnt import evaluate_tnt\n"
             "t = np.arange(0, 1.0, 0.002)\n"
@@ -77,8 +77,9 @@ def test_tnt_refuses_a_truncated_cloud(tmp_path):
     gt = _grid(0.01, 0.5, 0.0)
     write_ply(scene / "Barn.ply", gt, np.zeros(gt.shape, np.uint8))
     (scene / "Barn.json").write_text(json.dumps({
-        "class_name": "SelectionPolygonVolume", "version_major": 1, "version_minor": 0, "orthogonal_axis": "Z",
-        "axis_min": -1.0, "axis_max": 1.0, "bounding_polygon": [[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]]}))
+        "class_name": "SelectionPolygonVolume", "version_major": 1, "version_minor": 0,
+        "orthogonal_axis": "Z", "axis_min": -1.0, "axis_max": 1.0,
+        "bounding_polygon": [[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]]}))
     (scene / "Barn_trans.txt").write_text("1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n")
     cloud = tmp_path / "fused" / "Barn.ply"
     write_ply(cloud, gt, np.zeros(gt.shape, np.uint8))

@@ -409,7 +409,8 @@ _XYZ = "property float x\nproperty float y\nproperty float z\n"
 
 def _ply(path: Path, fmt: str, count: int, properties: str, body: bytes, extra: str = "") -> Path:
     """A PLY file written by hand: header (``count`` vertices, then ``extra`` header lines), then ``body``."""
-    header = f"ply\nformat {fmt} 1.0\ncomment by hand\nelement vertex {count}\n{properties}{extra}end_header\n"
+    header = (f"ply\nformat {fmt} 1.0\ncomment by hand\nelement vertex {count}\n{properties}{extra}"
+              f"end_header\n")
     path.write_bytes(header.encode() + body)
     return path
 
@@ -449,7 +450,8 @@ def test_ply_points_read_as_open3d_reads_them(tmp_path):
         head, data = path.read_bytes().split(b"end_header\n", 1)
         path.write_bytes(head.replace(b"\n", b"\r\n") + b"end_header\r\n" + data)
         header = read_ply_header(path)
-        assert header.format == "binary_big_endian" and [e.name for e in header.elements] == ["vertex", "face"]
+        assert header.format == "binary_big_endian"
+        assert [e.name for e in header.elements] == ["vertex", "face"]
         np.testing.assert_array_equal(read_ply_points(path), points)
         if names[0] == "x":  # open3d returns garbage (with a warning) when x, y, z are not first
             np.testing.assert_array_equal(read_ply_points(path), _open3d_points(path))

@@ -554,8 +554,8 @@ def read_ply_header(path: PathLike, what: str = "point cloud") -> PlyHeader:
             elements[-1][2].append(_ply_property(path, what, number, words))
         else:
             raise _ply_error(path, what, f"unexpected PLY header line {raw.decode('ascii', 'replace')!r} "
-                                         f"(expected format ascii|binary_little_endian|binary_big_endian 1.0, "
-                                         f"comment, element NAME COUNT, property ...)", number)
+                                         f"(expected: format ascii|binary_little_endian|binary_big_endian "
+                                         f"1.0, comment, element NAME COUNT, property ...)", number)
     if fmt is None:
         raise _ply_error(path, what, "the PLY header has no 'format' line")
     return PlyHeader(fmt, tuple(PlyElement(n, c, tuple(p)) for n, c, p in elements), end.end())
@@ -586,11 +586,13 @@ def _ply_binary_points(path: PathLike, what: str, header: PlyHeader) -> np.ndarr
     stop = start + vertex.count * record.itemsize
     # the elements after the vertices (e.g. faces) fix the file size too unless their items vary in size
     rest = [e.record(order) for e in after]
-    expected = None if None in rest else stop + sum(e.count * r.itemsize for e, r in zip(after, rest))
+    expected = None if None in rest else stop + sum(e.count * r.itemsize
+                                                    for e, r in zip(after, rest, strict=True))
     size = os.stat(path).st_size
     if size < stop or (expected is not None and size != expected):
         raise _ply_error(path, what, f"{size} bytes, but its header declares {vertex.count} vertices of "
-                                     f"{record.itemsize} bytes ({expected or stop} bytes): truncated or corrupt")
+                                     f"{record.itemsize} bytes ({expected or stop} bytes): truncated or "
+                                     f"corrupt")
     records = np.fromfile(path, record, count=vertex.count, offset=start)
     return np.stack([records[axis] for axis in "xyz"], axis=1).astype(np.float64)
 
@@ -607,10 +609,11 @@ def _ply_ascii_points(path: PathLike, what: str, header: PlyHeader) -> np.ndarra
                 warnings.simplefilter("ignore", UserWarning)
                 values = np.loadtxt(f, np.float64, comments=None, max_rows=vertex.count, ndmin=2)
         except ValueError as err:
-            raise _ply_error(path, what, f"vertex data is not {len(names)} numbers per line ({err})") from None
+            raise _ply_error(path, what, f"vertex data is not {len(names)} numbers per line "
+                                         f"({err})") from None
     if len(values) < vertex.count:
-        raise _ply_error(path, what, f"truncated: its header declares {vertex.count} vertices, the file holds "
-                                     f"{len(values)}")
+        raise _ply_error(path, what, f"truncated: its header declares {vertex.count} vertices, the file "
+                                     f"holds {len(values)}")
     if values.shape[1] != len(names):
         raise _ply_error(path, what, f"vertex lines hold {values.shape[1]} numbers, the header declares "
                                      f"{len(names)} properties ({' '.join(names)})")

@@ -144,9 +144,10 @@ def _pair_bound(points: np.ndarray, radius: float, limit: int) -> int:
 
     Two points within ``radius`` lie in the same or adjacent cells of a grid of side ``radius`` (widened by
     1e-6 so that rounding cannot put them two cells apart), so the pairs are at most half the sum over the
-    points of the other points in their 3 × 3 × 3 cells. With ``n`` points per cell and ``n·m ≤ (n² + m²) / 2``
-    that is at most (27 Σ n² - N) / 2, which needs no neighbour look-up and suffices for ordinary clouds. Cells
-    are told apart by a hash (:data:`_CELL_HASH`); a collision merges cells and so only raises the bounds.
+    points of the other points in their 3 × 3 × 3 cells. With ``n`` points per cell and
+    ``n·m ≤ (n² + m²) / 2`` that is at most (27 Σ n² - N) / 2, which needs no neighbour look-up and suffices
+    for ordinary clouds. Cells are told apart by a hash (:data:`_CELL_HASH`); a collision merges cells and so
+    only raises the bounds.
     """
     n = len(points)
     if n * (n - 1) // 2 <= limit:
@@ -198,7 +199,8 @@ def reduction_index(points: np.ndarray, min_dist: float = 0.2, seed: int = 0, ch
     the survivors may have more than ``max_pairs`` neighbour pairs (:func:`_pair_bound`: a cluster of
     coincident points, or simply many points within ``min_dist``), the step is cut to its first survivors in
     visiting order with at most ``max_pairs / 16`` (:func:`_visiting_prefix`), and the next step starts after
-    them. Cutting the order anywhere gives the same result, so memory is O(N + max_pairs) whatever the density.
+    them. Cutting the order anywhere gives the same result, so memory is O(N + max_pairs) whatever the
+    density.
 
     Args:
         points: [N, 3] finite points.
