@@ -237,12 +237,12 @@ def reduction_index(points: np.ndarray, min_dist: float = 0.2, seed: int = 0, ch
         if tree is not None:
             dist, _ = tree.query(points[idx], k=1, distance_upper_bound=bound, workers=-1)
             idx = idx[dist > min_dist]
-        bound = _pair_bound(points[idx], min_dist, max_pairs)
-        if bound > max_pairs:
+        pairs = _pair_bound(points[idx], min_dist, max_pairs)
+        if pairs > max_pairs:
             # dense: a small first step, whose kept points then remove most of the dense points from the
             # next step before their pairs are enumerated (the slow part, ~0.1 µs per pair)
             by_rank = idx[np.argsort(rank[idx])]
-            idx = _visiting_prefix(points, by_rank, bound, min_dist, max_pairs // 16)
+            idx = _visiting_prefix(points, by_rank, pairs, min_dist, max_pairs // 16)
             stop = rank[idx[-1]] + 1
             idx = np.sort(idx)
         a, b = _neighbour_pairs(points[idx], min_dist, workers)
