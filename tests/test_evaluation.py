@@ -184,6 +184,47 @@ def test_reduction_equals_naive_loop(seed, monkeypatch):
     np.testing.assert_array_equal(reduce_points(points, 0.2, seed), points[expected])
 
 
+def test_dense_reduction_equals_naive_loop(monkeypatch):
+    # coincident points (a degenerate depth map), a 0.06 mm ball and ordinary points; a small max_pairs cuts
+    # the visiting order into many steps, whose first points are kept or dropped against the kept tree
+    rng = np.random.default_rng(7)
+    ordinary = rng.uniform(0, [3.0, 3.0, 0.3], (1200, 3))
+    coincident = np.repeat([[1.0, 1.0, 0.1]], 400, axis=0)
+    ball = [2.0, 0.5, 0.2] + rng.uniform(-0.03, 0.03, (400, 3))
+    points = rng.permutation(np.concatenate([ordinary, coincident, ball]))
+    cuts, visiting_prefix = [], dtu._visiting_prefix
+
+    def prefix(*args):
+        cuts.append(visiting_prefix(*args))
+        return cuts[-1]
+
+    monkeypatch.setattr(dtu, "_visiting_prefix", prefix)
+    for seed in (0, 3):
+        expected = naive_reduction(points, 0.2, seed)
+        steps = {}
+        for max_pairs in (64, 5000, 10**9):
+            cuts.clear()
+            np.testing.assert_array_equal(reduction_index(points, 0.2, seed, max_pairs=max_pairs), expected)
+            steps[max_pairs] = len(cuts)
+        assert steps[10**9] == 0 and 1 <= steps[5000] < steps[64]
+
+
+@pytest.mark.parametrize("name", ["uniform", "grid", "ball", "coincident and far"])
+def test_pair_bound_is_an_upper_bound(name):
+    rng = np.random.default_rng(8)
+    points = {"uniform": lambda: rng.uniform(0, 10, (5000, 3)),
+              "grid": lambda: np.stack(np.meshgrid(*[np.arange(12) * 0.2] * 3), -1).reshape(-1, 3),
+              "ball": lambda: rng.uniform(0, 0.05, (300, 3)),
+              "coincident and far": lambda: np.r_[np.zeros((200, 3)), rng.uniform(0, 1, (500, 3)),
+                                                  [[1e12, -1e12, 3.0]]]}[name]()
+    n, pairs = len(points), len(cKDTree(points).query_pairs(0.2, output_type="ndarray"))
+    tight = dtu._pair_bound(points, 0.2, 0)  # limit 0: the neighbour-cell bound
+    loose = dtu._pair_bound(points, 0.2, n * (n - 1) // 2 - 1)  # the 27 Σ n² one where that is below
+    assert pairs <= tight <= loose
+    if name == "ball":  # inside 2 x 2 x 2 cells: every point is in every other's 3 x 3 x 3 cells
+        assert tight == pairs == n * (n - 1) // 2
+
+
 def test_reduction_spacing_coverage_determinism(monkeypatch):
     monkeypatch.setattr(dtu, "_MIN_SLAB", 5000)
     rng = np.random.default_rng(1)
@@ -361,7 +402,7 @@ def test_reconstruction_errors_name_the_file(plane_gt, tmp_path):
     with pytest.raises(MVSFormatError, match=r"mvsnet007_l3\.ply: reconstruction: not a PLY file"):
         evaluate_dtu_scans(tmp_path / "rec", root)
     _write_ply(empty, np.full((4, 3), np.nan))
-    with pytest.raises(MVSFormatError, match=r"mvsnet007_l3\.ply: reconstruction has no points.*4 NaN"):
+    with pytest.raises(MVSFormatError, match=r"mvsnet007_l3\.ply: reconstruction: 4 of 4 vertices have NaN"):
         evaluate_dtu_scans(tmp_path / "rec", root)
     with pytest.raises(FileNotFoundError, match=r"mvsnet009_l3\.ply: reconstruction of scan 9 not found"):
         evaluate_dtu_scans(tmp_path / "rec", root, scans=[9])
@@ -411,13 +452,14 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
 
 
 def test_cli_end_to_end(synthetic_gt, noisy_recon, tmp_path):
-    _write_ply(tmp_path / "fused" / "mvsnet001_l3.ply", noisy_recon)
+    finite = noisy_recon[np.isfinite(noisy_recon).all(axis=1)]  # a PLY with NaN points is refused as corrupt
+    _write_ply(tmp_path / "fused" / "mvsnet001_l3.ply", finite)
     proc = _cli("dtu", "--recon", str(tmp_path / "fused"), "--gt", str(synthetic_gt), "--scans", "1",
                 "--out", str(tmp_path / "scores"))
     assert proc.returncode == 0, proc.stderr
     table = list(csv.reader((tmp_path / "scores" / "dtu_scores.csv").open()))
     # the PLY stores float64 points, so the scores equal the in-process ones
-    expected = evaluate_dtu(noisy_recon, load_dtu_gt(synthetic_gt, 1))
+    expected = evaluate_dtu(finite, load_dtu_gt(synthetic_gt, 1))
     assert table[1][0] == "1" and float(table[1][1]) == pytest.approx(expected["acc"], abs=1e-6)
     assert float(table[2][3]) == pytest.approx(expected["overall"], abs=1e-6)
     assert "| 1 |" in proc.stdout and "| mean |" in proc.stdout
@@ -432,6 +474,22 @@ def test_cli_errors_are_one_line(tmp_path):
     proc = _cli("dtu", "--recon", str(tmp_path / "none"), "--gt", str(tmp_path), "--out", str(tmp_path))
     assert proc.returncode == 1 and proc.stderr.startswith("gcmvs.evaluate: error: ")
     assert proc.stderr.strip().count("\n") == 0
+
+
+def test_cli_truncated_ply_is_one_line(plane_gt, tmp_path):
+    # an interrupted copy: the header declares every vertex, the body holds a third of them
+    from gcmvs.fusion import write_ply
+
+    root, stl = plane_gt
+    path = tmp_path / "fused" / "mvsnet007_l3.ply"
+    write_ply(path, stl, np.zeros(stl.shape, np.uint8))
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 3])
+    proc = _cli("dtu", "--recon", str(tmp_path / "fused"), "--gt", str(root), "--out", str(tmp_path / "out"))
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().count("\n") == 0
+    assert proc.stderr.startswith(f"gcmvs.evaluate: error: {path}: reconstruction: ")
+    assert f"declares {len(stl)} vertices" in proc.stderr and "truncated" in proc.stderr
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
 
 
 # --- BlendedMVS
