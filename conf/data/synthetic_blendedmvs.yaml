@@ -7,6 +7,7 @@ views: 16
 height: 128
 width: 160
 generator_seed: 0
+style: default                      # default | easy: 1-2 convex objects, high-contrast texture, a 60° camera arc
 train_list: training_list.txt       # written by the generator
 val_list: validation_list.txt
 num_views_net: 7

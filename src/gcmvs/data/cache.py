@@ -23,6 +23,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from gcmvs.data.synthetic import FORMATS, GENERATOR_VERSION, generate
+from gcmvs.data.synthetic.layouts import check_style
 
 __all__ = ["MARKER", "ensure_synthetic", "prepare_synthetic", "synthetic_name", "synthetic_settings"]
 
@@ -32,15 +33,21 @@ _log = logging.getLogger(__name__)
 PathLike = str | os.PathLike
 
 
-def synthetic_settings(fmt: str, scenes: int, views: int, height: int, width: int, seed: int) -> dict:
-    """What the completion marker records: the :func:`~gcmvs.data.synthetic.generate` settings and version."""
-    return {"fmt": fmt, "scenes": int(scenes), "views": int(views), "height": int(height),
-            "width": int(width), "seed": int(seed), "generator_version": GENERATOR_VERSION}
+def synthetic_settings(fmt: str, scenes: int, views: int, height: int, width: int, seed: int,
+                       style: str = "default") -> dict:
+    """What the completion marker records: the :func:`~gcmvs.data.synthetic.generate` settings and version
+    (``style`` only when not the default, so that markers written before styles existed still match)."""
+    settings = {"fmt": fmt, "scenes": int(scenes), "views": int(views), "height": int(height),
+                "width": int(width), "seed": int(seed), "generator_version": GENERATOR_VERSION}
+    return settings if style == "default" else {**settings, "style": style}
 
 
-def synthetic_name(fmt: str, scenes: int, views: int, height: int, width: int, seed: int) -> str:
-    """Folder name from the settings and the generator version, e.g. ``dtu_s3_v16_128x160_seed0_g1``."""
-    return f"{fmt}_s{scenes}_v{views}_{height}x{width}_seed{seed}_g{GENERATOR_VERSION}"
+def synthetic_name(fmt: str, scenes: int, views: int, height: int, width: int, seed: int,
+                   style: str = "default") -> str:
+    """Folder name from the settings and the generator version, e.g. ``dtu_s3_v16_128x160_seed0_g1``
+    (a non-default style is appended: ``..._g1_easy``)."""
+    name = f"{fmt}_s{scenes}_v{views}_{height}x{width}_seed{seed}_g{GENERATOR_VERSION}"
+    return name if style == "default" else f"{name}_{style}"
 
 
 def _is_complete(folder: Path, settings: dict) -> bool:
@@ -69,13 +76,14 @@ def _locked(lock_path: Path) -> Iterator[None]:
 
 
 def ensure_synthetic(cache_dir: PathLike, fmt: str, scenes: int, views: int, height: int, width: int,
-                     seed: int = 0, *, name: str | None = None, progress: bool = False,
+                     seed: int = 0, *, style: str = "default", name: str | None = None,
+                     progress: bool = False,
                      log: Callable[[str], object] | None = None) -> Path:
     """The folder of a complete synthetic dataset with these settings under ``cache_dir`` (generated once).
 
     Args:
         cache_dir: parent folder (created).
-        fmt, scenes, views, height, width, seed: as :func:`gcmvs.data.synthetic.generate`.
+        fmt, scenes, views, height, width, seed, style: as :func:`gcmvs.data.synthetic.generate`.
         name: folder name; default :func:`synthetic_name` of the settings (so that other settings never
             share a folder). A folder of that name with other settings or without a marker is replaced.
         progress: show the generator's progress bar.
@@ -88,8 +96,9 @@ def ensure_synthetic(cache_dir: PathLike, fmt: str, scenes: int, views: int, hei
         raise ValueError(f"unknown synthetic format {fmt!r}; expected one of {', '.join(FORMATS)}")
     say = log or _log.info
     cache_dir = Path(cache_dir)
-    settings = synthetic_settings(fmt, scenes, views, height, width, seed)
-    name = name or synthetic_name(fmt, scenes, views, height, width, seed)
+    check_style(fmt, style)
+    settings = synthetic_settings(fmt, scenes, views, height, width, seed, style)
+    name = name or synthetic_name(fmt, scenes, views, height, width, seed, style)
     folder = cache_dir / name
     # Fast path without the lock (works on read-only caches): complete, and nothing left to clean up.
     if _is_complete(folder, settings) and not _partials(cache_dir, name):
@@ -107,7 +116,7 @@ def ensure_synthetic(cache_dir: PathLike, fmt: str, scenes: int, views: int, hei
         start = time.perf_counter()
         try:
             generate(fmt, partial, scenes=scenes, views=views, height=height, width=width, seed=seed,
-                     progress=progress)
+                     progress=progress, style=style)
             marker_tmp = partial / f".{MARKER}.tmp"
             marker_tmp.write_text(json.dumps(settings, sort_keys=True))
             os.replace(marker_tmp, partial / MARKER)  # last: the dataset is complete

@@ -31,7 +31,7 @@ from gcmvs.data.datasets import BlendedMVSDataset, DTUTrainDataset, dtu_scan_nam
 from gcmvs.data.errors import DatasetLayoutError
 from gcmvs.data.sampling import ResumableDataLoader, ShardedSampler, seed_worker
 from gcmvs.data.synthetic import dtu_crop
-from gcmvs.data.synthetic.layouts import NUM_NEIGHBOURS
+from gcmvs.data.synthetic.layouts import NUM_NEIGHBOURS, check_style
 
 __all__ = ["BlendedMVSDataModule", "DTUDataModule", "MVSDataModule", "SyntheticBlendedMVSDataModule",
            "SyntheticDTUDataModule"]
@@ -389,7 +389,7 @@ class _Synthetic:
     _format: ClassVar[str]
 
     def _synthetic_root(self, cache_dir: PathLike | None, scenes: int, views: int, height: int, width: int,
-                        generator_seed: int) -> Path:
+                        generator_seed: int, style: str = "default") -> Path:
         if cache_dir is None or (isinstance(cache_dir, str) and cache_dir.strip() in ("", "???")):
             raise ValueError("data.cache_dir must be set: the folder the synthetic scenes are generated into")
         self.cache_dir = Path(cache_dir).expanduser()
@@ -397,8 +397,13 @@ class _Synthetic:
         self.views = _int("views", views, 2)
         self.height, self.width = _int("height", height, 4), _int("width", width, 4)
         self.generator_seed = _int("generator_seed", generator_seed, 0)
+        try:
+            check_style(self._format, style)
+        except ValueError as err:
+            raise ValueError(f"data.style: {err}") from None
+        self.style = style
         return self.cache_dir / synthetic_name(self._format, self.scenes, self.views, self.height, self.width,
-                                               self.generator_seed)
+                                               self.generator_seed, style)
 
     def _check_views(self: Any) -> None:
         listed = min(self.views - 1, NUM_NEIGHBOURS)  # sources per reference in the generated pair files
@@ -412,7 +417,7 @@ class _Synthetic:
     def ensure_generated(self) -> Path:
         """Generate the scenes unless a complete copy exists (safe with concurrent processes)."""
         return ensure_synthetic(self.cache_dir, self._format, self.scenes, self.views, self.height,
-                                self.width, self.generator_seed, log=rank_zero_info)
+                                self.width, self.generator_seed, style=self.style, log=rank_zero_info)
 
     def prepare_data(self) -> None:
         self.ensure_generated()
@@ -467,14 +472,15 @@ class SyntheticBlendedMVSDataModule(_Synthetic, BlendedMVSDataModule):
         cache_dir: parent folder of the generated datasets.
         scenes, views, height, width: generator settings.
         generator_seed: fixes every generated file (the data order has its own ``seed``).
+        style: scene style (``default`` or ``easy``, see :data:`gcmvs.data.synthetic.layouts.STYLES`).
         **kwargs: the other :class:`BlendedMVSDataModule` arguments (not ``root``).
     """
 
     _format = "blendedmvs"
 
     def __init__(self, cache_dir: PathLike, scenes: int = 3, views: int = 16, height: int = 128,
-                 width: int = 160, generator_seed: int = 0, **kwargs: Any) -> None:
-        root = self._synthetic_root(cache_dir, scenes, views, height, width, generator_seed)
+                 width: int = 160, generator_seed: int = 0, style: str = "default", **kwargs: Any) -> None:
+        root = self._synthetic_root(cache_dir, scenes, views, height, width, generator_seed, style)
         super().__init__(root, **kwargs)
         if self.scenes < 2 and self.val_list.name == "validation_list.txt":
             raise ValueError(f"data.scenes={self.scenes}: the generator's validation_list.txt needs at "

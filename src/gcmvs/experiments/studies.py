@@ -1,6 +1,8 @@
-"""``python -m gcmvs.experiments.studies {convergence,stability} [--seeds 0 1 2] [--out DIR] [--steps N]``.
+"""``python -m gcmvs.experiments.studies {convergence,stability,warmstart} [--seeds 0 1 2] [--out DIR]
+[--steps N] [--pretrain-steps P]``.
 
-Two studies in miniature (CPU, synthetic BlendedMVS-layout scenes, 32x64 images, N = 3, M = 4, 16/8/8 planes):
+Three studies in miniature (CPU, synthetic BlendedMVS-layout scenes, 32x64 images, N = 3, M = 4,
+16/8/8 planes):
 
 - **convergence**: GC-MVSNet with and without the GC penalty, TransMVSNet-B with and without it (the
   ``conf/pipeline`` rows), validation EPE over training steps; per seed, the steps the GC model needs to reach
@@ -8,6 +10,12 @@ Two studies in miniature (CPU, synthetic BlendedMVS-layout scenes, 32x64 images,
 - **stability**: GC-MVSNet with GroupNorm + weight standardisation (``model.norm=gn_ws``) vs BatchNorm
   (``model.norm=bn``) at batch 1; the spread across seeds of each variant's validation curves
   (:func:`curve_spread`).
+- **warmstart**: GC where it can act. On easy scenes (``data.style=easy``) a no-GC network is trained for
+  ``--pretrain-steps`` (``OUT/runs/pretrain``, seed 0); both arms then start from its weights
+  (``OUT/warmstart.ckpt``, a fresh optimiser) and train ``--steps`` more with (``gc``) and without
+  (``no_gc``) the GC penalty, per seed ``k`` the same data order ``data.seed=k`` for both arms. Besides the
+  curves and the ratio of the convergence study: per-pixel error histograms of consistent vs inconsistent
+  pixels (stage 3, validation set) at the warm start and at each arm's end (:func:`error_histograms`).
 
 Every run is ``python -m gcmvs.train`` in a subprocess, one after the other, in
 ``OUT/runs/<variant>_seed<k>``; a finished run is reused and an unfinished one resumes from its newest
@@ -24,6 +32,8 @@ import csv
 import io
 import json
 import math
+import os
+import shutil
 import subprocess
 import sys
 from collections.abc import Mapping, Sequence
@@ -34,6 +44,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from gcmvs.data.io import atomic_write
+from gcmvs.train import _newest_checkpoint
 
 Curve = list[tuple[int, float]]  # (optimiser steps taken, validation value), increasing steps
 CURVES_HEADER = ["study", "variant", "seed", "step", "metric", "value"]
@@ -271,14 +282,237 @@ def run_study(name: str, seeds: Sequence[int], out: Path, steps: int) -> dict:
     return summary
 
 
+# --- warm start: GC where the network is already consistent on most pixels
+# Easy scenes (gcmvs.data.synthetic.layouts.STYLES) on which the no-GC network gets within ~2 depth intervals
+# and >= 50 % consistent stage-3 pixels on this CPU; 9 scenes (8 training, 1 validation) against overfitting.
+WARMSTART = [*(o for o in MINIATURE if not o.startswith("trainer.limit_val_batches")), "data.style=easy",
+             "data.scenes=9", "trainer.limit_val_batches=8", "+pipeline=gcmvsnet"]
+#: ξp ≡ 1: exactly the loss of ``gc=off``, but the GC module still runs, so the no-GC runs log how consistent
+#: they are (``val/stage{k}/inconsistent_pct``) like the GC runs.
+NO_GC = ["gc.max_penalty=1"]
+ARMS = {"gc": [], "no_gc": NO_GC}
+WARMSTART_PRETRAIN, WARMSTART_STEPS = 300, 80  # defaults of --pretrain-steps and --steps
+WARMSTART_WARMUP = 10  # steps of learning-rate warm-up of the fresh optimiser after the warm start
+REGIME_EPE = 2.0  # the warm start is "where GC acts" when the val EPE (intervals) is at most this ...
+REGIME_CONSISTENT_PCT = 50.0  # ... and at least this share of the stage-3 (pixel, view) pairs is consistent
+GC_MAX_PENALTY = 2.0  # the GC arm's ξp range [1, 2] (gc/default), also used to weigh the histograms
+HIST_EDGES = np.geomspace(1e-2, 1e2, 25)  # |error| in depth intervals; the end bins take what lies outside
+CONSISTENT = "val/stage3/consistent_pct"
+
+
+def _validation_every(steps: int) -> list[str]:
+    every = max(1, steps // 10)
+    return [f"trainer.max_steps={steps}", f"trainer.val_check_interval={every}",
+            f"trainer.log_every_n_steps={every}", f"callbacks.steps.every_n_train_steps={every}"]
+
+
+def pretrain_overrides(steps: int) -> list[str]:
+    """The no-GC run the arms start from (seed 0, its own warm-up)."""
+    return [*WARMSTART, *NO_GC, "seed=0", "data.seed=0", *_validation_every(steps),
+            f"module.warmup_iters={max(1, steps // 10)}"]
+
+
+def arm_overrides(arm: str, seed: int, steps: int, warm_ckpt: Path) -> list[str]:
+    """One arm's continuation: the warm-start weights, a fresh optimiser, data order ``data.seed=seed``.
+
+    The two arms of a seed differ only in the GC keys of :data:`ARMS`.
+    """
+    return [*WARMSTART, *ARMS[arm], f"seed={seed}", f"data.seed={seed}", f"init_ckpt={warm_ckpt.resolve()}",
+            *_validation_every(steps), f"module.warmup_iters={WARMSTART_WARMUP}"]
+
+
+def with_consistent(curves: Mapping[str, Curve]) -> dict[str, Curve]:
+    """Adds ``val/stage3/consistent_pct`` = 100 − ``val/stage3/inconsistent_pct`` (share of judged pairs)."""
+    out = dict(curves)
+    if "val/stage3/inconsistent_pct" in curves:
+        out[CONSISTENT] = [(step, 100.0 - v) for step, v in curves["val/stage3/inconsistent_pct"]]
+    return out
+
+
+def regime_step(curves: Mapping[str, Curve], epe: float = REGIME_EPE,
+                consistent_pct: float = REGIME_CONSISTENT_PCT) -> int | None:
+    """The first validation step with EPE <= ``epe`` and consistent pairs >= ``consistent_pct`` (or None)."""
+    ok = dict(curves.get(CONSISTENT, []))
+    return next((step for step, value in curves["val/epe_intervals"]
+                 if value <= epe and ok.get(step, -math.inf) >= consistent_pct), None)
+
+
+def error_histogram(err: np.ndarray, count: np.ndarray, max_penalty: float, num_views: int) -> dict:
+    """Where GC puts its weight: stage-3 errors of consistent (``count == 0``) vs inconsistent pixels.
+
+    Args:
+        err: [P] |estimate − GT| of the valid pixels, depth intervals.
+        count: [P] inconsistent views per pixel (0..M), of the same estimate.
+        max_penalty, num_views: ξp = 1 + (max_penalty − 1) · count / M, the weight the GC loss gives a pixel.
+
+    Returns:
+        ``edges`` and, per group (``consistent``, ``inconsistent``), the pixel ``counts`` per bin of
+        :data:`HIST_EDGES` (the end bins include what lies beyond), ``pixels``, ``mean_err`` and
+        ``median_err``; ``consistent_pixel_pct``; ``weight_share_inconsistent``: the share of the GC weight
+        Σ ξp that the inconsistent pixels carry (compare with their share of the pixels).
+    """
+    xi = 1.0 + (max_penalty - 1.0) * count / num_views
+    bins = np.clip(np.searchsorted(HIST_EDGES, err, side="right") - 1, 0, len(HIST_EDGES) - 2)
+    out = {"edges": HIST_EDGES.tolist()}
+    for name, sel in (("consistent", count == 0), ("inconsistent", count > 0)):
+        e = err[sel]
+        out[name] = {"counts": np.bincount(bins[sel], minlength=len(HIST_EDGES) - 1).tolist(),
+                     "pixels": int(sel.sum()), "mean_err": float(e.mean()) if e.size else None,
+                     "median_err": float(np.median(e)) if e.size else None}
+    out["consistent_pixel_pct"] = 100.0 * out["consistent"]["pixels"] / max(1, err.size)
+    out["weight_share_inconsistent"] = float(xi[count > 0].sum() / xi.sum()) if err.size else None
+    return out
+
+
+def _validation_errors(run_dir: Path, ckpt: Path, batches: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """Stage-3 |error| (intervals) and inconsistent-view counts of ``ckpt``'s network on the first
+    ``batches`` validation batches of ``run_dir``'s configuration (in this process).
+
+    Returns:
+        err [P], count [P] over the valid pixels, and M.
+    """
+    import torch
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    from gcmvs.lit.checkpoint import load_weights
+
+    cfg = OmegaConf.load(run_dir / "run_config.yaml")
+    OmegaConf.update(cfg, "paths.root_dir", os.getcwd())  # what ${hydra:runtime.cwd} was for the run
+    OmegaConf.update(cfg, "gc.max_penalty", GC_MAX_PENALTY)  # the counts do not depend on it
+    datamodule, model, penalty = instantiate(cfg.data), instantiate(cfg.model), instantiate(cfg.gc)
+    load_weights(model, ckpt).eval()
+    datamodule.prepare_data()
+    datamodule.setup("validate")
+    errs, counts = [], []
+    m = penalty.num_gc_views
+    with torch.no_grad():
+        for i, batch in enumerate(datamodule.val_dataloader()):
+            if i >= batches:
+                break
+            depth = model(batch)["stage3"]["depth"]
+            xi, _ = penalty("stage3", depth, batch)
+            mask = batch["mask"]["stage3"] > 0.5
+            err = (depth - batch["depth"]["stage3"]).abs() / batch["depth_interval"][:, None, None]
+            errs.append(err[mask].double().numpy())
+            counts.append(torch.round((xi[mask] - 1) * m).long().numpy())  # ξp = 1 + count / M exactly
+    return np.concatenate(errs), np.concatenate(counts), m
+
+
+def run_warmstart(seeds: Sequence[int], out: Path, pretrain_steps: int, steps: int,
+                  hist_batches: int = 8) -> dict:
+    """Pretrain, warm-start both arms per seed; write ``curves.csv``, ``summary.json``, ``warmstart.png``."""
+    pre_dir = out / "runs" / "pretrain"
+    train(pre_dir, pretrain_overrides(pretrain_steps))
+    warm = out / "warmstart.ckpt"
+    if not warm.is_file():  # the pretrain run is finished: its newest step checkpoint is its last step
+        newest = _newest_checkpoint(pre_dir)
+        if newest is None:
+            raise StudyError(f"{pre_dir}: finished, but no step checkpoint to warm-start from")
+        tmp = warm.with_name(f".{warm.name}.{os.getpid()}.tmp")
+        shutil.copyfile(newest, tmp)
+        os.replace(tmp, warm)
+    pre_curves = with_consistent(read_curves(pre_dir / "csv" / "metrics.csv"))
+    curves: dict[tuple[str, int], dict[str, Curve]] = {}
+    for seed in seeds:
+        for arm in ARMS:
+            run_dir = out / "runs" / f"{arm}_seed{seed}"
+            train(run_dir, arm_overrides(arm, seed, steps, warm))
+            curves[(arm, seed)] = with_consistent(read_curves(run_dir / "csv" / "metrics.csv"))
+            if CONSISTENT not in curves[(arm, seed)]:
+                raise StudyError(f"{run_dir / 'csv' / 'metrics.csv'}: no val/stage3/inconsistent_pct logged")
+
+    def measured(runs: Sequence[tuple[Path, Path]]) -> dict:  # (run folder, checkpoint) pooled
+        got = [_validation_errors(run_dir, ckpt, hist_batches) for run_dir, ckpt in runs]
+        return error_histogram(np.concatenate([g[0] for g in got]), np.concatenate([g[1] for g in got]),
+                               GC_MAX_PENALTY, got[0][2])
+
+    hists = {"warm_start": measured([(pre_dir, warm)])}
+    for arm in ARMS:
+        arm_dirs = [out / "runs" / f"{arm}_seed{s}" for s in seeds]
+        hists[arm] = measured([(d, _newest_checkpoint(d)) for d in arm_dirs])
+    summary = summarise_warmstart(pre_curves, curves, hists, seeds, pretrain_steps, steps)
+    atomic_write(out / "curves.csv", curves_csv("warmstart", {("pretrain", 0): pre_curves, **curves}))
+    atomic_write(out / "summary.json", (json.dumps(summary, indent=2, allow_nan=False) + "\n").encode())
+    atomic_write(out / "warmstart.png", warmstart_figure(curves, hists, seeds))
+    return summary
+
+
+def summarise_warmstart(pre_curves: Mapping[str, Curve],
+                        curves: Mapping[tuple[str, int], Mapping[str, Curve]], hists: Mapping[str, dict],
+                        seeds: Sequence[int], pretrain_steps: int, steps: int) -> dict:
+    """``summary.json`` of the warm-start study."""
+    metric = "val/epe_intervals"
+    per_seed = {str(s): reach_ratio(curves[("gc", s)][metric], curves[("no_gc", s)][metric]) for s in seeds}
+    pre_final = {m: c[-1][1] for m, c in pre_curves.items() if m in (metric, CONSISTENT)}
+    return {
+        "study": "warmstart", "metric": metric, "seeds": list(seeds), "steps": steps,
+        "pretrain_steps": pretrain_steps, "settings": WARMSTART, "arms": ARMS,
+        "regime": {"epe_max": REGIME_EPE, "consistent_pct_min": REGIME_CONSISTENT_PCT,
+                   "pretrain_first_step": regime_step(pre_curves), "pretrain_final": pre_final,
+                   "warm_start_in_regime": (
+                       pre_final.get(metric, math.inf) <= REGIME_EPE
+                       and pre_final.get(CONSISTENT, -math.inf) >= REGIME_CONSISTENT_PCT)},
+        "final": {arm: {m: spread([curves[(arm, s)][m][-1][1] for s in seeds]) for m in (metric, CONSISTENT)}
+                  for arm in ARMS},
+        "ratio_definition": " ".join(reach_ratio.__doc__.split("\n\n")[1].split()),
+        "pairs": {"gc vs no_gc": {"per_seed": per_seed,
+                                  "ratio": spread([r["ratio"] for r in per_seed.values()])}},
+        "histograms": dict(hists),
+    }
+
+
+def warmstart_figure(curves: Mapping[tuple[str, int], Mapping[str, Curve]], hists: Mapping[str, dict],
+                     seeds: Sequence[int]) -> bytes:
+    """Val EPE and consistent share per arm (mean, min-max band), and the error histograms (PNG)."""
+    fig = Figure(figsize=(14.0, 3.8))
+    for i, metric in enumerate(("val/epe_intervals", CONSISTENT)):
+        ax = fig.add_subplot(1, 3, i + 1)
+        for arm in ARMS:
+            steps, mean, low, high = seed_band([curves[(arm, s)][metric] for s in seeds])
+            line, = ax.plot(steps, mean, marker=".", label=arm)
+            ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
+        ax.set_xlabel("steps after the warm start")
+        ax.set_ylabel(metric)
+        ax.grid(alpha=0.3)
+        ax.legend()
+    ax = fig.add_subplot(1, 3, 3)
+    centres = np.sqrt(HIST_EDGES[1:] * HIST_EDGES[:-1])
+    for name, style in (("warm_start", "-"), ("gc", "--"), ("no_gc", ":")):
+        for group, colour in (("consistent", "tab:green"), ("inconsistent", "tab:red")):
+            total = max(1, hists[name]["consistent"]["pixels"] + hists[name]["inconsistent"]["pixels"])
+            ax.plot(centres, np.asarray(hists[name][group]["counts"]) / total, style, color=colour,
+                    label=f"{name}, {group}")
+    ax.set_xscale("log")
+    ax.set_xlabel("stage-3 |error| (depth intervals)")
+    ax.set_ylabel("share of valid pixels")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.suptitle(f"warm start: mean over seeds {list(seeds)}, band = min-max; histograms pooled over seeds")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=80)
+    return buf.getvalue()
+
+
 def _report(summary: dict) -> str:
     def num(x: float | None) -> str:
         return "n/a" if x is None or not math.isfinite(x) else f"{x:.3g}"
 
     lines = [f"{summary['study']} ({summary['metric']}, seeds {summary['seeds']}, {summary['steps']} steps)"]
+    if "regime" in summary:
+        r = summary["regime"]
+        lines.append(f"  pretrain ({summary['pretrain_steps']} steps): final {r['pretrain_final']}; in the "
+                     f"regime from step {r['pretrain_first_step']}")
     for variant, final in summary["final"].items():
+        final = final.get(summary["metric"], final)
         lines.append(f"  {variant}: final {num(final['mean'])} (min {num(final['min'])}, "
                      f"max {num(final['max'])})")
+    for name, h in summary.get("histograms", {}).items():
+        lines.append(f"  {name}: {num(h['consistent_pixel_pct'])} % consistent pixels, mean error "
+                     f"consistent {num(h['consistent']['mean_err'])} / inconsistent "
+                     f"{num(h['inconsistent']['mean_err'])} intervals, GC weight share of inconsistent "
+                     f"pixels {num(h['weight_share_inconsistent'])}")
     for pair, result in summary.get("pairs", {}).items():
         per_seed = ", ".join(num(r["ratio"]) if r["reached"] else "not reached"
                              for r in result["per_seed"].values())
@@ -295,18 +529,26 @@ def _report(summary: dict) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m gcmvs.experiments.studies", description=__doc__.split(
         "\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("study", choices=sorted(STUDIES))
+    parser.add_argument("study", choices=sorted([*STUDIES, "warmstart"]))
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--out", type=Path, default=None, help="default: outputs/studies/<study>")
-    parser.add_argument("--steps", type=int, default=60, help="training steps per run (default 60)")
+    parser.add_argument("--steps", type=int, default=None,
+                        help="training steps per run (default 60; warmstart: per arm, default 80)")
+    parser.add_argument("--pretrain-steps", type=int, default=WARMSTART_PRETRAIN,
+                        help="warmstart: steps of the no-GC run the arms start from "
+                             f"(default {WARMSTART_PRETRAIN})")
     args = parser.parse_args(argv)
-    if args.steps < 1:
-        parser.error(f"--steps must be >= 1, got {args.steps}")
+    args.steps = args.steps or (WARMSTART_STEPS if args.study == "warmstart" else 60)
+    if min(args.steps, args.pretrain_steps) < 1:
+        parser.error(f"--steps and --pretrain-steps must be >= 1, got {args.steps}, {args.pretrain_steps}")
     if len(set(args.seeds)) != len(args.seeds):
         parser.error(f"--seeds: repeated seed in {args.seeds}")
     out = args.out or Path("outputs") / "studies" / args.study
     try:
-        summary = run_study(args.study, args.seeds, out, args.steps)
+        if args.study == "warmstart":
+            summary = run_warmstart(args.seeds, out, args.pretrain_steps, args.steps)
+        else:
+            summary = run_study(args.study, args.seeds, out, args.steps)
     except StudyError as err:
         print(f"gcmvs.experiments.studies: error: {err}", file=sys.stderr)
         return 1

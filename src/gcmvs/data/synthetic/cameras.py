@@ -78,18 +78,20 @@ def cap_directions(num_views: int, axis: np.ndarray, half_angle: float) -> np.nd
     return local @ np.stack([e1, e2, axis])
 
 
-def orbit_directions(num_views: int, elevation: np.ndarray, azimuth0: float = 0.0) -> np.ndarray:
+def orbit_directions(num_views: int, elevation: np.ndarray, azimuth0: float = 0.0,
+                     arc: float = 2.0 * np.pi) -> np.ndarray:
     """Unit directions on a ring around the z axis (an object-centred orbit, e.g. a hand-held capture).
 
     Args:
-        num_views: V, evenly spaced in azimuth over 360°.
+        num_views: V, evenly spaced in azimuth over ``arc``.
         elevation: [V] elevation above the xy plane, radians.
         azimuth0: azimuth of view 0, radians.
+        arc: azimuth span, radians (2π: a full orbit; less: an arc of densely overlapping views).
 
     Returns:
         [V, 3] unit vectors in the frame whose z axis is "up".
     """
-    az = azimuth0 + 2.0 * np.pi * np.arange(num_views) / num_views
+    az = azimuth0 + arc * np.arange(num_views) / num_views
     ce = np.cos(elevation)
     return np.stack([ce * np.cos(az), ce * np.sin(az), np.sin(elevation)], axis=-1)
 

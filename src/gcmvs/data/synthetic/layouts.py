@@ -37,7 +37,9 @@ from gcmvs.data.synthetic.cameras import (
 from gcmvs.data.synthetic.evalgt import atomic_path, stl_points, write_dtu_eval_gt
 from gcmvs.data.synthetic.render import Hits, Renderer, shade
 from gcmvs.data.synthetic.scene import (
+    EASY,
     Scene,
+    SceneStyle,
     light_directions,
     make_scene,
     random_world_from_table,
@@ -46,6 +48,7 @@ from gcmvs.data.synthetic.scene import (
 from gcmvs.data.synthetic.viewselect import pair_scores, select_pairs, visibility
 
 __all__ = [
+    "STYLES",
     "DTU_DEPTH_INTERVAL",
     "DTU_DEPTH_MIN",
     "DTU_NUM_DEPTH",
@@ -54,6 +57,7 @@ __all__ = [
     "GENERATOR_VERSION",
     "DTUCrop",
     "Rig",
+    "check_style",
     "dtu_crop",
     "generate",
     "scene_name",
@@ -61,6 +65,10 @@ __all__ = [
 ]
 
 FORMATS = ("dtu", "dtu_test", "blendedmvs", "tnt")
+#: Scene styles (BlendedMVS layout only besides the default): ``easy`` is one or two convex objects with a
+#: high-contrast texture, seen from a 60° arc of cameras (neighbours ~4° apart at 16 views, so most pixels
+#: reproject inside the source images) further away with a longer focal length (a smaller depth span).
+STYLES = ("default", "easy")
 GENERATOR_VERSION = 1  # bump when the files for a given seed change, so that cached datasets are rebuilt
 
 DTU_DEPTH_MIN, DTU_DEPTH_INTERVAL, DTU_NUM_DEPTH = 425.0, 2.5, 192
@@ -135,6 +143,13 @@ def dtu_crop(height: int, width: int) -> DTUCrop:
     return DTUCrop(height, width, 2 * half_h, 2 * half_w, ((half_w - width) // 2, (half_h - height) // 2))
 
 
+def check_style(fmt: str, style: str) -> None:
+    """ValueError unless ``style`` is one of :data:`STYLES` and available for ``fmt``."""
+    if style not in STYLES or (style != "default" and fmt != "blendedmvs"):
+        raise ValueError(f"unknown scene style {style!r} for format {fmt!r}; expected one of "
+                         f"{', '.join(STYLES)} (styles other than default: blendedmvs only)")
+
+
 def _world_extrinsics(ext_table_mm: np.ndarray, world_from_table: np.ndarray, unit: float) -> np.ndarray:
     """Extrinsics built in the table frame (mm) → world frame (scene units): ``D · E · (T · D)^-1``."""
     d = np.diag([unit, unit, unit, 1.0])
@@ -169,10 +184,12 @@ def _dtu_rig(seed: int, views: int, crop: DTUCrop) -> tuple[Rig, np.ndarray, np.
 
 def _orbit_rig(rng: np.random.Generator, views: int, height: int, width: int, world: np.ndarray, unit: float,
                elevation_deg: tuple[float, float], radius_mm: tuple[float, float],
-               focal: tuple[float, float]) -> Rig:
-    """Object-centred ring of cameras (BlendedMVS, Tanks and Temples), focal length as a multiple of W."""
+               focal: tuple[float, float], arc_deg: float = 360.0) -> Rig:
+    """Object-centred ring (or arc) of cameras (BlendedMVS, Tanks and Temples), focal length as a multiple
+    of W."""
     target = np.array([0.0, 0.0, 40.0]) + rng.uniform(-10, 10, 3)
-    dirs = orbit_directions(views, np.deg2rad(rng.uniform(*elevation_deg, views)), rng.uniform(0, 2 * np.pi))
+    dirs = orbit_directions(views, np.deg2rad(rng.uniform(*elevation_deg, views)), rng.uniform(0, 2 * np.pi),
+                            np.deg2rad(arc_deg))
     centres = camera_centres(target, dirs, rng.uniform(*radius_mm, views))
     ext = look_at(centres, target, np.array([0.0, 0.0, 1.0]), roll=np.deg2rad(rng.uniform(-3, 3, views)))
     fx = width * rng.uniform(*focal) * rng.uniform(0.995, 1.005, views)
@@ -181,14 +198,15 @@ def _orbit_rig(rng: np.random.Generator, views: int, height: int, width: int, wo
 
 
 def synthetic_scene(fmt: str, seed: int, index: int, views: int, height: int,
-                    width: int) -> tuple[Scene, Rig]:
+                    width: int, style: str = "default") -> tuple[Scene, Rig]:
     """The scene and rig that :func:`generate` uses for scene ``index`` (0-based; DTU scan ``index + 1``).
 
     The rig is at render resolution: for ``dtu``/``dtu_test`` the raw ``1600 s × 1200 s`` cameras, i.e. the
-    ``dtu_test`` cameras; otherwise the image cameras.
+    ``dtu_test`` cameras; otherwise the image cameras. ``style``: one of :data:`STYLES`.
     """
     if fmt not in FORMATS:
         raise ValueError(f"unknown format {fmt!r}; expected one of {', '.join(FORMATS)}")
+    check_style(fmt, style)
     if views < 2 or height < 1 or width < 1:
         raise ValueError(f"need at least 2 views and a positive image size, got {views} views, "
                          f"{height} x {width}")
@@ -200,12 +218,16 @@ def synthetic_scene(fmt: str, seed: int, index: int, views: int, height: int,
         return make_scene(rng, world, 1.0, texture_wavelength_mm=3 * footprint_mm), rig
     unit = float(np.exp(rng.uniform(np.log(1e-3), np.log(1e-2)))) if fmt == "blendedmvs" else 1e-3
     world = random_world_from_table(rng, unit)
-    if fmt == "blendedmvs":
+    if style == "easy":
+        rig = _orbit_rig(rng, views, height, width, world, unit, (40, 60), (600, 700), (1.6, 2.0),
+                         arc_deg=60.0)
+    elif fmt == "blendedmvs":
         rig = _orbit_rig(rng, views, height, width, world, unit, (15, 45), (380, 550), (1.0, 1.4))
     else:
         rig = _orbit_rig(rng, views, height, width, world, unit, (10, 35), (420, 650), (0.8, 1.1))
     footprint_mm = 650.0 / rig.intrinsics[:, 0, 0].min()
-    return make_scene(rng, world, unit, 3 * footprint_mm, ground_half_size=450.0), rig
+    return make_scene(rng, world, unit, 3 * footprint_mm, ground_half_size=450.0,
+                      style=EASY if style == "easy" else SceneStyle()), rig
 
 
 def _scene_pairs(scene: Scene, rig: Rig, depths: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -301,11 +323,11 @@ def scene_name(fmt: str, seed: int, index: int) -> tuple[str, ...]:
 
 
 def _generate_orbit(out: Path, fmt: str, scenes: int, views: int, height: int, width: int, seed: int,
-                    progress: bool) -> list[Path]:
+                    progress: bool, style: str) -> list[Path]:
     paths = []
     with _progress(fmt, scenes * views, progress) as bar:
         for index in range(scenes):
-            scene, rig = synthetic_scene(fmt, seed, index, views, height, width)
+            scene, rig = synthetic_scene(fmt, seed, index, views, height, width, style)
             folder = out.joinpath(*scene_name(fmt, seed, index))
             rng = _rng(fmt, seed, index + 1, 1)
             light = light_directions(scene, rng.uniform(0, 360, 1), rng.uniform(50, 80, 1))
@@ -347,7 +369,7 @@ def _write_list(path: Path, names: Iterable[str]) -> None:
 
 
 def generate(fmt: str, out: str | os.PathLike, scenes: int = 2, views: int = 16, height: int = 128,
-             width: int = 160, seed: int = 0, progress: bool = True) -> list[Path]:
+             width: int = 160, seed: int = 0, progress: bool = True, style: str = "default") -> list[Path]:
     """Write a synthetic dataset in one of the real layouts.
 
     Args:
@@ -360,6 +382,7 @@ def generate(fmt: str, out: str | os.PathLike, scenes: int = 2, views: int = 16,
             depth maps are ``1200 s × 1600 s``).
         seed: fixes every file.
         progress: show a progress bar.
+        style: scene style, one of :data:`STYLES` (``easy``: BlendedMVS layout only).
 
     Returns:
         One folder per scene: ``Rectified/scan{n}_train`` (dtu), ``scan{n}`` (dtu_test), ``{scene id}``
@@ -369,7 +392,8 @@ def generate(fmt: str, out: str | os.PathLike, scenes: int = 2, views: int = 16,
         raise ValueError(f"unknown format {fmt!r}; expected one of {', '.join(FORMATS)}")
     if scenes < 1:
         raise ValueError(f"need at least one scene, got {scenes}")
+    check_style(fmt, style)
     out = Path(out)
     if fmt in ("dtu", "dtu_test"):
         return _generate_dtu(out, fmt, scenes, views, height, width, seed, progress)
-    return _generate_orbit(out, fmt, scenes, views, height, width, seed, progress)
+    return _generate_orbit(out, fmt, scenes, views, height, width, seed, progress, style)

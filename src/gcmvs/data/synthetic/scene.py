@@ -16,7 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 import open3d as o3d
 
-__all__ = ["Scene", "Texture", "light_directions", "make_scene", "random_world_from_table", "sample_surface"]
+__all__ = ["EASY", "Scene", "SceneStyle", "Texture", "light_directions", "make_scene",
+           "random_world_from_table", "sample_surface"]
 
 GROUND = 0  # object index of the ground plane
 _SAMPLE_CHUNK = 1 << 20  # surface samples drawn at once by sample_surface(spacing_mm=...)
@@ -36,16 +37,18 @@ class Texture:
     frequencies: np.ndarray
     phases: np.ndarray
     amplitudes: np.ndarray
+    gain: float = 1.5  # of the tanh squashing: larger = more binary, higher-contrast patterns
 
     @classmethod
-    def random(cls, rng: np.random.Generator, wavelength_mm: tuple[float, float], num: int = 24) -> Texture:
+    def random(cls, rng: np.random.Generator, wavelength_mm: tuple[float, float], num: int = 24,
+               gain: float = 1.5) -> Texture:
         """Sinusoids with log-uniform wavelengths in ``wavelength_mm`` and uniformly random orientations."""
         lam = np.exp(rng.uniform(np.log(wavelength_mm[0]), np.log(wavelength_mm[1]), num))
         d = rng.normal(size=(num, 3))
         d /= np.linalg.norm(d, axis=1, keepdims=True)
         amp = lam**0.25  # coarse structure a little stronger; fine detail keeps every patch textured
         amp /= np.sqrt(0.5 * np.sum(amp**2))
-        return cls(d / lam[:, None], rng.uniform(0, 2 * np.pi, num), amp)
+        return cls(d / lam[:, None], rng.uniform(0, 2 * np.pi, num), amp, gain)
 
     def __call__(self, points: np.ndarray, table_from_world: np.ndarray | None = None) -> np.ndarray:
         """Texture values [N] float32 in (0, 1) at [N, 3] points.
@@ -61,7 +64,7 @@ class Texture:
         arg = np.einsum("nd,kd->nk", points.astype(np.float32), w.astype(np.float32))
         arg += phase.astype(np.float32)
         f = np.einsum("nk,k->n", np.sin(arg), self.amplitudes.astype(np.float32))
-        return 0.5 + 0.5 * np.tanh(1.5 * f)
+        return 0.5 + 0.5 * np.tanh(self.gain * f)
 
 
 @dataclass(frozen=True)
@@ -130,6 +133,34 @@ class Scene:
         ns = np.einsum("sk,skd->sd", w, vn)
         n[smooth] = ns / np.maximum(np.linalg.norm(ns, axis=1, keepdims=True), 1e-12)
         return n
+
+
+@dataclass(frozen=True)
+class SceneStyle:
+    """How hard a scene is to match: which objects, how many, and how strong the texture.
+
+    Attributes:
+        concave: one torus or L-shape always among the objects (concavities and self-occlusion).
+        kinds: the kinds the other objects are drawn from.
+        extra: [low, high) number of other objects.
+        texture_gain: :attr:`Texture.gain`.
+        dark, bright: ranges of the objects' albedo at texture values 0 and 1.
+        ground: [2, 3] ground albedo at texture values 0 and 1 (scaled by a random 0.85–1.15).
+    """
+
+    concave: bool = True
+    kinds: tuple[str, ...] = ("box", "sphere", "torus", "lshape")
+    extra: tuple[int, int] = (2, 5)
+    texture_gain: float = 1.5
+    dark: tuple[float, float] = (0.10, 0.45)
+    bright: tuple[float, float] = (0.55, 0.95)
+    ground: tuple[tuple[float, ...], ...] = ((0.22, 0.2, 0.18), (0.75, 0.72, 0.66))
+
+
+#: Easier to match than the default: one or two convex objects (fewer occlusion edges) and a near-binary,
+#: high-contrast texture everywhere.
+EASY = SceneStyle(concave=False, kinds=("box", "sphere"), extra=(1, 3), texture_gain=4.0, dark=(0.03, 0.15),
+                  bright=(0.8, 0.98), ground=((0.06, 0.05, 0.05), (0.92, 0.9, 0.85)))
 
 
 def _affine(m: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -201,8 +232,9 @@ def _vertex_normals(v: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 def make_scene(rng: np.random.Generator, world_from_table: np.ndarray, unit: float,
                texture_wavelength_mm: float, ground_half_size: float = 200.0,
-               object_radius: float = 80.0) -> Scene:
-    """A random scene: 3–5 objects (at least one concave) on a square textured ground plane.
+               object_radius: float = 80.0, style: SceneStyle = SceneStyle()) -> Scene:
+    """A random scene: 3–5 objects (at least one concave; :class:`SceneStyle` changes this) on a square
+    textured ground plane.
 
     Args:
         rng: source of all randomness (per-seed deterministic).
@@ -211,9 +243,10 @@ def make_scene(rng: np.random.Generator, world_from_table: np.ndarray, unit: flo
         texture_wavelength_mm: shortest texture wavelength; choose a few pixel footprints to avoid aliasing.
         ground_half_size: half side of the ground square, mm.
         object_radius: objects are placed within this distance of the table origin, mm.
+        style: objects and texture; the default draws exactly what it drew before styles existed.
     """
-    kinds = ["ground", str(rng.choice(["torus", "lshape"]))]
-    kinds += [str(k) for k in rng.choice(["box", "sphere", "torus", "lshape"], size=rng.integers(2, 5))]
+    kinds = ["ground", str(rng.choice(["torus", "lshape"]))] if style.concave else ["ground"]
+    kinds += [str(k) for k in rng.choice(list(style.kinds), size=rng.integers(*style.extra))]
     verts, tris, vnorms, objs = [], [], [], []
     placed: list[tuple[np.ndarray, float]] = []
     g = ground_half_size
@@ -246,9 +279,9 @@ def make_scene(rng: np.random.Generator, world_from_table: np.ndarray, unit: flo
     fn /= np.linalg.norm(fn, axis=1, keepdims=True)
 
     colours = np.empty((len(kinds), 2, 3), np.float32)
-    colours[:, 0] = rng.uniform(0.10, 0.45, (len(kinds), 3))
-    colours[:, 1] = rng.uniform(0.55, 0.95, (len(kinds), 3))
-    colours[GROUND] = np.array([[0.22, 0.2, 0.18], [0.75, 0.72, 0.66]]) * rng.uniform(0.85, 1.15)
+    colours[:, 0] = rng.uniform(*style.dark, (len(kinds), 3))
+    colours[:, 1] = rng.uniform(*style.bright, (len(kinds), 3))
+    colours[GROUND] = np.array(style.ground) * rng.uniform(0.85, 1.15)
 
     up = rot[:, 2]
     plane = np.append(up, -up @ shift - _PLANE_LIFT_MM * unit)
@@ -261,7 +294,8 @@ def make_scene(rng: np.random.Generator, world_from_table: np.ndarray, unit: flo
         object_smooth=np.array([k in ("sphere", "torus") for k in kinds]),
         object_kinds=tuple(kinds),
         colours=colours,
-        texture=Texture.random(rng, (texture_wavelength_mm, 10 * texture_wavelength_mm)),
+        texture=Texture.random(rng, (texture_wavelength_mm, 10 * texture_wavelength_mm),
+                               gain=style.texture_gain),
         world_from_table=world_from_table,
         unit=unit,
         plane=plane,
