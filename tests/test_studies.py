@@ -1,5 +1,7 @@
-"""The studies' analysis against hand-made curves with known answers, the CSV reader, and one tiny study run
-end to end through ``python -m gcmvs.experiments.studies`` (two trainings of one step each)."""
+"""The studies' analysis against hand-made curves with known answers, the CSV reader, one tiny study run end
+to end through ``python -m gcmvs.experiments.studies`` (two trainings of one step each), and the warm-start
+study's machinery (histograms against a loop, the regime test, and a tiny run: shared start, same data order,
+resume)."""
 
 from __future__ import annotations
 
@@ -7,17 +9,25 @@ import csv
 import json
 import math
 
+import numpy as np
 import pytest
 
 from gcmvs.experiments import studies
 from gcmvs.experiments.studies import (
+    ARMS,
+    CONSISTENT,
     CURVES_HEADER,
+    HIST_EDGES,
     StudyError,
+    arm_overrides,
     curve_spread,
+    error_histogram,
     reach_ratio,
     read_curves,
+    regime_step,
     spread,
     steps_to_reach,
+    with_consistent,
 )
 
 
@@ -116,3 +126,106 @@ def test_tiny_study_end_to_end_and_reused(tmp_path, monkeypatch, capsys):
 
     assert studies.main(["stability", "--seeds", "3", "--steps", "1", "--out", str(out)]) == 0
     assert capsys.readouterr().out.count("reusing") == 2  # finished runs are not trained again
+
+
+def test_error_histogram_matches_loop_reference():
+    rng = np.random.default_rng(0)
+    err = np.concatenate([10 ** rng.uniform(-3, 3, 500), [HIST_EDGES[0], HIST_EDGES[-1]]])
+    # keep every value away from the bin edges (ratio 10^(1/6) apart) so that float rounding cannot move one
+    near = np.min(np.abs(np.log(err[:, None]) - np.log(HIST_EDGES[None, 1:-1])), axis=1) < 1e-9
+    err = err[~near]
+    count = rng.integers(0, 5, err.size)
+    h = error_histogram(err, count, max_penalty=2.0, num_views=4)
+
+    nbins = len(HIST_EDGES) - 1
+    expect = {"consistent": [0] * nbins, "inconsistent": [0] * nbins}
+    xi_all = xi_bad = 0.0
+    for e, c in zip(err.tolist(), count.tolist(), strict=True):
+        k = 0
+        while k < nbins - 1 and e >= HIST_EDGES[k + 1]:  # the end bins take what lies outside the edges
+            k += 1
+        expect["consistent" if c == 0 else "inconsistent"][k] += 1
+        xi = 1.0 + c / 4
+        xi_all += xi
+        xi_bad += xi if c > 0 else 0.0
+    assert h["consistent"]["counts"] == expect["consistent"]
+    assert h["inconsistent"]["counts"] == expect["inconsistent"]
+    good = err[count == 0]
+    assert h["consistent"]["pixels"] == good.size and h["inconsistent"]["pixels"] == err.size - good.size
+    # float64 sums of ~500 terms of size <= 1e3: relative error ~1e-13
+    assert h["consistent"]["mean_err"] == pytest.approx(sum(good.tolist()) / good.size, rel=1e-12)
+    assert h["consistent_pixel_pct"] == pytest.approx(100 * good.size / err.size, rel=1e-12)
+    assert h["weight_share_inconsistent"] == pytest.approx(xi_bad / xi_all, rel=1e-12)
+    empty = error_histogram(np.zeros(0), np.zeros(0, np.int64), 2.0, 4)
+    assert empty["weight_share_inconsistent"] is None and empty["consistent"]["mean_err"] is None
+
+
+def test_regime_step_needs_both_conditions():
+    epe = [(10, 3.0), (20, 1.9), (30, 1.5), (40, 2.5)]
+    bad = [(10, 40.0), (20, 60.0), (30, 50.0), (40, 10.0)]
+    curves = with_consistent({"val/epe_intervals": epe, "val/stage3/inconsistent_pct": bad})
+    assert curves[CONSISTENT] == [(10, 60.0), (20, 40.0), (30, 50.0), (40, 90.0)]
+    assert regime_step(curves) == 30  # step 10: EPE too high; 20: too few consistent; 30: both (50 counts)
+    assert regime_step(curves, epe=1.0) is None
+    assert regime_step({"val/epe_intervals": [(10, 0.5)]}) is None  # consistency not logged: never
+
+
+def test_arms_differ_only_in_the_gc_keys(tmp_path):
+    gc, no_gc = (arm_overrides(arm, 3, 20, tmp_path / "w.ckpt") for arm in ("gc", "no_gc"))
+    assert [o for o in no_gc if o not in gc] == ARMS["no_gc"] and [o for o in gc if o not in no_gc] == []
+    assert f"init_ckpt={(tmp_path / 'w.ckpt').resolve()}" in gc and "data.seed=3" in gc
+
+
+def _train_rows(run_dir):
+    with open(run_dir / "csv" / "metrics.csv", newline="") as f:
+        return {int(r["step"]): float(r["train/stage3/epe"]) for r in csv.DictReader(f)
+                if r["train/stage3/epe"]}
+
+
+@pytest.mark.slow
+def test_tiny_warmstart_shared_start_same_data_and_resume(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "ws"
+    args = ["warmstart", "--seeds", "3", "--steps", "2", "--pretrain-steps", "2", "--out", str(out)]
+    assert studies.main(args) == 0
+    runs = out / "runs"
+    warm = out / "warmstart.ckpt"
+    # the warm start is the pretrain run's last checkpoint, and both arms loaded exactly that file
+    pre_ckpt = runs / "pretrain" / "checkpoints" / "step00000002.ckpt"
+    assert warm.read_bytes() == pre_ckpt.read_bytes()
+    for arm in ARMS:
+        assert f"network weights from {warm.resolve()}" in (runs / f"{arm}_seed3" / "train.log").read_text()
+    # same weights and the same first batch: the first step's stage-3 error (before any update) is identical
+    # in both arms, bit for bit (deterministic CPU); the pretrain run (random weights) differs
+    gc, no_gc = _train_rows(runs / "gc_seed3"), _train_rows(runs / "no_gc_seed3")
+    assert gc[0] == no_gc[0] and gc[0] != _train_rows(runs / "pretrain")[0]
+
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["study"] == "warmstart" and summary["seeds"] == [3]
+    assert (summary["steps"], summary["pretrain_steps"]) == (2, 2)
+    assert set(summary["regime"]) == {"epe_max", "consistent_pct_min", "pretrain_first_step",
+                                      "pretrain_final", "warm_start_in_regime"}
+    assert set(summary["final"]) == set(ARMS)
+    assert set(summary["final"]["gc"]) == {"val/epe_intervals", CONSISTENT}
+    ratio = summary["pairs"]["gc vs no_gc"]
+    assert set(ratio["per_seed"]) == {"3"} and ratio["ratio"]["total"] == 1
+    for name in ("warm_start", *ARMS):
+        h = summary["histograms"][name]
+        pixels = h["consistent"]["pixels"] + h["inconsistent"]["pixels"]
+        assert pixels > 0 and sum(h["consistent"]["counts"]) + sum(h["inconsistent"]["counts"]) == pixels
+    with open(out / "curves.csv", newline="") as f:
+        variants = {r["variant"] for r in csv.DictReader(f)}
+    assert variants == {"pretrain", "gc", "no_gc"}
+    assert (out / "warmstart.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    # killed after its last checkpoint, before it recorded the end: the rerun resumes it (and nothing else)
+    record = runs / "no_gc_seed3" / "metrics.json"
+    state = json.loads(record.read_text())
+    record.write_text(json.dumps({**state, "status": "running"}))
+    before, mtime = (out / "summary.json").read_text(), warm.stat().st_mtime_ns
+    capsys.readouterr()
+    assert studies.main(args) == 0
+    printed = capsys.readouterr().out
+    assert printed.count("reusing") == 2 and f"training {runs / 'no_gc_seed3'}" in printed
+    assert json.loads(record.read_text())["status"] == "finished" and warm.stat().st_mtime_ns == mtime
+    assert json.loads((out / "summary.json").read_text())["final"] == json.loads(before)["final"]
