@@ -12,6 +12,8 @@ import math
 import numpy as np
 import pytest
 
+from gcmvs.consistency import GCPenalty
+from gcmvs.data.datamodules import SyntheticBlendedMVSDataModule
 from gcmvs.experiments import studies
 from gcmvs.experiments.studies import (
     ARMS,
@@ -229,3 +231,34 @@ def test_tiny_warmstart_shared_start_same_data_and_resume(tmp_path, monkeypatch,
     assert printed.count("reusing") == 2 and f"training {runs / 'no_gc_seed3'}" in printed
     assert json.loads(record.read_text())["status"] == "finished" and warm.stat().st_mtime_ns == mtime
     assert json.loads((out / "summary.json").read_text())["final"] == json.loads(before)["final"]
+
+
+def _gt_consistency(tmp_path, style):
+    """Share (%) of valid stage-3 pixels whose GT depth is consistent in all M = 4 views, over 6 samples."""
+    dm = SyntheticBlendedMVSDataModule(tmp_path / "cache", scenes=2, views=12, height=32, width=64,
+                                       style=style, num_views_net=3, num_gc_views=4, num_depth=128,
+                                       num_workers=0)
+    assert dm.root.name.endswith("_easy") == (style == "easy")  # another style, another cached dataset
+    dm.prepare_data()
+    dm.setup("fit")
+    gc = GCPenalty(num_gc_views=4)
+    good = total = 0
+    for i, batch in enumerate(dm.train_dataloader()):
+        if i == 6:
+            break
+        xi, _ = gc("stage3", batch["depth"]["stage3"], batch)
+        mask = batch["mask"]["stage3"] > 0.5
+        good += int(((xi == 1) & mask).sum())
+        total += int(mask.sum())
+    assert total > 0
+    return 100 * good / total
+
+
+def test_easy_scenes_are_where_gc_can_act(tmp_path):
+    # With the ground truth itself as the estimate, the default scenes leave most stage-3 pixels
+    # inconsistent (views outside the image, occlusions): no estimate can make ξp informative there; the easy
+    # scenes keep most of them consistent. Measured: 61 % vs 10 %; the bounds are far from both.
+    easy, default = _gt_consistency(tmp_path, "easy"), _gt_consistency(tmp_path, "default")
+    assert easy >= 45.0 and default <= 30.0
+    with pytest.raises(ValueError, match="data.style: unknown scene style 'hard'"):
+        SyntheticBlendedMVSDataModule(tmp_path / "cache", style="hard")
