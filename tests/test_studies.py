@@ -24,6 +24,7 @@ from gcmvs.experiments.studies import (
     arm_overrides,
     curve_spread,
     error_histogram,
+    log_minutes,
     reach_ratio,
     read_curves,
     regime_step,
@@ -172,6 +173,15 @@ def test_regime_step_needs_both_conditions():
     assert regime_step({"val/epe_intervals": [(10, 0.5)]}) is None  # consistency not logged: never
 
 
+def test_log_minutes_first_to_last_timestamp(tmp_path):
+    log = tmp_path / "train.log"
+    log.write_text("[2026-12-18 15:04:58,364][a][INFO] - start\nTraceback (most recent call last):\n"
+                   "[2026-12-18 16:06:28,864][b][INFO] - end\n")
+    assert log_minutes(log) == pytest.approx(61.5 + 0.5 / 60, abs=1e-9)  # 1 h 1 min 30.5 s
+    log.write_text("[2026-12-18 15:04:58,364][a][INFO] - only one line\n")
+    assert log_minutes(log) is None and log_minutes(tmp_path / "absent.log") is None
+
+
 def test_arms_differ_only_in_the_gc_keys(tmp_path):
     gc, no_gc = (arm_overrides(arm, 3, 20, tmp_path / "w.ckpt") for arm in ("gc", "no_gc"))
     assert [o for o in no_gc if o not in gc] == ARMS["no_gc"] and [o for o in gc if o not in no_gc] == []
@@ -208,6 +218,7 @@ def test_tiny_warmstart_shared_start_same_data_and_resume(tmp_path, monkeypatch,
     assert set(summary["regime"]) == {"epe_max", "consistent_pct_min", "pretrain_first_step",
                                       "pretrain_final", "warm_start_in_regime"}
     assert set(summary["final"]) == set(ARMS)
+    assert set(summary["minutes"]) == {"pretrain", "gc_seed3", "no_gc_seed3"}
     assert set(summary["final"]["gc"]) == {"val/epe_intervals", CONSISTENT}
     ratio = summary["pairs"]["gc vs no_gc"]
     assert set(ratio["per_seed"]) == {"3"} and ratio["ratio"]["total"] == 1

@@ -432,10 +432,29 @@ def run_warmstart(seeds: Sequence[int], out: Path, pretrain_steps: int, steps: i
         arm_dirs = [out / "runs" / f"{arm}_seed{s}" for s in seeds]
         hists[arm] = measured([(d, _newest_checkpoint(d)) for d in arm_dirs])
     summary = summarise_warmstart(pre_curves, curves, hists, seeds, pretrain_steps, steps)
+    summary["minutes"] = {d.name: log_minutes(d / "train.log")
+                          for d in [pre_dir, *(out / "runs" / f"{a}_seed{s}" for s in seeds for a in ARMS)]}
     atomic_write(out / "curves.csv", curves_csv("warmstart", {("pretrain", 0): pre_curves, **curves}))
     atomic_write(out / "summary.json", (json.dumps(summary, indent=2, allow_nan=False) + "\n").encode())
     atomic_write(out / "warmstart.png", warmstart_figure(curves, hists, seeds))
     return summary
+
+
+def log_minutes(log_path: Path) -> float | None:
+    """Wall-clock minutes from the first to the last timestamped line of a ``train.log`` (a resumed run's
+    log spans its interruption too); None without two timestamps."""
+    from datetime import datetime
+
+    stamps = []
+    try:
+        for line in log_path.read_text(errors="replace").splitlines():
+            try:
+                stamps.append(datetime.strptime(line[1:24], "%Y-%m-%d %H:%M:%S,%f"))
+            except ValueError:
+                continue  # a continuation line (tracebacks, multi-line messages)
+    except OSError:
+        return None
+    return (stamps[-1] - stamps[0]).total_seconds() / 60 if len(stamps) > 1 else None
 
 
 def summarise_warmstart(pre_curves: Mapping[str, Curve],
