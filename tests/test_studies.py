@@ -28,6 +28,7 @@ from gcmvs.experiments.studies import (
     reach_ratio,
     read_curves,
     regime_step,
+    run_logs,
     spread,
     steps_to_reach,
     with_consistent,
@@ -104,6 +105,22 @@ def test_read_curves_steps_resumed_rows_and_bad_values(tmp_path):
         read_curves(path)
     with pytest.raises(StudyError, match="cannot read"):
         read_curves(tmp_path / "absent.csv")
+
+
+def test_logs_kept_across_resumes_are_merged_oldest_first(tmp_path):
+    folder = tmp_path / "run" / "csv"
+    folder.mkdir(parents=True)
+    with pytest.raises(StudyError, match=r"metrics\.csv: cannot read the training log"):
+        run_logs(tmp_path / "run")
+    for k, text in ((10, "0,29,9.0\n"), (2, "0,19,8.0\n"), (0, "0,4,7.0\n0,9,6.5\n")):
+        (folder / f"metrics.before-resume-{k}.csv").write_text("epoch,step,val/loss\n" + text)
+    assert [p.name for p in run_logs(tmp_path / "run")] == [
+        f"metrics.before-resume-{k}.csv" for k in (0, 2, 10)]  # numeric order, no metrics.csv yet
+    (folder / "metrics.csv").write_text("epoch,step,val/loss\n0,29,5.0\n0,39,4.0\n")
+    logs = run_logs(tmp_path / "run")
+    assert logs[-1].name == "metrics.csv"
+    # step 30 was logged before the last resume and again after it: the newer value wins
+    assert read_curves(*logs) == {"val/loss": [(5, 7.0), (10, 6.5), (20, 8.0), (30, 5.0), (40, 4.0)]}
 
 
 @pytest.mark.slow

@@ -168,11 +168,27 @@ def _status(run_dir: Path) -> str | None:
         return None
 
 
+def run_logs(run_dir: Path) -> list[Path]:
+    """The CSV logs of a run, oldest first: those kept from before each resume (see :func:`train`), then the
+    current ``csv/metrics.csv``; only the files that exist."""
+    kept = sorted((run_dir / "csv").glob("metrics.before-resume-*.csv"),
+                  key=lambda p: int(p.stem.rsplit("-", 1)[1]))
+    current = run_dir / "csv" / "metrics.csv"
+    logs = [*kept, current] if current.is_file() else kept
+    if not logs:
+        raise StudyError(f"{current}: cannot read the training log (no such file)")
+    return logs
+
+
 def train(run_dir: Path, overrides: list[str]) -> None:
     """Run (or resume) one training unless ``run_dir`` holds a finished one."""
     if _status(run_dir) == "finished":
         print(f"reusing {run_dir}", flush=True)
         return
+    log = run_dir / "csv" / "metrics.csv"
+    if log.is_file():  # Lightning's CSVLogger deletes it when the run resumes: keep what was logged so far
+        kept = len(list(log.parent.glob("metrics.before-resume-*.csv")))
+        os.replace(log, log.with_name(f"metrics.before-resume-{kept}.csv"))
     print(f"training {run_dir}", flush=True)
     proc = subprocess.run([sys.executable, "-m", "gcmvs.train", *overrides, f"hydra.run.dir={run_dir}"],
                           capture_output=True, text=True)
@@ -181,28 +197,29 @@ def train(run_dir: Path, overrides: list[str]) -> None:
         raise StudyError(f"training in {run_dir} failed (exit {proc.returncode}):\n{tail}")
 
 
-def read_curves(csv_path: Path) -> dict[str, Curve]:
-    """Every ``val/`` metric of a Lightning CSV log as a curve over optimiser steps.
+def read_curves(*csv_paths: Path) -> dict[str, Curve]:
+    """Every ``val/`` metric of Lightning CSV logs (one run's, oldest first) as a curve over optimiser steps.
 
     Lightning logs a validation at the 0-based index of the last training batch, so ``step + 1`` is the number
     of optimiser steps behind it; a resumed run repeats some rows, and the last one of a step wins.
     """
-    try:
-        with open(csv_path, newline="") as f:
-            rows = list(csv.DictReader(f))
-    except OSError as err:
-        raise StudyError(f"{csv_path}: cannot read the training log ({err.strerror})") from None
     found: dict[str, dict[int, float]] = {}
-    for line, row in enumerate(rows, start=2):
-        for key, text in row.items():
-            if key and key.startswith("val/") and text not in (None, ""):
-                try:
-                    found.setdefault(key, {})[int(row["step"]) + 1] = float(text)
-                except (KeyError, TypeError, ValueError):
-                    raise StudyError(f"{csv_path}, line {line}: no integer step or a non-number "
-                                     f"{key}={text!r}") from None
+    for csv_path in csv_paths:
+        try:
+            with open(csv_path, newline="") as f:
+                rows = list(csv.DictReader(f))
+        except OSError as err:
+            raise StudyError(f"{csv_path}: cannot read the training log ({err.strerror})") from None
+        for line, row in enumerate(rows, start=2):
+            for key, text in row.items():
+                if key and key.startswith("val/") and text not in (None, ""):
+                    try:
+                        found.setdefault(key, {})[int(row["step"]) + 1] = float(text)
+                    except (KeyError, TypeError, ValueError):
+                        raise StudyError(f"{csv_path}, line {line}: no integer step or a non-number "
+                                         f"{key}={text!r}") from None
     if not found:
-        raise StudyError(f"{csv_path}: no validation metrics (val/...) logged")
+        raise StudyError(f"{csv_paths[-1]}: no validation metrics (val/...) logged")
     return {key: sorted(values.items()) for key, values in found.items()}
 
 
@@ -271,7 +288,7 @@ def run_study(name: str, seeds: Sequence[int], out: Path, steps: int) -> dict:
         for variant in study.variants:
             run_dir = out / "runs" / f"{variant}_seed{seed}"
             train(run_dir, run_overrides(study, variant, seed, steps))
-            curves[(variant, seed)] = read_curves(run_dir / "csv" / "metrics.csv")
+            curves[(variant, seed)] = read_curves(*run_logs(run_dir))
             missing = {m for m, _ in study.panels} - set(curves[(variant, seed)])
             if missing:
                 raise StudyError(f"{run_dir / 'csv' / 'metrics.csv'}: no {sorted(missing)} logged")
@@ -412,13 +429,13 @@ def run_warmstart(seeds: Sequence[int], out: Path, pretrain_steps: int, steps: i
         tmp = warm.with_name(f".{warm.name}.{os.getpid()}.tmp")
         shutil.copyfile(newest, tmp)
         os.replace(tmp, warm)
-    pre_curves = with_consistent(read_curves(pre_dir / "csv" / "metrics.csv"))
+    pre_curves = with_consistent(read_curves(*run_logs(pre_dir)))
     curves: dict[tuple[str, int], dict[str, Curve]] = {}
     for seed in seeds:
         for arm in ARMS:
             run_dir = out / "runs" / f"{arm}_seed{seed}"
             train(run_dir, arm_overrides(arm, seed, steps, warm))
-            curves[(arm, seed)] = with_consistent(read_curves(run_dir / "csv" / "metrics.csv"))
+            curves[(arm, seed)] = with_consistent(read_curves(*run_logs(run_dir)))
             if CONSISTENT not in curves[(arm, seed)]:
                 raise StudyError(f"{run_dir / 'csv' / 'metrics.csv'}: no val/stage3/inconsistent_pct logged")
 
