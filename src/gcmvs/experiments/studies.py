@@ -308,7 +308,7 @@ WARMSTART = [*(o for o in MINIATURE if not o.startswith("trainer.limit_val_batch
 #: they are (``val/stage{k}/inconsistent_pct``) like the GC runs.
 NO_GC = ["gc.max_penalty=1"]
 ARMS = {"gc": [], "no_gc": NO_GC}
-WARMSTART_PRETRAIN, WARMSTART_STEPS = 300, 80  # defaults of --pretrain-steps and --steps
+WARMSTART_PRETRAIN, WARMSTART_STEPS = 300, 30  # defaults of --pretrain-steps and --steps
 WARMSTART_WARMUP = 10  # steps of learning-rate warm-up of the fresh optimiser after the warm start
 REGIME_EPE = 2.0  # the warm start is "where GC acts" when the val EPE (intervals) is at most this ...
 REGIME_CONSISTENT_PCT = 50.0  # ... and at least this share of the stage-3 (pixel, view) pairs is consistent
@@ -569,7 +569,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--out", type=Path, default=None, help="default: outputs/studies/<study>")
     parser.add_argument("--steps", type=int, default=None,
-                        help="training steps per run (default 60; warmstart: per arm, default 80)")
+                        help="training steps per run (default 60; warmstart: per arm, default 30)")
     parser.add_argument("--pretrain-steps", type=int, default=WARMSTART_PRETRAIN,
                         help="warmstart: steps of the no-GC run the arms start from "
                              f"(default {WARMSTART_PRETRAIN})")
