@@ -8,8 +8,9 @@ Scene folder layout (all maps of a scene share one size, the network-input size)
     images/{v:08d}.jpg         the network-input image (colours of the points)
     pair.txt                   every reference view and its sources
 
-Every view of ``pair.txt`` is a reference; all its listed sources are checked (the reference fusions ignore
-the inference's view count).
+``normal`` and ``dynamic``: every view of ``pair.txt`` is a reference; all its listed sources are checked (the
+reference fusions ignore the inference's view count). ``fusibile``: every view ``pair.txt`` names is a
+reference, checked against all the others (:mod:`gcmvs.fusion.fusibile`); each needs all four files.
 """
 
 from __future__ import annotations
@@ -29,16 +30,19 @@ from tqdm import tqdm
 from gcmvs.data.errors import MVSFormatError
 from gcmvs.data.io import Pairs, read_cam, read_depth, read_image, read_pair, read_pfm
 from gcmvs.fusion.dynamic import DYNAMIC_DEFAULTS, dynamic_filter
+from gcmvs.fusion.fusibile import FUSIBILE_DEFAULTS, fusibile_scene, fusibile_view
 from gcmvs.fusion.normal import NORMAL_DEFAULTS, normal_filter
 from gcmvs.fusion.ply import write_ply
 from gcmvs.fusion.reproject import pixel_points, reproject_pixels
 
 __all__ = ["METHODS", "FusedCloud", "SceneFiles", "fuse_scene", "fusion_params", "scene_files"]
 
-METHODS = ("normal", "dynamic")
+METHODS = ("normal", "dynamic", "fusibile")
 PathLike = str | os.PathLike
 #: Pixel-source pairs per band on the CPU: cache-sized temporaries, ~2x faster than one pass.
 _CPU_BAND = 2**19
+#: Pixel-view pairs per band of fusibile on CUDA (about 40 bytes each in float32).
+_CUDA_FUSIBILE_BAND = 2**23
 
 
 @dataclass(frozen=True)
@@ -67,6 +71,18 @@ class SceneFiles:
         for sources in self.pairs.values():
             ids.update(dict.fromkeys(s for s, _ in sources))
         return list(ids)
+
+    def require_all(self, method: str) -> None:
+        """Check that every view has its confidence and image too (fusions that use every view fully).
+
+        Raises:
+            FileNotFoundError: naming the first missing file.
+        """
+        for v in self.views:
+            for path in (self.confidence(v), self.image(v)):
+                if not path.is_file():
+                    raise FileNotFoundError(f"{path}: missing; {method} fusion needs every view of "
+                                            f"{self.folder / 'pair.txt'} with its confidence and image")
 
 
 def scene_files(folder: PathLike) -> SceneFiles:
@@ -106,14 +122,33 @@ def _check_size(path: Path, shape: tuple[int, ...], want: tuple[int, int], what:
                                       f"must share the network-input size")
 
 
+def _read_confidence(path: Path, size: tuple[int, int]) -> np.ndarray:
+    """A ``[H, W]`` float32 confidence map, checked: single channel, finite, of the scene's size."""
+    conf = read_pfm(path)
+    if conf.ndim != 2:
+        raise MVSFormatError.at(path, "expected a single-channel confidence map ('Pf')")
+    _check_size(path, conf.shape, size, "the confidence map")
+    if not np.isfinite(conf).all():
+        raise MVSFormatError.at(path, f"{int((~np.isfinite(conf)).sum())} non-finite confidence values")
+    return conf
+
+
+def _read_image(path: Path, size: tuple[int, int]) -> np.ndarray:
+    """A ``[H, W, 3]`` uint8 RGB image of the scene's size."""
+    image = read_image(path)
+    _check_size(path, image.shape, size, "the image")
+    return image
+
+
 @dataclass(frozen=True)
 class FusedCloud:
     """A scene's fused points.
 
     Attributes:
         points: ``[P, 3]`` float32 world coordinates.
-        colours: ``[P, 3]`` uint8 RGB (the reference image at each kept pixel).
-        kept: reference view id → number of points it contributed, in pair.txt order.
+        colours: ``[P, 3]`` uint8 RGB (the reference image at each kept pixel; fusibile: averaged with the
+            consistent views).
+        kept: reference view id → number of points it contributed, in pair.txt order (fusibile: by id).
     """
 
     points: np.ndarray
@@ -131,22 +166,29 @@ def fusion_params(method: str, **params) -> tuple[Callable, dict]:
     ``normal`` takes ``conf``, ``thres_view``, ``pixel_thresh``, ``rel_thresh``
     (:func:`~gcmvs.fusion.normal.normal_filter`); ``dynamic`` takes ``dataset`` (``"dtu"`` or ``"tnt"``,
     picking :data:`~gcmvs.fusion.dynamic.DYNAMIC_DEFAULTS`), ``photo_threshold``, ``thres_view``,
-    ``dist_base``, ``rel_base`` (:func:`~gcmvs.fusion.dynamic.dynamic_filter`). ``None`` values mean
-    "default".
+    ``dist_base``, ``rel_base`` (:func:`~gcmvs.fusion.dynamic.dynamic_filter`); ``fusibile`` takes
+    ``dataset`` (picking :data:`~gcmvs.fusion.fusibile.FUSIBILE_DEFAULTS`), ``prob_threshold``,
+    ``disp_thresh``, ``num_consistent``, ``normal_thresh``, ``depth_min``, ``depth_max``
+    (:func:`~gcmvs.fusion.fusibile.fusibile_view`). ``None`` values mean "default".
     """
     params = {k: v for k, v in params.items() if v is not None}
     if method == "normal":
         filt, defaults = normal_filter, dict(NORMAL_DEFAULTS)
-    elif method == "dynamic":
+    elif method in ("dynamic", "fusibile"):
         dataset = params.pop("dataset", "dtu")
-        if dataset not in DYNAMIC_DEFAULTS:
-            raise ValueError(f"dynamic fusion: unknown dataset {dataset!r}; expected one of "
-                             f"{', '.join(DYNAMIC_DEFAULTS)}")
-        filt, defaults = dynamic_filter, dict(DYNAMIC_DEFAULTS[dataset])
+        filt, per_dataset = ((dynamic_filter, DYNAMIC_DEFAULTS) if method == "dynamic" else
+                             (fusibile_view, FUSIBILE_DEFAULTS))
+        if dataset not in per_dataset:
+            raise ValueError(f"{method} fusion: unknown dataset {dataset!r}; expected one of "
+                             f"{', '.join(per_dataset)}")
+        defaults = dict(per_dataset[dataset])
     else:
         raise ValueError(f"unknown fusion method {method!r}; expected one of {', '.join(METHODS)} "
                          f"(gipuma: gcmvs.fusion.gipuma.gipuma_fuse)")
-    accepted = [p.name for p in inspect.signature(filt).parameters.values() if p.kind == p.KEYWORD_ONLY]
+    if filt is fusibile_view:  # its thresholds, and the probability filter applied before it
+        accepted = list(defaults)
+    else:
+        accepted = [p.name for p in inspect.signature(filt).parameters.values() if p.kind == p.KEYWORD_ONLY]
     unknown = sorted(set(params) - set(accepted))
     if unknown:
         raise TypeError(f"{method} fusion: unknown parameter(s) {', '.join(unknown)}; accepted: "
@@ -179,13 +221,8 @@ def _fuse_view(scene: _Scene, ref: int, filt: Callable, kwargs: dict, band: int 
     """
     files, depths = scene.files, scene.depths
     size = tuple(depths.shape[1:])
-    conf_path, image_path = files.confidence(ref), files.image(ref)
-    conf = read_pfm(conf_path)
-    if conf.ndim != 2:
-        raise MVSFormatError.at(conf_path, "expected a single-channel confidence map ('Pf')")
-    _check_size(conf_path, conf.shape, size, "the confidence map")
-    image = read_image(image_path)
-    _check_size(image_path, image.shape, size, "the image")
+    conf = _read_confidence(files.confidence(ref), size)
+    image = _read_image(files.image(ref), size)
 
     i = scene.row[ref]
     src = torch.tensor([scene.row[s] for s, _ in files.pairs[ref]], dtype=torch.long, device=depths.device)
@@ -218,28 +255,79 @@ def _intra_op_threads(n: int):
         torch.set_num_threads(before)
 
 
+def _map_views(fuse: Callable, refs: list[int], cpu: bool, desc: str, progress: bool) -> list:
+    """``[fuse(ref) for ref in refs]``; on the CPU one reference per torch thread, each op single-threaded
+    (many small ops with a barrier each stall when the machine is busy)."""
+    results = []
+    workers = torch.get_num_threads() if cpu else 1
+    with _intra_op_threads(1) if cpu else nullcontext(), ThreadPoolExecutor(workers) as pool:
+        for result in tqdm(pool.map(fuse, refs), desc, len(refs), unit="view", disable=not progress):
+            results.append(result)
+    return results
+
+
+def _cloud(refs: list[int], results: list[tuple[np.ndarray, np.ndarray]]) -> FusedCloud:
+    points = [p for p, _ in results]
+    return FusedCloud(np.concatenate(points).reshape(-1, 3), np.concatenate([c for _, c in results]),
+                      {ref: len(p) for ref, p in zip(refs, points, strict=True)})
+
+
+def _fuse_fusibile(files: SceneFiles, dev: torch.device, dtype: torch.dtype, kwargs: dict,
+                   progress: bool) -> FusedCloud:
+    """Fusibile fusion of a scene (:mod:`gcmvs.fusion.fusibile`): every view read and held on the device
+    (depth, confidence, cameras and image: ``V·H·W·(1 + 3)`` values of ``dtype``), then each fused against
+    all the others."""
+    files.require_all("fusibile")
+    views = sorted(files.views)  # fusibile's order; the first view's K(0, 0) is f
+    depths = [read_depth(files.depth(v)) for v in views]
+    size = depths[0].shape
+    for v, m in zip(views, depths, strict=True):
+        _check_size(files.depth(v), m.shape, size, "the depth map")
+    confidences = [_read_confidence(files.confidence(v), size) for v in views]
+    images = [_read_image(files.image(v), size) for v in views]
+    cams = [read_cam(files.cam(v)) for v in views]
+    kwargs = dict(kwargs)
+    scene = fusibile_scene(torch.from_numpy(np.stack(depths)).to(dev, dtype),
+                           torch.from_numpy(np.stack(confidences)), torch.from_numpy(np.stack(images)),
+                           torch.from_numpy(np.stack([c.intrinsic for c in cams])),
+                           torch.from_numpy(np.stack([c.extrinsic for c in cams])),
+                           prob_threshold=kwargs.pop("prob_threshold"),
+                           normal_thresh=kwargs.pop("normal_thresh"))
+    del depths, confidences, images
+    cpu = dev.type == "cpu"
+    band = _CPU_BAND if cpu else _CUDA_FUSIBILE_BAND
+
+    def fuse(row: int) -> tuple[np.ndarray, np.ndarray]:
+        _, points, colours = fusibile_view(scene, row, band=band, **kwargs)
+        return points.float().cpu().numpy(), colours.cpu().numpy()
+
+    return _cloud(views, _map_views(fuse, list(range(len(views))), cpu, "fusibile fusion", progress))
+
+
 def fuse_scene(folder: PathLike, method: str = "normal", device: torch.device | str | None = None, *,
                dtype: torch.dtype = torch.float32, progress: bool = True, **params) -> FusedCloud:
     """Fuse one scene's depth maps into a point cloud.
 
     Args:
         folder: the scene folder (module docstring).
-        method: ``"normal"`` or ``"dynamic"``.
+        method: ``"normal"``, ``"dynamic"`` or ``"fusibile"``.
         device: where to compute; ``None``: CUDA when available, else the CPU.
         dtype: working precision (float32 or float64).
         progress: show a progress bar over reference views.
         **params: the method's thresholds (:func:`fusion_params`), e.g. ``conf=0.03, thres_view=5``.
 
     Returns:
-        :class:`FusedCloud`; points of all reference views in pair.txt order.
+        :class:`FusedCloud`; points of all reference views in pair.txt order (fusibile: in id order).
 
-    Every depth map of the scene is read (and checked) first and held on the device: ``V·H·W`` values. On the
-    CPU the reference views are fused in parallel, one per torch thread, each op single-threaded (torch's
-    thread count is 1 during the call): many small ops with a barrier each stall when the machine is busy.
+    Every depth map of the scene is read (and checked) first and held on the device: ``V·H·W`` values (and
+    fusibile holds the images too). On the CPU the reference views are fused in parallel, one per torch
+    thread, each op single-threaded (torch's thread count is 1 during the call).
     """
     filt, kwargs = fusion_params(method, **params)
     files = scene_files(folder)
     dev = torch.device(device if device is not None else "cuda" if torch.cuda.is_available() else "cpu")
+    if filt is fusibile_view:
+        return _fuse_fusibile(files, dev, dtype, kwargs, progress)
 
     views = files.views
     cams = [read_cam(files.cam(v)) for v in views]
@@ -259,12 +347,4 @@ def fuse_scene(folder: PathLike, method: str = "normal", device: torch.device | 
     def fuse(ref: int) -> tuple[np.ndarray, np.ndarray]:
         return _fuse_view(scene, ref, filt, kwargs, band)
 
-    results = []
-    workers = torch.get_num_threads() if cpu else 1
-    with _intra_op_threads(1) if cpu else nullcontext(), ThreadPoolExecutor(workers) as pool:
-        for result in tqdm(pool.map(fuse, refs), f"{method} fusion", len(refs), unit="view",
-                           disable=not progress):
-            results.append(result)
-    points = [p for p, _ in results]
-    return FusedCloud(np.concatenate(points).reshape(-1, 3), np.concatenate([c for _, c in results]),
-                      {ref: len(p) for ref, p in zip(refs, points, strict=True)})
+    return _cloud(refs, _map_views(fuse, refs, cpu, f"{method} fusion", progress))
