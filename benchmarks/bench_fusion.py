@@ -68,27 +68,32 @@ SAMPLE = 100_000  # gcmvs points whose nearest reference point is looked up
 # the scan
 
 
-def build_scan(views: int, seed: int = 0) -> Path:
-    """The fusion input folder (scene layout of :mod:`gcmvs.fusion.scene`), built once."""
-    folder = CACHE / f"fusion_dtu_{views}v_{HEIGHT}x{WIDTH}_seed{seed}" / "scan1"
+def build_scan(views: int, seed: int = 0, height: int = HEIGHT, width: int = WIDTH, noise: float = NOISE,
+               background: bool = False) -> Path:
+    """The fusion input folder (scene layout of :mod:`gcmvs.fusion.scene`) at ``height×width`` with relative
+    depth ``noise``, built once; ``background``: the pixels off the object get random depths (a network
+    predicts a depth everywhere) instead of none."""
+    tag = ("" if noise == NOISE else f"_noise{noise:g}") + ("_background" if background else "")
+    folder = CACHE / f"fusion_dtu_{views}v_{height}x{width}_seed{seed}{tag}" / "scan1"
     if (folder / "complete").is_file():
         return folder
     shutil.rmtree(folder, ignore_errors=True)
     base = ensure_synthetic(CACHE, "dtu_test", 1, views, *BASE, seed) / "scan1"
     scene, rig = synthetic_scene("dtu_test", seed, 0, views, *BASE)
-    scale = WIDTH / rig.width
+    scale = width / rig.width
     renderer = Renderer(scene)
     rng = np.random.default_rng(seed)
     for v in range(views):
         cam = read_cam(base / "cams" / f"{v:08d}_cam.txt")
         cam.intrinsic = scale_intrinsics(torch.from_numpy(cam.intrinsic), scale).numpy()
-        depth = renderer.depth(cam.extrinsic, cam.intrinsic, HEIGHT, WIDTH)
-        noise = rng.normal(0, NOISE, depth.shape)
+        depth = renderer.depth(cam.extrinsic, cam.intrinsic, height, width)
+        error = rng.normal(0, noise, depth.shape)
         outlier = rng.random(depth.shape) < OUTLIERS
         lo, hi = depth[depth > 0].min(), depth.max()
-        est = np.where(outlier, rng.uniform(lo, hi, depth.shape), depth * (1 + noise)) * (depth > 0)
-        conf = np.clip(1 - np.abs(noise) / (3 * NOISE), 0, 1) * np.where(outlier, 0.01, 1)
-        image = cv2.resize(read_image(base / "images" / f"{v:08d}.jpg"), (WIDTH, HEIGHT))
+        est = np.where(outlier | (background & (depth == 0)), rng.uniform(lo, hi, depth.shape),
+                       depth * (1 + error)) * (background | (depth > 0))
+        conf = np.clip(1 - np.abs(error) / (3 * noise), 0, 1) * np.where(outlier, 0.01, 1)
+        image = cv2.resize(read_image(base / "images" / f"{v:08d}.jpg"), (width, height))
         write_pfm(folder / "depth_est" / f"{v:08d}.pfm", est.astype(np.float32))
         write_pfm(folder / "confidence" / f"{v:08d}.pfm", conf.astype(np.float32))
         write_cam(folder / "cams" / f"{v:08d}_cam.txt", cam)

@@ -7,6 +7,6 @@ scenes_root: ${required:evaluation.scenes_root,the DTU test set with scanN/image
 gt_root: ${required:evaluation.gt_root,the DTU evaluation data with Points/stl and ObsMask}
 depth_interval_ratios: null    # null: the preset's test-time ratios
 test_overrides: []             # more gcmvs.test overrides, e.g. ["precision=bf16"]
-fusion: {method: normal}       # gcmvs.fusion.fuse_scene method and thresholds
+fusion: {method: fusibile}     # gcmvs.fusion.fuse_scene method and thresholds; fusibile: the paper's DTU fusion (test_dtu.sh: prob 0.0, disparity 0.09, 2 views)
 tau: null                      # tnt only
 synthetic: null                # tiny variants: a generated test set (gcmvs.data.cache.ensure_synthetic)

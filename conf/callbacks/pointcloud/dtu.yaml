@@ -21,7 +21,7 @@ interval_scale: 1.06
 max_size: [864, 1152]
 ndepths: [48, 32, 8]
 depth_interval_ratios: [1.6, 0.7, 0.3]
-method: normal               # normal | dynamic
+method: normal               # normal | dynamic | fusibile (the paper's DTU fusion; all views against all)
 fusion: null                 # the method's thresholds, e.g. callbacks.pointcloud.fusion={conf:0.1,thres_view:3}; null = its defaults
 precision: 32                # 32 | bf16 | 16 (autocast)
 batch_size: 1

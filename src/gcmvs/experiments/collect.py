@@ -138,6 +138,17 @@ def to_csv(records: list[dict]) -> str:
     return buf.getvalue()
 
 
+def _fusions(source: str | Path, jobs: list[JobResult]) -> list[str]:
+    """The distinct fusion settings (``eval.json``'s ``fusion``) of the ok jobs, as ``key=value`` text."""
+    found = []
+    for job in jobs:
+        fusion = _json(Path(source) / str(job.job) / EVAL_RECORD).get("fusion") if job.status == "ok" else None
+        text = ", ".join(f"{k}={v}" for k, v in fusion.items()) if isinstance(fusion, dict) else None
+        if text and text not in found:
+            found.append(text)
+    return found
+
+
 def to_markdown(table: Table, records: list[dict], jobs: list[JobResult], synthetic: bool,
                 source: str | Path) -> str:
     """Ours beside the paper's value for every metric, one line per row; then the jobs that are not ok."""
@@ -159,6 +170,9 @@ def to_markdown(table: Table, records: list[dict], jobs: list[JobResult], synthe
         lines.append("| " + " | ".join(cells) + " |")
     bad = [(row, job) for row, job in zip(table.rows, jobs, strict=True) if job.status != "ok"]
     lines += ["", f"{len(jobs) - len(bad)} of {len(jobs)} jobs ok."]
+    fusions = _fusions(source, jobs)
+    if fusions:
+        lines += ["", "Fused with " + "; ".join(f"`{f}`" for f in fusions) + " (gcmvs.fusion)."]
     if bad:
         lines += ["", "Jobs not ok:", ""]
         lines += [f"- job {job.job} ({row.name}): **{job.status}** — {job.reason}" for row, job in bad]

@@ -6,7 +6,8 @@ in the same process — so inside the same SLURM job with ``hydra/launcher=submi
 (``gcmvs.test``), fusion, and the benchmark's scores, written last into ``eval.json`` in the job folder::
 
     {"status": "ok" | "failed", "benchmark": "dtu", "metrics": {"acc": ..., "epoch": ...},
-     "scenes": [per-scene scores], "checkpoint": ..., "synthetic": false, "overrides": [...], "error": ...}
+     "scenes": [per-scene scores], "checkpoint": ..., "synthetic": false, "fusion": {"method": ...},
+     "overrides": [...], "error": ...}
 
 With ``evaluation.ckpt_path=CKPT`` nothing is trained (test-time sweeps). A job whose ``eval.json`` is ok
 is not redone, and a finished training is not repeated, so a rerun or a requeue continues where it stopped.
@@ -202,7 +203,7 @@ def run_job(cfg: DictConfig, job_dir: Path) -> dict:
     if not ev["ckpt_path"] and best.get("epoch") is not None:
         metrics["epoch"] = best["epoch"] + 1  # 1-based, as the paper counts epochs
     record = {"status": "ok", "benchmark": ev["benchmark"], "metrics": metrics, "scenes": scenes,
-              "checkpoint": str(ckpt), "synthetic": bool(ev["synthetic"]),
+              "checkpoint": str(ckpt), "synthetic": bool(ev["synthetic"]), "fusion": ev.get("fusion"),
               "overrides": list(HydraConfig.get().overrides.task)}
     _write_record(job_dir, record)
     log.info("%s: %s", EVAL_RECORD, ", ".join(f"{k} {v:.4g}" for k, v in metrics.items()))

@@ -91,7 +91,7 @@ class PointCloudMetrics(L.Callback):
         num_views, num_depth, interval_scale, max_size: the test scenes
             (:class:`~gcmvs.data.testsets.MVSTestDataset`; the reference DTU test: 5, 192, 1.06, 864×1152).
         ndepths, depth_interval_ratios: test-time cascade settings (same weights); null keeps the training's.
-        method: fusion method (``normal`` or ``dynamic``).
+        method: fusion method (``normal``, ``dynamic`` or ``fusibile``, the paper's DTU fusion).
         fusion: the method's thresholds (:func:`gcmvs.fusion.fusion_params`); empty: its defaults.
         precision: inference autocast, ``32``, ``bf16`` or ``16``.
         batch_size, num_workers: of the inference DataLoader.

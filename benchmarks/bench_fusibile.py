@@ -1,0 +1,72 @@
+"""Fusibile fusion timing: a 49-view synthetic DTU-like scan at the DTU test resolution (864×1152 depth maps,
+every pixel with a depth as a network predicts them: 49 × 48 view pairs of ~1 M pixels each), fused with
+``--method fusibile`` and the DTU settings (prob 0.0, disparity 0.09 px, 2 consistent views).
+
+Run ``python -m benchmarks.bench_fusibile [--views 49] [--device cpu|cuda] [--repeats R]``. The scan is built
+once into ``cache/bench/`` (:func:`benchmarks.bench_fusion.build_scan`: ray-cast depth with 0.01 % relative
+noise, 3 % outliers, random depths off the object). Each run is a fresh process that reads the files, fuses
+and writes the PLY; it prints its wall and CPU seconds, its peak resident memory (and peak CUDA memory) and
+the point count, with the load average before and after (the machine may be shared). Targets: <= 60 s on the
+CPU, <= 5 s on a GPU, <= 4 GB.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+from benchmarks.bench_fusion import build_scan
+from gcmvs.fusion import FUSIBILE_DEFAULTS, fuse_scene
+
+HEIGHT, WIDTH, NOISE = 864, 1152, 1e-4
+
+
+def fuse_once(folder: Path, out: Path, device: str) -> dict:
+    """One timed fusion in this process: wall and CPU seconds, peak memory, points."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    cloud = fuse_scene(folder, "fusibile", device, progress=False, **FUSIBILE_DEFAULTS["dtu"])
+    cloud.write(out)
+    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    peak_cuda = torch.cuda.max_memory_allocated() / 2**30 if torch.device(device).type == "cuda" else None
+    return {"wall": wall, "cpu": cpu, "rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+            "cuda_gib": peak_cuda, "points": len(cloud.points)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--views", type=int, default=49, help="views of the scan (default: 49)")
+    parser.add_argument("--device", default="cpu", help="device of the fusion (default: cpu)")
+    parser.add_argument("--repeats", type=int, default=1, help="timed runs, each a fresh process (default 1)")
+    parser.add_argument("--child", nargs=2, type=Path, help=argparse.SUPPRESS)  # internal: SCAN OUT, one run
+    args = parser.parse_args()
+    if args.child is not None:
+        print(json.dumps(fuse_once(*args.child, args.device)))
+        return
+
+    folder = build_scan(args.views, height=HEIGHT, width=WIDTH, noise=NOISE, background=True)
+    print(f"scan: {folder.relative_to(folder.parents[2])} ({args.views} views, {HEIGHT}x{WIDTH}, all pixels "
+          f"with depth); fusibile on {args.device}, {torch.get_num_threads()} torch threads; DTU settings "
+          f"{FUSIBILE_DEFAULTS['dtu']}")
+    for i in range(args.repeats):
+        load = os.getloadavg()[0]
+        with tempfile.TemporaryDirectory() as tmp:
+            cmd = [sys.executable, "-m", "benchmarks.bench_fusibile", "--device", args.device, "--child",
+                   str(folder), str(Path(tmp) / "fusibile.ply")]
+            result = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
+        cuda = f", peak CUDA {result['cuda_gib']:.2f} GiB" if result["cuda_gib"] is not None else ""
+        print(f"run {i + 1}: {result['wall']:6.1f} s wall {result['cpu']:6.1f} s CPU, peak RSS "
+              f"{result['rss_gib']:.2f} GiB{cuda}, {result['points']} points; load average {load:.1f} "
+              f"before, {os.getloadavg()[0]:.1f} after", flush=True)
+
+
+if __name__ == "__main__":
+    main()
