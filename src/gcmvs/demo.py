@@ -183,8 +183,8 @@ def reconstruct(checkpoint: Path, dtu_test: Path, out: Path, scans: list[int]) -
     if subprocess.run(command).returncode != 0:
         raise RuntimeError(f"the demo inference failed; see {out / 'test_run'}")
     rows, clouds, colours, gts = [], {}, {}, {}
-    print("[demo] fusion: normal (lenient, for the barely trained demo model); the paper's DTU tables fuse with "
-          "fusibile (python -m gcmvs.fusion SCENE --method fusibile)")
+    print("[demo] fusion: normal (lenient, for the barely trained demo model); the paper's DTU tables fuse "
+          "with fusibile (python -m gcmvs.fusion SCENE --method fusibile)")
     for scan in scans:
         cloud = fuse_scene(out / "depth" / f"scan{scan}", "normal")
         cloud.write(out / "fused" / ply_name(f"scan{scan}"))

@@ -142,7 +142,8 @@ def _fusions(source: str | Path, jobs: list[JobResult]) -> list[str]:
     """The distinct fusion settings (``eval.json``'s ``fusion``) of the ok jobs, as ``key=value`` text."""
     found = []
     for job in jobs:
-        fusion = _json(Path(source) / str(job.job) / EVAL_RECORD).get("fusion") if job.status == "ok" else None
+        record = _json(Path(source) / str(job.job) / EVAL_RECORD) if job.status == "ok" else {}
+        fusion = record.get("fusion")
         text = ", ".join(f"{k}={v}" for k, v in fusion.items()) if isinstance(fusion, dict) else None
         if text and text not in found:
             found.append(text)
