@@ -36,8 +36,11 @@ What the protocol leaves open, as fusibile's source decides it (``fusibile.cu``,
   Zero depths (holes, filtered pixels) are interpolated like any other value, so a lookup next to a hole gets
   a smaller depth, as in fusibile. Difference: CUDA's linear filter uses 8-bit fractional weights; here they
   are exact (below 1/256 px of lookup position).
-- **Bounds.** ``tmp_pt.x >= 0 && tmp_pt.x < cols`` and the same for rows, on the unrounded projection; no test
-  that the point lies in front of the source camera (behind it, ``z < 0`` makes the disparity test fail).
+- **Bounds.** ``tmp_pt.x >= 0 && tmp_pt.x < cols`` and the same for rows, on the unrounded projection. No test
+  that the point lies in front of the source camera: behind it (``z < 0``) the disparities have opposite
+  signs and differ by ``f·B·(1/|z| + 1/d_s)``, above any threshold at scene scale. Here a point with
+  ``z <= 1e-6`` is not consistent (its lookup is put far off-image), which is the same outside that
+  impossible case and keeps every coordinate finite.
 - **Rounding.** The source point is back-projected at ``(int) tmp_pt``: truncation, i.e. ``⌊u⌋, ⌊v⌋`` (both
   are >= 0), with the interpolated depth; the reference point uses the exact integer pixel.
 - **Disparity.** ``disparityDepthConversion_cu2(f, cam_ref, cam, d) = f·‖C_ref − C‖/d`` for both the
@@ -83,6 +86,8 @@ from typing import NamedTuple
 import torch
 import torch.nn.functional as F
 from torch import Tensor
+
+from gcmvs.fusion.reproject import MIN_SRC_DEPTH
 
 __all__ = ["FUSIBILE_DEFAULTS", "FusibileScene", "fusibile_scene", "fusibile_view", "prob_filter"]
 
@@ -225,7 +230,8 @@ def _fuse_band(scene: FusibileScene, c: _ViewConstants, x: Tensor, y: Tensor, d:
     q = c.project @ torch.stack((x * d, y * d, d, torch.ones_like(d)))
     points = q[3 * v :]
     q = q[: 3 * v].reshape(v, 3, n)
-    inv_z = q[:, 2].reciprocal()
+    # At or behind the source camera the lookup lands far off-image: never consistent, and (u, v) stay finite.
+    inv_z = q[:, 2].clamp_min(MIN_SRC_DEPTH).reciprocal_()
     grid = q.new_empty((v, 1, n, 2))  # written in place: grid_sample would copy a strided one
     gx, gy = grid[:, 0, :, 0], grid[:, 0, :, 1]
     torch.mul(q[:, 0], inv_z, out=gx)
@@ -244,9 +250,9 @@ def _fuse_band(scene: FusibileScene, c: _ViewConstants, x: Tensor, y: Tensor, d:
     torch.where(consistent, d_s, d_s.new_zeros(()), out=rays[:, 2])
     del sampled, d_s
     for k, (g, size) in enumerate(((gx, w), (gy, h))):  # texture → map pixel: u = (gx + 1)(W + 2)/2 − 1
-        g.nan_to_num_(0, 0, 0)  # only where z = 0 (never consistent): finite, so that 0·g = 0
         half = (size + 2) / 2
-        torch.mul(g.mul_(half).add_(half - 1).floor_(), rays[:, 2], out=rays[:, k])
+        torch.mul(torch.addcmul(g.new_tensor(half - 1), g, g.new_tensor(half)).floor_(), rays[:, 2],
+                  out=rays[:, k])
     points = points.addmm_(c.lift, rays.reshape(3 * v, n)).addmm_(c.centres, consistent.to(d.dtype))
     return count >= num_consistent, points.div_(count + 1)
 

@@ -41,8 +41,9 @@ METHODS = ("normal", "dynamic", "fusibile")
 PathLike = str | os.PathLike
 #: Pixel-source pairs per band on the CPU: cache-sized temporaries, ~2x faster than one pass.
 _CPU_BAND = 2**19
-#: Pixel-view pairs per band of fusibile on CUDA (about 40 bytes each in float32).
-_CUDA_FUSIBILE_BAND = 2**23
+#: Pixel-view pairs per band of fusibile (about 40 bytes each in float32): on the CPU the fastest band of
+#: a 49-view 864×1152 scan (2**16: 1.6x slower), on CUDA large enough to fill the device.
+_FUSIBILE_BAND = {"cpu": 2**20, "cuda": 2**23}
 
 
 @dataclass(frozen=True)
@@ -295,7 +296,7 @@ def _fuse_fusibile(files: SceneFiles, dev: torch.device, dtype: torch.dtype, kwa
                            normal_thresh=kwargs.pop("normal_thresh"))
     del depths, confidences, images
     cpu = dev.type == "cpu"
-    band = _CPU_BAND if cpu else _CUDA_FUSIBILE_BAND
+    band = _FUSIBILE_BAND["cpu" if cpu else "cuda"]
 
     def fuse(row: int) -> tuple[np.ndarray, np.ndarray]:
         _, points, colours = fusibile_view(scene, row, band=band, **kwargs)
