@@ -310,3 +310,20 @@ def test_source_only_views_and_unknown_parameters(small_scan):
     write_pfm(small_scan / "depth_est" / "00000001.pfm", np.ones((150, 200), np.float32))
     with pytest.raises(MVSFormatError, match=r"depth_est/00000001\.pfm: the depth map is 200x150"):
         fuse_scene(small_scan, "fusibile", "cpu", progress=False)
+
+
+def test_table_markdown_names_the_fusion(tmp_path):
+    from gcmvs.experiments.collect import write_outputs
+    from gcmvs.experiments.tables import load_tables
+    from test_experiments import _fake_job
+
+    table = load_tables()["table4"]
+    sweep = tmp_path / "sweep"
+    sweep.mkdir()
+    (sweep / "multirun.yaml").write_text("{}\n")
+    for i, row in enumerate(table.rows[:2]):
+        record = {"status": "ok", "metrics": {"acc": 1.0, "comp": 2.0, "overall": 1.5, "epoch": 1},
+                  "synthetic": False, "fusion": {"method": "fusibile"}}
+        _fake_job(sweep / str(i), [*row.override, "+evaluation=dtu"], record)
+    markdown = write_outputs(table, sweep, tmp_path / "out")[2]
+    assert "Fused with `method=fusibile` (gcmvs.fusion)." in markdown

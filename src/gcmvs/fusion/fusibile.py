@@ -268,7 +268,7 @@ def fusibile_view(scene: FusibileScene, ref: int, *, disp_thresh: float = 0.09, 
         disp_thresh: disparity threshold in pixels (strict ``<``).
         num_consistent: consistent views needed.
         depth_min, depth_max: reference depths used (inclusive; 0 is never used).
-        band: pixel-view pairs per batch (bounds the memory: about 40 bytes each in float32).
+        band: pixel-view pairs per batch (bounds the memory: about 60 bytes each in float32).
 
     Returns:
         ``(pixels [P], points [P, 3], colours [P, 3])``: int64 row-major pixel indices in increasing order,

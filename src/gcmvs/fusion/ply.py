@@ -17,6 +17,7 @@ __all__ = ["PLY_VERTEX", "ply_name", "write_ply"]
 PLY_VERTEX = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"),
                        ("red", "u1"), ("green", "u1"), ("blue", "u1")])
 _PLY_TYPES = {"<f4": "float", "|u1": "uchar"}
+_CHUNK = 2**20  # vertices packed and written at a time
 
 
 def write_ply(path: str | os.PathLike, points: np.ndarray, colours: np.ndarray) -> None:
@@ -33,10 +34,6 @@ def write_ply(path: str | os.PathLike, points: np.ndarray, colours: np.ndarray) 
                          f"{colours.shape}")
     if colours.dtype != np.uint8:
         raise ValueError(f"{os.fspath(path)}: colours must be uint8, got {colours.dtype}")
-    # the packed records as bytes: two block copies instead of one strided copy per field
-    vertices = np.empty((len(points), PLY_VERTEX.itemsize), np.uint8)
-    vertices[:, :12] = np.ascontiguousarray(points, "<f4").view(np.uint8)
-    vertices[:, 12:] = colours
     properties = "".join(f"property {_PLY_TYPES[PLY_VERTEX[n].str]} {n}\n" for n in PLY_VERTEX.names)
     header = f"ply\nformat binary_little_endian 1.0\nelement vertex {len(points)}\n{properties}end_header\n"
     path = Path(path)
@@ -45,7 +42,12 @@ def write_ply(path: str | os.PathLike, points: np.ndarray, colours: np.ndarray) 
     try:
         with open(tmp, "xb") as f:
             f.write(header.encode("ascii"))
-            vertices.tofile(f)
+            for start in range(0, len(points), _CHUNK):  # bounded memory: no copy of a whole large cloud
+                # the packed records as bytes: two block copies instead of one strided copy per field
+                vertices = np.empty((len(points[start : start + _CHUNK]), PLY_VERTEX.itemsize), np.uint8)
+                vertices[:, :12] = np.ascontiguousarray(points[start : start + _CHUNK], "<f4").view(np.uint8)
+                vertices[:, 12:] = colours[start : start + _CHUNK]
+                vertices.tofile(f)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)

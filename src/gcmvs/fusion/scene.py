@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import inspect
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
@@ -41,9 +41,9 @@ METHODS = ("normal", "dynamic", "fusibile")
 PathLike = str | os.PathLike
 #: Pixel-source pairs per band on the CPU: cache-sized temporaries, ~2x faster than one pass.
 _CPU_BAND = 2**19
-#: Pixel-view pairs per band of fusibile (about 40 bytes each in float32): on the CPU the fastest band of
-#: a 49-view 864×1152 scan (2**16: 1.6x slower), on CUDA large enough to fill the device.
-_FUSIBILE_BAND = {"cpu": 2**20, "cuda": 2**23}
+#: Pixel-view pairs per band of fusibile (about 60 bytes each in float32): on the CPU about the fastest band
+#: of a 49-view 864×1152 scan (2**16: 1.5x slower), on CUDA large enough to fill the device.
+_FUSIBILE_BAND = {"cpu": 2**19, "cuda": 2**23}
 
 
 @dataclass(frozen=True)
@@ -256,21 +256,23 @@ def _intra_op_threads(n: int):
         torch.set_num_threads(before)
 
 
-def _map_views(fuse: Callable, refs: list[int], cpu: bool, desc: str, progress: bool) -> list:
-    """``[fuse(ref) for ref in refs]``; on the CPU one reference per torch thread, each op single-threaded
-    (many small ops with a barrier each stall when the machine is busy)."""
-    results = []
+def _map_views(fuse: Callable, refs: list[int], cpu: bool, desc: str, progress: bool) -> Iterator:
+    """``fuse(ref) for ref in refs``, in order; on the CPU one reference per torch thread, each op
+    single-threaded (many small ops with a barrier each stall when the machine is busy)."""
     workers = torch.get_num_threads() if cpu else 1
     with _intra_op_threads(1) if cpu else nullcontext(), ThreadPoolExecutor(workers) as pool:
-        for result in tqdm(pool.map(fuse, refs), desc, len(refs), unit="view", disable=not progress):
-            results.append(result)
-    return results
+        yield from tqdm(pool.map(fuse, refs), desc, len(refs), unit="view", disable=not progress)
 
 
-def _cloud(refs: list[int], results: list[tuple[np.ndarray, np.ndarray]]) -> FusedCloud:
-    points = [p for p, _ in results]
-    return FusedCloud(np.concatenate(points).reshape(-1, 3), np.concatenate([c for _, c in results]),
-                      {ref: len(p) for ref, p in zip(refs, points, strict=True)})
+def _cloud(refs: list[int], results: Iterable[tuple[np.ndarray, np.ndarray]], capacity: int) -> FusedCloud:
+    """The views' ``(points, colours)`` gathered as they come into one buffer of at most ``capacity`` points
+    (pages never written cost no memory): no second copy of the cloud."""
+    points, colours = np.empty((capacity, 3), np.float32), np.empty((capacity, 3), np.uint8)
+    kept, n = {}, 0
+    for ref, (p, c) in zip(refs, results, strict=True):
+        points[n : n + len(p)], colours[n : n + len(p)] = p, c
+        kept[ref], n = len(p), n + len(p)
+    return FusedCloud(points[:n], colours[:n], kept)
 
 
 def _fuse_fusibile(files: SceneFiles, dev: torch.device, dtype: torch.dtype, kwargs: dict,
@@ -280,21 +282,25 @@ def _fuse_fusibile(files: SceneFiles, dev: torch.device, dtype: torch.dtype, kwa
     all the others."""
     files.require_all("fusibile")
     views = sorted(files.views)  # fusibile's order; the first view's K(0, 0) is f
-    depths = [read_depth(files.depth(v)) for v in views]
-    size = depths[0].shape
-    for v, m in zip(views, depths, strict=True):
-        _check_size(files.depth(v), m.shape, size, "the depth map")
-    confidences = [_read_confidence(files.confidence(v), size) for v in views]
-    images = [_read_image(files.image(v), size) for v in views]
+    first = read_depth(files.depth(views[0]))
+    size = first.shape
+    depths, confidences = np.empty((2, len(views), *size), np.float32)  # filled in place: no second copy
+    images = np.empty((len(views), *size, 3), np.uint8)
+    for i, v in enumerate(views):
+        depth = first if i == 0 else read_depth(files.depth(v))
+        _check_size(files.depth(v), depth.shape, size, "the depth map")
+        depths[i] = depth
+        confidences[i] = _read_confidence(files.confidence(v), size)
+        images[i] = _read_image(files.image(v), size)
     cams = [read_cam(files.cam(v)) for v in views]
     kwargs = dict(kwargs)
-    scene = fusibile_scene(torch.from_numpy(np.stack(depths)).to(dev, dtype),
-                           torch.from_numpy(np.stack(confidences)), torch.from_numpy(np.stack(images)),
+    scene = fusibile_scene(torch.from_numpy(depths).to(dev, dtype),
+                           torch.from_numpy(confidences), torch.from_numpy(images),
                            torch.from_numpy(np.stack([c.intrinsic for c in cams])),
                            torch.from_numpy(np.stack([c.extrinsic for c in cams])),
                            prob_threshold=kwargs.pop("prob_threshold"),
                            normal_thresh=kwargs.pop("normal_thresh"))
-    del depths, confidences, images
+    del depths, confidences, images, first
     cpu = dev.type == "cpu"
     band = _FUSIBILE_BAND["cpu" if cpu else "cuda"]
 
@@ -302,7 +308,8 @@ def _fuse_fusibile(files: SceneFiles, dev: torch.device, dtype: torch.dtype, kwa
         _, points, colours = fusibile_view(scene, row, band=band, **kwargs)
         return points.float().cpu().numpy(), colours.cpu().numpy()
 
-    return _cloud(views, _map_views(fuse, list(range(len(views))), cpu, "fusibile fusion", progress))
+    results = _map_views(fuse, list(range(len(views))), cpu, "fusibile fusion", progress)
+    return _cloud(views, results, len(views) * size[0] * size[1])
 
 
 def fuse_scene(folder: PathLike, method: str = "normal", device: torch.device | str | None = None, *,
@@ -342,10 +349,11 @@ def fuse_scene(folder: PathLike, method: str = "normal", device: torch.device | 
     del maps
 
     refs = list(files.pairs)
+    h, w = scene.depths.shape[1:]
     cpu = dev.type == "cpu"
     band = max(1, _CPU_BAND // max(1, *(len(s) for s in files.pairs.values()))) if cpu else None
 
     def fuse(ref: int) -> tuple[np.ndarray, np.ndarray]:
         return _fuse_view(scene, ref, filt, kwargs, band)
 
-    return _cloud(refs, _map_views(fuse, refs, cpu, f"{method} fusion", progress))
+    return _cloud(refs, _map_views(fuse, refs, cpu, f"{method} fusion", progress), len(refs) * h * w)
