@@ -78,11 +78,8 @@ def export_gipuma(files: SceneFiles, work_dir: str | os.PathLike, *, prob_thresh
         ``work_dir``.
     """
     work = Path(work_dir)
+    files.require_all("gipuma")
     for v in files.views:
-        for path in (files.confidence(v), files.image(v)):
-            if not path.is_file():
-                raise FileNotFoundError(f"{path}: missing; gipuma fusion needs every view of "
-                                        f"{files.folder / 'pair.txt'} with its confidence and image")
         depth, conf = read_depth(files.depth(v)), read_pfm(files.confidence(v))
         _check_shape(files.confidence(v), conf.shape, depth.shape, "the confidence map")
         depth = np.where(conf < prob_threshold, 0, depth).astype(np.float32)
