@@ -181,7 +181,9 @@ def test_cli_scores_known_shifts(tnt_gt, tmp_path, capsys):
                             read_crop(gt_root / "Meetingroom" / "Meetingroom.json"), trans)
     assert meeting[2] == pytest.approx(100 * expected["fscore"], abs=1e-4)
     assert int(table[2][5]) == expected["n_points"] and int(table[2][6]) == expected["n_gt"]
-    assert (tmp_path / "s" / "tnt_scores.md").read_text().count("\n") == 5
+    markdown = (tmp_path / "s" / "tnt_scores.md").read_text()
+    assert markdown.count("\n| ") == 4 and "(PR_Meetingroom_@d_th_0_0100.png)" in markdown
+    assert "transform" not in markdown and not list((tmp_path / "s").glob("*_refined_trans.txt"))
 
 
 def test_cli_refine_and_tau(tnt_gt, tmp_path, capsys):
@@ -332,3 +334,217 @@ def test_package_checks_the_inputs(submission_inputs, capsys):
     write_pair(tmp_path / "depth" / "Horse" / "pair.txt", {0: [(1, 1.0)], 1: [(0, 1.0)], 3: [(0, 1.0)]})
     (tmp_path / "fused" / "Horse.ply").write_bytes(data)
     assert "view ids are not 0..2" in _package_fails(tmp_path, capsys, "--scenes", "Horse")
+
+
+# --- the toolbox's refinement, trajectory alignment and layout (issue 19)
+def _naive_icp(source, target, threshold: float) -> tuple[np.ndarray, int]:
+    """open3d ICP (point-to-point with scaling) one iteration at a time, stopped by hand as the toolbox's
+    ``ICPConvergenceCriteria(1e-6, 20)`` reads: relative fitness 1e-6, relative RMSE 20, at most 30."""
+    reg = o3d.pipelines.registration
+    estimation = reg.TransformationEstimationPointToPoint(True)
+    transform, iterations = np.eye(4), 0
+    before = reg.evaluate_registration(source, target, threshold, transform)
+    while iterations < 30:
+        after = reg.registration_icp(source, target, threshold, transform, estimation,
+                                     reg.ICPConvergenceCriteria(max_iteration=1))
+        transform, iterations = np.asarray(after.transformation), iterations + 1
+        if abs(after.fitness - before.fitness) < 1e-6 and abs(after.inlier_rmse - before.inlier_rmse) < 20:
+            break
+        before = after
+    return transform, iterations
+
+
+def _naive_refinement(points, gt, tau, crop, init, icp) -> tuple[np.ndarray, list[int]]:
+    """The toolbox's three steps composed from open3d calls: move, crop, downsample the reconstruction, crop
+    and downsample the GT, ICP from the identity, chain (the clouds here are far below the 4e6-point cap)."""
+    transform, counts = init, []
+    for voxel, threshold in ((tau, 80 * tau), (tau / 2, 20 * tau), (None, 2 * tau)):
+        source = crop.crop_point_cloud(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points)).transform(
+            transform))
+        target = crop.crop_point_cloud(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(gt)))
+        if voxel is not None:
+            source, target = source.voxel_down_sample(voxel), target.voxel_down_sample(voxel)
+        step, count = icp(source, target, threshold)
+        transform, counts = step @ transform, counts + [count]
+    return transform, counts
+
+
+def test_refinement_stops_as_the_toolbox_does(crop):
+    gt = _surface(spacing=0.004)
+    recon = _apply(_similarity(3.0, [1, 0.3, 0], 1.03, [0.004, -0.003, 0.015]), gt)
+    ours = refine_alignment(recon, gt, TAU, crop, np.eye(4))
+    naive, counts = _naive_refinement(recon, gt, TAU, crop, np.eye(4), _naive_icp)
+    # float64 transforms of magnitude ~1 after ≤ 90 iterations of the same correspondences: open3d moves its
+    # copy of the cloud step by step, the loop above moves the original by the product (rounding ~1e-15 per
+    # step); 1e-9 leaves room and is far below the 1e-4 the steps differ by below
+    np.testing.assert_allclose(ours, naive, atol=1e-9)
+    # every point lies within 80τ of the sheet: the first step's fitness is 1 throughout, so the rule stops it
+    # after one iteration; a fixed 20 iterations moves on and ends elsewhere
+    assert counts[0] == 1 and counts != [20, 20, 20]
+    reg = o3d.pipelines.registration
+
+    def fixed_20(source, target, threshold):
+        result = reg.registration_icp(source, target, threshold, np.eye(4),
+                                      reg.TransformationEstimationPointToPoint(True),
+                                      reg.ICPConvergenceCriteria(max_iteration=20))
+        return np.asarray(result.transformation), 20
+
+    fixed, _ = _naive_refinement(recon, gt, TAU, crop, np.eye(4), fixed_20)
+    assert np.abs(fixed - naive).max() > 1e-4
+
+
+def _poses(centres: np.ndarray, rng) -> np.ndarray:
+    """[K, 4, 4] camera-to-world poses with random rotations at ``centres``."""
+    poses = np.tile(np.eye(4), (len(centres), 1, 1))
+    for pose, centre in zip(poses, centres, strict=True):
+        pose[:3, :3], pose[:3, 3] = _rigid(rng)[:3, :3], centre
+    return poses
+
+
+def test_trajectory_alignment(tmp_path):
+    from gcmvs.evaluation.tnt import align_trajectory, read_log
+
+    rng = np.random.default_rng(3)
+    gt_trans = _similarity(20.0, [1, 2, 3], 2.0, [1.0, -2.0, 3.0])
+    reference = _poses(rng.uniform(-3, 3, (40, 3)), rng)
+    # a reconstruction in the COLMAP frame with the reference cameras: X_trans.txt itself comes back. Every
+    # 6-point sample fits the same similarity exactly; float64 Umeyama on coordinates ~10 leaves ~1e-13
+    np.testing.assert_allclose(align_trajectory(reference, reference, gt_trans), gt_trans, atol=1e-9)
+    # read_log gives back what write_log wrote: open3d writes 8 decimals, so each entry is off by ≤ 5e-9
+    write_log(tmp_path / "Barn.log", list(np.linalg.inv(reference)))
+    np.testing.assert_allclose(read_log(tmp_path / "Barn.log"), reference, rtol=0, atol=5.01e-9)
+    # a user's own SfM: another frame, 2 mm noise, five cameras 1 m off (RANSAC rejects them)
+    own = _similarity(-50.0, [0, 1, 1], 0.3, [5.0, 0.0, -1.0])
+    centres = _apply(own, reference[:, :3, 3]) + rng.normal(0, 0.002 * 0.3, (40, 3))
+    centres[:5] += 0.3 * np.array([1.0, 0, 0])
+    aligned = align_trajectory(_poses(centres, rng), reference, gt_trans)
+    expected = gt_trans @ np.linalg.inv(own)
+    probe = rng.uniform(-3, 3, (100, 3))  # the alignment's error over the scene, GT units (m)
+    assert np.abs(_apply(aligned, probe) - _apply(expected, probe)).max() < 0.03
+    # logs of every video frame (> 1600 poses): the mapping picks the reference's frames
+    video = np.tile(np.eye(4), (1700, 1, 1))
+    frames = rng.choice(1700, 40, replace=False)
+    video[frames] = reference
+    np.testing.assert_allclose(align_trajectory(video, reference, gt_trans, mapping=frames), gt_trans,
+                               atol=1e-9)
+    with pytest.raises(ValueError, match="no frame mapping"):
+        align_trajectory(video, reference, gt_trans)
+    with pytest.raises(ValueError, match="the log has 39 poses, the reference trajectory 40"):
+        align_trajectory(reference[:39], reference, gt_trans)
+
+
+def test_cli_official_layout_and_names(tnt_gt, tmp_path, capsys):
+    import csv
+    import os
+
+    gt_root, trans = tnt_gt
+    _write_recon(tmp_path / "fused" / "Barn.ply", _flat() + [0, 0, 0.5 * TAU], trans)
+    _write_recon(tmp_path / "mine.ply", _flat() + [0, 0, 2 * TAU], trans)
+
+    def fscore(*args: str) -> float:
+        _evaluate("tnt", "--out", str(tmp_path / "s"), *args)
+        capsys.readouterr()
+        return float(list(csv.reader((tmp_path / "s" / "tnt_scores.csv").open()))[1][4])
+
+    # --gt as the scene folder (the toolbox's --dataset-dir) or its parent; --recon one file or a folder
+    assert fscore("--recon", str(tmp_path / "fused"), "--gt", str(gt_root)) == 100.0
+    assert fscore("--recon", str(tmp_path / "fused" / "Barn.ply"), "--gt", str(gt_root / "Barn")) == 100.0
+    # one file of any name, its scene named by --scene (or by the --gt scene folder)
+    mine = fscore("--recon", str(tmp_path / "mine.ply"), "--scene", "Barn", "--gt", str(gt_root))
+    assert mine < 100.0
+    assert fscore("--recon", str(tmp_path / "mine.ply"), "--gt", str(gt_root / "Barn")) == mine
+
+    def fails(*args: str) -> str:
+        with pytest.raises(SystemExit) as exit_info:
+            _evaluate("tnt", "--out", str(tmp_path / "bad"), *args)
+        err = capsys.readouterr().err
+        assert exit_info.value.code == 1 and err.strip().count("\n") == 0 and "Traceback" not in err
+        return err
+
+    # the GT scored against itself: --recon at the GT folder, or a hard link to the GT file
+    err = fails("--recon", str(gt_root / "Barn"), "--gt", str(gt_root))
+    assert "is the ground-truth file" in err and "Barn.ply" in err
+    os.link(gt_root / "Barn" / "Barn.ply", tmp_path / "linked.ply")
+    assert "is the ground-truth file" in fails("--recon", str(tmp_path / "linked.ply"), "--scene", "Barn",
+                                               "--gt", str(gt_root))
+    # names not found: what was looked for, and what is there
+    err = fails("--recon", str(tmp_path / "fused"), "--gt", str(gt_root), "--scenes", "Truck")
+    assert "looked for Truck.ply; found Barn.ply" in err
+    err = fails("--recon", str(tmp_path / "mine.ply"), "--scene", "Truck", "--gt", str(gt_root))
+    assert "looked for Truck/Truck.ply" in err and "scene folders there: Barn, Meetingroom" in err
+    assert not (tmp_path / "bad").exists()
+
+
+def test_cli_outputs_curves_and_transform(tnt_gt, tmp_path, capsys):
+    from gcmvs.evaluation.dtu import read_points
+    from gcmvs.evaluation.tnt import tnt_distances
+
+    gt_root, trans = tnt_gt
+    rng = np.random.default_rng(4)
+    recon = _flat() + [0, 0, 2 * TAU] + rng.normal(0, 0.5 * TAU, _flat().shape)
+    _write_recon(tmp_path / "fused" / "Barn.ply", recon, trans)
+    _evaluate("tnt", "--recon", str(tmp_path / "fused"), "--gt", str(gt_root), "--scene", "Barn", "--refine",
+              "--out", str(tmp_path / "s"))
+    capsys.readouterr()
+    out = tmp_path / "s"
+    refined = np.loadtxt(out / "Barn_refined_trans.txt")
+    assert np.abs(refined - trans).max() > 1e-3  # the ICP moved it
+    markdown = (out / "tnt_scores.md").read_text()
+    assert "[transform](Barn_refined_trans.txt) (_trans.txt, ICP-refined)" in markdown
+    assert (out / "PR_Barn_@d_th_0_0100.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # the curves against a loop over the distance steps k τ/100 (k = 1 .. 499, the toolbox's bins), from
+    # distances recomputed with the written transform; no distance sits within float error of a bin edge
+    # for this noise, so the share below each edge is exact
+    d_recon, d_gt, _ = tnt_distances(read_points(tmp_path / "fused" / "Barn.ply"),
+                                     read_points(gt_root / "Barn" / "Barn.ply"), TAU,
+                                     read_crop(gt_root / "Barn" / "Barn.json"), refined)
+    for name, d in (("precision", d_recon), ("recall", d_gt)):
+        written = np.loadtxt(out / f"Barn.{name}.txt")
+        assert len(written) == 499
+        naive = [np.mean(d < k * TAU / 100) for k in range(1, 500)]
+        np.testing.assert_allclose(written, naive, atol=1e-12)
+    # the CSV's precision is the curve at τ
+    assert np.mean(d_recon < TAU) == pytest.approx(np.loadtxt(out / "Barn.precision.txt")[99])
+
+
+def test_cli_trajectory_alignment_of_an_own_sfm(tnt_gt, tmp_path, capsys):
+    import csv
+
+    gt_root, trans = tnt_gt
+    rng = np.random.default_rng(5)
+    reference = _poses(rng.uniform(-1, 1, (30, 3)), rng)
+    write_log(gt_root / "Barn" / "Barn_COLMAP_SfM.log", list(np.linalg.inv(reference)))
+    # the user's SfM frame: another similarity of the COLMAP frame; cameras and points both in it
+    own = _similarity(40.0, [1, 0, 1], 0.5, [0.2, 0.3, -0.1])
+    user = reference.copy()
+    user[:, :3, 3] = _apply(own, reference[:, :3, 3])
+    write_log(tmp_path / "Barn.log", list(np.linalg.inv(user)))
+    colmap = _apply(np.linalg.inv(trans), _flat())
+    _write_ply(tmp_path / "fused" / "Barn.ply", _apply(own, colmap))
+    args = ("tnt", "--recon", str(tmp_path / "fused" / "Barn.ply"), "--gt", str(gt_root / "Barn"), "--traj",
+            str(tmp_path / "Barn.log"))
+    _evaluate(*args, "--out", str(tmp_path / "ransac"))
+    _evaluate(*args, "--refine", "--out", str(tmp_path / "s"))
+    capsys.readouterr()
+    for out in ("ransac", "s"):
+        assert float(list(csv.reader((tmp_path / out / "tnt_scores.csv").open()))[1][4]) == 100.0
+    # the RANSAC transform maps the user's frame onto the GT: the sheet's points land on themselves, up to
+    # the log's 8 decimals (~1e-8 relative on the camera centres, times the scale 4 and coordinates ~1). The
+    # ICP may then slide the flat grid along itself by a grid step, which leaves the scores at 100 %.
+    aligned = np.loadtxt(tmp_path / "ransac" / "Barn_refined_trans.txt")
+    assert np.abs(_apply(aligned, _apply(own, colmap)) - _flat()).max() < 1e-6
+    assert "(camera-log RANSAC, ICP-refined)" in (tmp_path / "s" / "tnt_scores.md").read_text()
+
+
+def test_dense_cluster_of_coincident_points(tnt_gt, tmp_path, capsys):
+    import csv
+
+    gt_root, trans = tnt_gt
+    # 300 000 copies of one point inside the crop beside the sheet: one τ/2 voxel, scored as one point
+    cluster = np.vstack([_flat(), np.tile([[0.2, 0.2, 0.3]], (300_000, 1))])
+    _write_recon(tmp_path / "fused" / "Barn.ply", cluster, trans)
+    _evaluate("tnt", "--recon", str(tmp_path / "fused"), "--gt", str(gt_root), "--refine", "--out",
+              str(tmp_path / "s"))
+    capsys.readouterr()
+    row = list(csv.reader((tmp_path / "s" / "tnt_scores.csv").open()))[1]
+    assert int(row[5]) == int(row[6]) + 1 and float(row[3]) == 100.0

@@ -48,20 +48,31 @@ def _parser() -> argparse.ArgumentParser:
                      help="planes of the depth range: the interval is (max - min) / this (default: 128)")
     bld.add_argument("--out", required=True, help="folder for blendedmvs_scores.json (created)")
     tnt = sub.add_parser("tnt", help="Tanks and Temples training scenes: precision, recall, F-score at tau",
-                         description="Score Tanks and Temples point clouds as the official toolbox does "
-                                     "(crop volume, tau/2 voxels, distances both ways).")
+                         description="Align and score Tanks and Temples point clouds as the official "
+                                     "toolbox's run.py does (crop volume, tau/2 voxels, distances both "
+                                     "ways).")
     tnt.add_argument("--recon", required=True,
-                     help="folder holding {scene}.ply files, or a glob of such files, in the reference "
-                          "COLMAP frame")
+                     help="a folder of {scene}.ply files (the leaderboard's names), a glob of them, or one "
+                          ".ply file; in the reference COLMAP frame unless --traj gives their cameras")
     tnt.add_argument("--gt", required=True,
-                     help="the toolbox's ground-truth root: {scene}/{scene}.ply, {scene}/{scene}.json (crop "
-                          "volume) and {scene}/{scene}_trans.txt (COLMAP -> GT alignment)")
-    tnt.add_argument("--scenes", nargs="+", help="scenes to score (default: every reconstruction found)")
-    tnt.add_argument("--out", required=True, help="folder for tnt_scores.csv and tnt_scores.md (created)")
+                     help="one scene's ground-truth folder (the toolbox's --dataset-dir: SCENE.ply, "
+                          "SCENE.json crop volume, SCENE_trans.txt COLMAP -> GT, SCENE_COLMAP_SfM.log) or "
+                          "the folder holding such scene folders")
+    tnt.add_argument("--scenes", "--scene", nargs="+",
+                     help="scenes to score (default: every reconstruction found; with --recon FILE, the "
+                          "scene of --gt or the file's name)")
+    tnt.add_argument("--traj",
+                     help="camera log(s) of reconstructions in their own frame (a user's SfM): a .log file "
+                          "(one scene) or a folder of {scene}.log; aligned by the toolbox's camera RANSAC "
+                          "instead of starting from SCENE_trans.txt")
+    tnt.add_argument("--out", required=True,
+                     help="folder for tnt_scores.csv, tnt_scores.md and per scene the precision / recall "
+                          "curves (.txt, .png) and the refined transform (created)")
     tnt.add_argument("--tau", type=float,
                      help="one threshold for every scene, GT units (default: the toolbox's per-scene tau)")
     tnt.add_argument("--refine", action="store_true",
-                     help="refine the _trans.txt alignment with the toolbox's three ICP steps before scoring")
+                     help="refine the alignment with the toolbox's three ICP steps before scoring (with "
+                          "--traj: all of run.py)")
     pkg = sub.add_parser("tnt-package", help="Tanks and Temples online submission: {scene}.ply + {scene}.log",
                          description="Collect the fused clouds and write the camera logs of the intermediate "
                                      "and advanced scenes into one submission folder.")
@@ -145,32 +156,68 @@ def _run_dtu(args: argparse.Namespace) -> None:
           f"and {out / 'dtu_scores.md'}")
 
 
+def _tnt_clouds(recon: str, scenes: list[str] | None, gt_scene: str | None) -> dict[str, Path]:
+    """``{scene: .ply}`` to score: ``--recon`` as a folder or glob (named by file) or one file (named by
+    ``--scene``, the ``--gt`` scene folder or its stem), restricted to the scenes asked for."""
+    from gcmvs.evaluation.tnt import find_clouds
+
+    wanted = scenes or ([gt_scene] if gt_scene else None)
+    if gt_scene and scenes and set(scenes) != {gt_scene}:
+        raise ValueError(f"--gt is the folder of {gt_scene}, but --scenes names {', '.join(scenes)}")
+    found = find_clouds(recon)
+    if Path(recon).is_file():
+        if wanted and len(wanted) != 1:
+            raise ValueError(f"--recon {recon} is one file, but {len(wanted)} scenes are asked for")
+        return {wanted[0] if wanted else Path(recon).stem: Path(recon)}
+    missing = [s for s in wanted or () if s not in found]
+    if missing:
+        names = ", ".join(f"{s}.ply" for s in missing)
+        present = ", ".join(p.name for p in found.values()) or "no .ply files"
+        raise FileNotFoundError(f"{recon}: no reconstruction of {', '.join(missing)} (looked for {names}; "
+                                f"found {present})")
+    if not found:
+        raise FileNotFoundError(f"{recon}: no {{scene}}.ply reconstructions found")
+    return {s: found[s] for s in wanted} if wanted else found
+
+
+def _tnt_logs(traj: str | None, scenes: list[str]) -> dict[str, Path]:
+    """``{scene: .log}`` from ``--traj``: one file (one scene) or a folder of ``{scene}.log``."""
+    if traj is None:
+        return {}
+    if Path(traj).is_file():
+        if len(scenes) != 1:
+            raise ValueError(f"--traj {traj} is one camera log, but {len(scenes)} scenes are scored "
+                             f"({', '.join(scenes)}); give a folder of SCENE.log files")
+        return {scenes[0]: Path(traj)}
+    if not Path(traj).is_dir():
+        raise FileNotFoundError(f"--traj {traj}: no such camera log or folder")
+    logs = {s: Path(traj) / f"{s}.log" for s in scenes}
+    missing = [p.name for p in logs.values() if not p.is_file()]
+    if missing:
+        raise FileNotFoundError(f"--traj {traj}: no camera log {', '.join(missing)}")
+    return logs
+
+
 def _run_tnt(args: argparse.Namespace) -> None:
     from tqdm import tqdm
 
-    from gcmvs.evaluation.tnt import evaluate_tnt_scenes, find_clouds, format_tnt_markdown, write_tnt_scores
+    from gcmvs.evaluation.tnt import evaluate_tnt_scenes, format_tnt_markdown, resolve_gt, write_tnt_scores
 
-    if not Path(args.gt).is_dir():
-        raise FileNotFoundError(f"--gt {args.gt}: Tanks and Temples ground-truth root not found")
-    found = find_clouds(args.recon)
-    missing = sorted(set(args.scenes or ()) - set(found))
-    if missing:
-        raise FileNotFoundError(f"{args.recon}: no reconstruction of {', '.join(missing)} (expected files "
-                                f"named {missing[0]}.ply)")
-    if not found:
-        raise FileNotFoundError(f"{args.recon}: no {{scene}}.ply reconstructions found")
-    clouds = {s: found[s] for s in args.scenes} if args.scenes else found
+    gt_root, gt_scene = resolve_gt(args.gt)
+    clouds = _tnt_clouds(args.recon, args.scenes, gt_scene)
+    logs = _tnt_logs(args.traj, list(clouds))
     start = time.perf_counter()
     with tqdm(total=len(clouds), desc="tnt", unit="scene", disable=None, file=sys.stderr) as bar:
         def done(row: dict) -> None:
             bar.set_postfix(scene=row["scene"], fscore=f"{100 * row['fscore']:.2f}")
             bar.update()
 
-        rows = evaluate_tnt_scenes(clouds, args.gt, tau=args.tau, refine=args.refine, on_scene=done)
+        rows = evaluate_tnt_scenes(clouds, gt_root, tau=args.tau, refine=args.refine, logs=logs,
+                                   on_scene=done)
     csv_path, md_path = write_tnt_scores(rows, args.out)
     print(format_tnt_markdown(rows), end="")
     print(f"{len(rows)} scene(s) in {time.perf_counter() - start:.1f} s (precision, recall, F in %); scores "
-          f"in {csv_path} and {md_path}")
+          f"in {csv_path} and {md_path}, curves and transforms beside them")
 
 
 def _run_tnt_package(args: argparse.Namespace) -> None:
