@@ -242,84 +242,10 @@ def _moved_and_cropped(points: np.ndarray, transform: np.ndarray, crop) -> o3d.g
     return crop.crop_point_cloud(_cloud(_apply(transform, points)))
 
 
-def _umeyama(source: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """The least-squares similarity ``target ≈ c R source + t`` of paired ``[K, 3]`` points (Umeyama 1991, as
-    open3d's point-to-point estimation with scaling computes it); identity for fewer than 3 pairs.
-
-    Returns:
-        ``[4, 4]``.
-    """
-    transform = np.eye(4)
-    if len(source) < 3:
-        return transform
-    source_mean, target_mean = source.mean(axis=0), target.mean(axis=0)
-    source_centred = source - source_mean
-    sigma = (target - target_mean).T @ source_centred / len(source)
-    u, singular, vt = np.linalg.svd(sigma)
-    sign = np.ones(3)
-    if np.linalg.det(u) * np.linalg.det(vt) < 0:
-        sign[2] = -1
-    rotation = (u * sign) @ vt
-    scale = singular @ sign / (np.einsum("ij,ij->", source_centred, source_centred) / len(source))
-    transform[:3, :3] = scale * rotation
-    transform[:3, 3] = target_mean - scale * rotation @ source_mean
-    return transform
-
-
-def _icp(source: np.ndarray, target: np.ndarray, threshold: float) -> np.ndarray:
-    """open3d's point-to-point ICP with scaling from the identity, stopped by :data:`ICP_CRITERIA`: pair each
-    source point with its nearest target point when nearer than ``threshold``, fit :func:`_umeyama`, move,
-    repeat; stop once fitness and RMSE change by less than the criteria.
-
-    The same pairs as open3d's search, with fewer searches: a point's nearest neighbour ``j`` cannot have
-    changed while its distance to the second nearest one at the last search, less how far the point has
-    moved since, still exceeds its distance to ``j`` (triangle inequality); only the other points are
-    searched again. Late iterations move points by far less than neighbour spacing, so few are.
-
-    Args:
-        source: ``[N, 3]``, target: ``[M, 3]`` (M ≥ 2); threshold: max correspondence distance.
-
-    Returns:
-        ``[4, 4]`` source -> target.
-    """
-    from scipy.spatial import cKDTree
-
-    tree = cKDTree(target)
-    moved, transform = source.copy(), np.eye(4)
-    distances, nearest = tree.query(moved, k=2, workers=-1)
-    nearest, second, travelled = nearest[:, 0], distances[:, 1], np.zeros(len(moved))
-    distance = distances[:, 0]
-
-    def fit(distance: np.ndarray) -> tuple[np.ndarray, float, float]:
-        inliers = distance < threshold
-        count = int(inliers.sum())
-        rmse = float(np.sqrt(np.square(distance[inliers]).sum() / count)) if count else 0.0
-        return inliers, count / len(distance), rmse
-
-    inliers, fitness, rmse = fit(distance)
-    for _ in range(ICP_CRITERIA["max_iteration"]):
-        update = _umeyama(moved[inliers], target[nearest[inliers]])
-        step = moved @ update[:3, :3].T + update[:3, 3]
-        travelled += np.linalg.norm(step - moved, axis=1)
-        moved, transform = step, update @ transform
-        distance = np.linalg.norm(moved - target[nearest], axis=1)
-        # a margin of 1e-9 scene units (1 nm for TnT) covers the rounding of these float64 distances
-        stale = np.flatnonzero(second - travelled <= distance + 1e-9)
-        if len(stale):
-            d, n = tree.query(moved[stale], k=2, workers=-1)
-            nearest[stale], distance[stale], second[stale], travelled[stale] = n[:, 0], d[:, 0], d[:, 1], 0.0
-        previous = fitness, rmse
-        inliers, fitness, rmse = fit(distance)
-        if (abs(fitness - previous[0]) < ICP_CRITERIA["relative_fitness"]
-                and abs(rmse - previous[1]) < ICP_CRITERIA["relative_rmse"]):
-            break
-    return transform
-
-
 def refine_alignment(points: np.ndarray, gt_points: np.ndarray, tau: float, crop,
                      init: np.ndarray) -> np.ndarray:
-    """The toolbox's three ICP refinements (:func:`_icp`: point-to-point with scaling, each stopped by
-    :data:`ICP_CRITERIA`): voxels τ with threshold 80τ, voxels τ/2 with 20τ, then the clouds thinned to
+    """The toolbox's three ICP refinements, point-to-point with scaling, each stopped by
+    :data:`ICP_CRITERIA`: voxels τ with threshold 80τ, voxels τ/2 with 20τ, then the clouds thinned to
     ~4e6 points with 2τ. Each step moves the reconstruction by the transform so far, crops it, downsamples
     it, and runs ICP from the identity against the cropped, equally downsampled GT.
 
@@ -331,6 +257,9 @@ def refine_alignment(points: np.ndarray, gt_points: np.ndarray, tau: float, crop
     Returns:
         ``[4, 4]`` reconstruction -> GT frame.
     """
+    reg = o3d.pipelines.registration
+    estimation = reg.TransformationEstimationPointToPoint(with_scaling=True)
+    criteria = reg.ICPConvergenceCriteria(**ICP_CRITERIA)
     target = crop.crop_point_cloud(_cloud(gt_points))
     transform = np.asarray(init, dtype=np.float64)
     for voxel, threshold in _ICP_STEPS:
@@ -339,10 +268,11 @@ def refine_alignment(points: np.ndarray, gt_points: np.ndarray, tau: float, crop
             source, tgt = _thin(source), _thin(target)
         else:
             source, tgt = source.voxel_down_sample(voxel * tau), target.voxel_down_sample(voxel * tau)
-        if len(source.points) == 0 or len(tgt.points) < 2:
+        if len(source.points) == 0 or len(tgt.points) == 0:
             raise ValueError(f"nothing to align inside the crop volume: {len(source.points)} reconstruction "
                              f"and {len(tgt.points)} ground-truth points")
-        transform = _icp(np.asarray(source.points), np.asarray(tgt.points), threshold * tau) @ transform
+        step = reg.registration_icp(source, tgt, threshold * tau, np.eye(4), estimation, criteria)
+        transform = np.asarray(step.transformation) @ transform
     return transform
 
 
