@@ -489,15 +489,19 @@ def test_cli_outputs_curves_and_transform(tnt_gt, tmp_path, capsys):
     out = tmp_path / "s"
     refined = np.loadtxt(out / "Barn_refined_trans.txt")
     assert np.abs(refined - trans).max() > 1e-3  # the ICP moved it
+    # the command's refinement is the toolbox's steps transcribed one ICP iteration at a time (tolerance as in
+    # test_refinement_stops_as_the_toolbox_does; the transform is written with 18 significant digits)
+    points, gt = read_points(tmp_path / "fused" / "Barn.ply"), read_points(gt_root / "Barn" / "Barn.ply")
+    crop = read_crop(gt_root / "Barn" / "Barn.json")
+    naive, _ = _naive_refinement(points, gt, TAU, crop, trans, _naive_icp)
+    np.testing.assert_allclose(refined, naive, atol=1e-9)
     markdown = (out / "tnt_scores.md").read_text()
     assert "[transform](Barn_refined_trans.txt) (_trans.txt, ICP-refined)" in markdown
     assert (out / "PR_Barn_@d_th_0_0100.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # the curves against a loop over the distance steps k τ/100 (k = 1 .. 499, the toolbox's bins), from
     # distances recomputed with the written transform; no distance sits within float error of a bin edge
     # for this noise, so the share below each edge is exact
-    d_recon, d_gt, _ = tnt_distances(read_points(tmp_path / "fused" / "Barn.ply"),
-                                     read_points(gt_root / "Barn" / "Barn.ply"), TAU,
-                                     read_crop(gt_root / "Barn" / "Barn.json"), refined)
+    d_recon, d_gt, _ = tnt_distances(points, gt, TAU, crop, refined)
     for name, d in (("precision", d_recon), ("recall", d_gt)):
         written = np.loadtxt(out / f"Barn.{name}.txt")
         assert len(written) == 499
