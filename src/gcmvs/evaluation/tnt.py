@@ -242,12 +242,73 @@ def _moved_and_cropped(points: np.ndarray, transform: np.ndarray, crop) -> o3d.g
     return crop.crop_point_cloud(_cloud(_apply(transform, points)))
 
 
+def _umeyama(source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """The least-squares similarity ``target ≈ c R source + t`` of paired ``[K, 3]`` points (Umeyama 1991, the
+    formula of open3d's point-to-point estimation with scaling); the identity for fewer than 3 pairs.
+
+    Returns:
+        ``[4, 4]``.
+    """
+    transform = np.eye(4)
+    if len(source) < 3:
+        return transform
+    source_mean, target_mean = source.mean(axis=0), target.mean(axis=0)
+    source_centred = source - source_mean
+    u, singular, vt = np.linalg.svd((target - target_mean).T @ source_centred / len(source))
+    sign = np.array([1.0, 1.0, -1.0 if np.linalg.det(u) * np.linalg.det(vt) < 0 else 1.0])
+    rotation = (u * sign) @ vt
+    scale = singular @ sign / (np.einsum("ij,ij->", source_centred, source_centred) / len(source))
+    transform[:3, :3] = scale * rotation
+    transform[:3, 3] = target_mean - scale * rotation @ source_mean
+    return transform
+
+
+def _icp(source: np.ndarray, target: np.ndarray, threshold: float) -> np.ndarray:
+    """open3d's ``registration_icp`` with point-to-point estimation with scaling, from the identity, under
+    :data:`ICP_CRITERIA`: pair each source point with its nearest target point when nearer than
+    ``threshold``, fit :func:`_umeyama`, move, repeat until fitness (paired share) and RMSE (of the paired
+    distances) change by less than the criteria. The same loop as open3d's (transforms equal to ~1e-14); the
+    nearest-neighbour search is scipy's bounded k-d tree query, about 1.8x faster than open3d's at a
+    threshold of 2τ, but 1.1-2.3x slower at the toolbox's 20τ and 80τ (measured on the benchmark's case),
+    hence only the last step uses it.
+
+    Args:
+        source: ``[N, 3]``; target: ``[M, 3]``; threshold: max correspondence distance.
+
+    Returns:
+        ``[4, 4]`` source -> target.
+    """
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(target)
+
+    def match(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
+        distance, index = tree.query(points, k=1, distance_upper_bound=threshold, workers=-1)
+        paired = distance < threshold  # unpaired points come back at infinity
+        count = int(paired.sum())
+        rmse = float(np.sqrt(np.square(distance[paired]).sum() / count)) if count else 0.0
+        return paired, index, count / len(points), rmse
+
+    moved, transform = source, np.eye(4)
+    paired, index, fitness, rmse = match(moved)
+    for _ in range(ICP_CRITERIA["max_iteration"]):
+        update = _umeyama(moved[paired], target[index[paired]])
+        moved, transform = _apply(update, moved), update @ transform
+        previous = fitness, rmse
+        paired, index, fitness, rmse = match(moved)
+        if (abs(fitness - previous[0]) < ICP_CRITERIA["relative_fitness"]
+                and abs(rmse - previous[1]) < ICP_CRITERIA["relative_rmse"]):
+            break
+    return transform
+
+
 def refine_alignment(points: np.ndarray, gt_points: np.ndarray, tau: float, crop,
                      init: np.ndarray) -> np.ndarray:
-    """The toolbox's three ICP refinements, point-to-point with scaling, each stopped by
-    :data:`ICP_CRITERIA`: voxels τ with threshold 80τ, voxels τ/2 with 20τ, then the clouds thinned to
-    ~4e6 points with 2τ. Each step moves the reconstruction by the transform so far, crops it, downsamples
-    it, and runs ICP from the identity against the cropped, equally downsampled GT.
+    """The toolbox's three ICP refinements (point-to-point with scaling, each stopped by
+    :data:`ICP_CRITERIA`; open3d's ICP, :func:`_icp` for the last): voxels τ with threshold 80τ, voxels
+    τ/2 with 20τ, then the clouds thinned to ~4e6 points with 2τ. Each step moves the reconstruction by
+    the transform so far, crops it, downsamples it, and runs ICP from the identity against the cropped,
+    equally downsampled GT.
 
     Args:
         points: ``[N, 3]`` reconstruction (finite).
@@ -271,8 +332,12 @@ def refine_alignment(points: np.ndarray, gt_points: np.ndarray, tau: float, crop
         if len(source.points) == 0 or len(tgt.points) == 0:
             raise ValueError(f"nothing to align inside the crop volume: {len(source.points)} reconstruction "
                              f"and {len(tgt.points)} ground-truth points")
-        step = reg.registration_icp(source, tgt, threshold * tau, np.eye(4), estimation, criteria)
-        transform = np.asarray(step.transformation) @ transform
+        if voxel is None:  # the full clouds at 2τ: the costliest step, where _icp is faster than open3d
+            step = _icp(np.asarray(source.points), np.asarray(tgt.points), threshold * tau)
+        else:
+            step = reg.registration_icp(source, tgt, threshold * tau, np.eye(4), estimation,
+                                        criteria).transformation
+        transform = np.asarray(step) @ transform
     return transform
 
 
