@@ -28,6 +28,12 @@ Shims for the toolbox (open3d API renames only, applied in its process before ``
   (open3d >= 0.12 put a ``checkers`` argument before it and replaced ``max_validation`` by ``confidence``);
 - open3d's random generator is seeded (``o3d.utility.random.seed(0)``), as ours is;
 - matplotlib draws with the Agg backend (no display).
+
+Wall and CPU (user + system, all threads) seconds are printed; on a shared machine compare CPU. Measured on a
+2-core machine shared with other jobs, ``--recon-points 300000 --gt-points 300000``: every score equal to the
+toolbox's to the 4 printed decimals (unrefined 64.3011 %, refined 75.9032 % F); CPU 5.6 s against 9.9 s
+unrefined (1.8x), 37.8-41.8 s against 54.9 s refined (1.3-1.45x: both run the same 3 ICP loops, which take
+~85 % of the time; the target of 2x is not reached).
 """
 
 from __future__ import annotations
