@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -18,6 +19,7 @@ import yaml
 from gcmvs.experiments import CSV_HEADER, TableError, load_tables, sweep_overrides, write_outputs
 from gcmvs.experiments.tables import PAPER_TABLES
 
+REPO = Path(__file__).resolve().parents[1]
 TABLES = {"table1", "table2", "tnt", "table3", "table4", "table5", "table6", "dir"}
 
 
@@ -36,29 +38,134 @@ def test_paper_tables_are_complete_and_match_the_sweeps():
     tables = load_tables()
     assert set(tables) == TABLES
     for name, table in tables.items():
-        # row i is job i of the sweep: same overrides, same order, same number
-        assert [r.override for r in table.rows] == sweep_overrides(table.sweep), name
+        # job row i is job i of the sweep: same overrides, same order, same number
+        assert [r.override for r in table.jobs] == sweep_overrides(table.sweep), name
         for metric in table.metrics.values():
             assert metric.unit and metric.better in ("lower", "higher"), (name, metric)
         for row in table.rows:
             assert set(row.paper) == set(table.metrics), (name, row.name)
-    assert [len(tables[t].rows) for t in ("table3", "table4", "table5", "table6")] == [2, 7, 7, 8]
+            assert row.paper_only == (row not in table.jobs) and (row.override == ()) >= row.paper_only
+    assert [len(tables[t].jobs) for t in ("table3", "table4", "table5", "table6", "dir")] == [2, 7, 7, 10, 4]
+    assert [len(tables[t].rows) for t in ("table1", "table2", "tnt")] == [20, 7, 13]
     # the paper's setting appears with one value in every table that has it
-    best = tables["table1"].rows[0].paper["overall"]
-    assert best == 0.295
-    assert tables["table3"].rows[0].paper["overall"] == best
-    assert tables["table4"].rows[4].override == ("gc.num_gc_views=8",)
-    assert tables["table4"].rows[4].paper["overall"] == best
-    assert tables["table5"].rows[4].paper["overall"] == best
-    assert tables["table6"].rows[-1].paper == {"overall": best, "epoch": 9.0}
-    tnt = tables["tnt"].rows[0].paper
+    gc_mvsnet = {"acc": 0.330, "comp": 0.260, "overall": 0.295}
+    assert tables["table1"].jobs[0].paper == gc_mvsnet
+    assert tables["table3"].jobs[1].override == ("gc.max_penalty=2",)
+    assert tables["table3"].jobs[1].paper == gc_mvsnet
+    assert tables["table4"].jobs[4].override == ("gc.num_gc_views=8",)
+    assert tables["table4"].jobs[4].paper == {**gc_mvsnet, "epoch": 9.0}
+    assert tables["table5"].jobs[4].paper["overall"] == gc_mvsnet["overall"]
+    assert tables["table6"].jobs[-1].paper == {"overall": gc_mvsnet["overall"], "epoch": 9.0}
+    assert tables["table2"].jobs[0].paper == {"epe": 0.48, "e1": 7.48, "e3": 2.78}
+    tnt = tables["tnt"].jobs[0].paper
     inter = ["Family", "Francis", "Horse", "Lighthouse", "M60", "Panther", "Playground", "Train"]
     adv = ["Auditorium", "Ballroom", "Courtroom", "Museum", "Palace", "Temple"]
     # the printed intermediate mean (62.74) is 0.04 below the mean of the eight printed scores (62.78)
     assert sum(tnt[s] for s in inter) / 8 == pytest.approx(tnt["intermediate_mean"], abs=0.05)
     assert sum(tnt[s] for s in adv) / 6 == pytest.approx(tnt["advanced_mean"], abs=0.01)
-    assert all(v is None for r in tables["dir"].rows for v in r.paper.values())
-    assert tables["dir"].notes and "not available" in tables["dir"].notes[0]
+    # the DIR table tests a ξp in [1, 3] checkpoint, and says so
+    assert tables["dir"].checkpoint == ("gc.max_penalty=3",)
+    assert "gc.max_penalty=3" in tables["dir"].notes[0] and "[1, 3]" in tables["dir"].title
+    # every DTU training table trains 2 epochs in its tiny variant, so the epoch selection has a choice
+    for name in ("table1", "table3", "table4", "table5", "table6"):
+        assert tables[name].tiny_overrides == ("trainer.max_epochs=2",), name
+
+
+# --- the paper's LaTeX tables, parsed here, against every number of paper_tables.yaml
+
+PAPER_DIR = Path(__file__).resolve().parents[2] / "shared" / "paper"
+_UNWRAP = re.compile(r"\\(?:textbf|underline|textcolor\{\w+\}|multirow\{\d+\}\{\*\}|parbox\[t\]\{\w+\}|"
+                     r"rotatebox\[origin=c\]\{90\}|multicolumn\{\d+\}\{\w\})\{([^{}]*)\}")
+_NUMBER = re.compile(r"-?\d+(?:\.\d+)?")
+
+
+def _clean(cell: str) -> str:
+    """A LaTeX table cell as text: citations dropped, formatting macros unwrapped, math signs removed."""
+    cell = re.sub(r"\\cite\{[^}]*\}", "", cell)
+    while _UNWRAP.search(cell):
+        cell = _UNWRAP.sub(r"\1", cell)
+    return cell.replace("$", "").strip()
+
+
+def _value(cell: str) -> float | None:
+    """A printed number, None for a dash (not reported)."""
+    if cell == "-":
+        return None
+    assert _NUMBER.fullmatch(cell), cell
+    return float(cell)
+
+
+def _latex_tables(text: str) -> dict[str, list[list[str]]]:
+    """``{label: data rows}`` of every tabular of the paper: the rows with a number in them, cells cleaned."""
+    tables = {}
+    for match in re.finditer(r"\\begin\{tabular\}\{[^}]*\}(.*?)\\end\{tabular\}", text, re.S):
+        label = re.search(r"\\label\{([^}]*)\}", text[match.end():]).group(1)
+        rows = []
+        for line in match.group(1).split("\\\\"):
+            line = re.sub(r"\\(?:toprule|midrule|bottomrule)|\\cmidrule\{[^}]*\}", "", line)
+            cells = [_clean(c) for c in line.split("&")]
+            if any(_NUMBER.fullmatch(c) for c in cells):
+                rows.append(cells)
+        tables[label] = rows
+    return tables
+
+
+def _flags(pipeline: str) -> tuple[bool, bool]:
+    """(Other, GC) of a conf/pipeline/ row: GC-MVSNet's feature network + normalisation, the GC penalty."""
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
+        cfg = compose("train", overrides=[f"+pipeline={pipeline}"])
+    return (cfg.model.feature, cfg.model.norm) == ("deformable", "gn_ws"), cfg.gc.enabled
+
+
+def test_paper_tables_equal_the_papers_latex():
+    """Every number of experiments/paper_tables.yaml is the one printed in the paper's LaTeX source, row by
+    row in the paper's order (both are decimal literals: compared exactly); and the settings a row's name or
+    override carries (M, thresholds, DIR, Other / GC) are the printed ones."""
+    paper = PAPER_DIR / "000_95dc33578fd96d99.txt"
+    if not paper.is_file():
+        pytest.skip(f"the paper's LaTeX source is not here ({paper}): nothing to compare the tables with")
+    latex = _latex_tables(paper.read_text())
+    tables = load_tables()
+    where = {"table1": "Table:DTU-model-comparison", "table2": "table:quantitative-comparison-on-blended",
+             "tnt": "table:quantitative-comparison-tanks-and-temples",
+             "table3": "table:range-of-per-pixel-penalty", "table4": "table:src views gc check ablation",
+             "table5": "table:gc-module-hyperparameter",
+             "table6": "table:performance-comparison-with-GC-module", "dir": "table:dir"}
+    assert set(where) == set(tables)
+    for name, table in tables.items():
+        rows = latex[where[name]]
+        assert len(rows) == len(table.rows), name
+        metrics = list(table.metrics)
+        for row, cells in zip(table.rows, rows, strict=True):
+            if name == "tnt":
+                printed = dict(zip(metrics, map(_value, cells[1:17]), strict=True))
+            elif name == "table5":
+                printed = {"acc": None, "comp": None, "overall": _value(cells[6])}
+            elif name == "table4":
+                printed = dict(zip(metrics, map(_value, cells[1:5]), strict=True))
+            else:
+                printed = dict(zip(metrics, map(_value, cells[-len(metrics):]), strict=True))
+            assert row.paper == printed, (name, row.name, cells)
+            if name in ("table1", "table2", "tnt"):  # the method's name
+                method = re.match(r"[A-Za-z][\w-]*", cells[1] if name == "table1" else cells[0]).group()
+                assert row.name.startswith(method), (name, row.name, cells)
+            elif name == "table3":
+                assert row.override == (f"gc.max_penalty={cells[0].strip('[]').split(',')[1]}",)
+            elif name == "table4":
+                assert row.override == (f"gc.num_gc_views={cells[0]}",)
+            elif name == "table5":
+                depth, pixel = [float(c) for c in cells[0:3]], [float(c) for c in cells[3:6]]
+                gc = yaml.safe_load(row.override[0].removeprefix("gc=").replace(":", ": ").replace(",", ", "))
+                assert (gc["depth_thresh"], gc["pixel_thresh"]) == (depth, pixel), row.name
+            elif name == "table6":
+                ticks = tuple(c == "\\checkmark" for c in cells[-4:-2])
+                assert ticks == _flags(row.override[0].removeprefix("+pipeline=")), row.name
+            elif name == "dir":
+                assert cells[0] == "[1,3]" and table.checkpoint == ("gc.max_penalty=3",)
+                ratios = [float(c) for c in cells[1].split(",")]
+                assert row.override == (f"evaluation.depth_interval_ratios={ratios}".replace(" ", ""),)
 
 
 def test_a_bad_table_file_names_the_file_and_the_key(tmp_path):
@@ -116,7 +223,7 @@ def test_collect_refuses_a_sweep_of_another_table(tmp_path):
     table3 = load_tables()["table3"]
     sweep = tmp_path / "sweep"
     _fake_job(sweep / "0", ["gc.num_gc_views=4"], {"status": "ok", "metrics": {}})
-    with pytest.raises(TableError, match="lack gc.max_penalty=2"):
+    with pytest.raises(TableError, match="lack gc.max_penalty=3"):
         write_outputs(table3, sweep, tmp_path)
     proc = _cli(["collect", "table3", str(tmp_path / "nowhere")], tmp_path)
     assert proc.returncode == 1 and "no such multirun folder" in proc.stderr

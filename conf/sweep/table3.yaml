@@ -1,8 +1,9 @@
 # @package _global_
-# Paper Table 3 (WACV camera-ready: Table 4): range of the GC penalty, ξp in [1, 2] vs [1, 3]; M = 8, N = 5.
-# `python -m gcmvs.train +experiment=dtu_m8 +sweep=table3 data.root=...` (2 jobs).
+# Paper Table 3 (WACV camera-ready: Table 4): range of the GC penalty, ξp in [1, 3] vs [1, 2] (the paper's order);
+# M = 8, N = 5, 16 epochs (experiment dtu_ablation), each epoch scored.
+# `python -m gcmvs.experiments run table3 data.root=... evaluation.scenes_root=... evaluation.gt_root=...` (2 jobs).
 hydra:
   mode: MULTIRUN
   sweeper:
     params:
-      gc.max_penalty: 2,3
+      gc.max_penalty: 3,2

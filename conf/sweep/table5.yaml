@@ -1,6 +1,7 @@
 # @package _global_
 # Paper Table 5 (WACV camera-ready: Table 6): the seven (D_pixel, D_depth) rows, per stage coarse/intermediate/
-# refine, as PAIRS (one job per row, not a cross product); M = 8. Row 5 is the paper's setting.
+# refine, as PAIRS (one job per row, not a cross product); M = 8, 16 epochs (experiment dtu_ablation). Row 5 is
+# the paper's setting.
 hydra:
   mode: MULTIRUN
   sweeper:

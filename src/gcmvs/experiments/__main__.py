@@ -52,7 +52,7 @@ def job_command(table: Table, sweep_dir: Path, tiny: bool, overrides: list[str])
     command = [sys.executable, "-m", "gcmvs.experiments.job", "-m",
                f"+evaluation={table.tiny_evaluation if tiny else table.evaluation}"]
     if tiny:
-        command.append(f"+size={table.tiny_size}")
+        command += [f"+size={table.tiny_size}", *table.tiny_overrides]
     elif table.experiment:
         command.append(f"+experiment={table.experiment}")
     if table.sweep:
@@ -65,7 +65,8 @@ def _tiny_checkpoint(table: Table, sweep_dir: Path) -> Path:
     model = (sweep_dir / "model").resolve()
     record = model / "metrics.json"
     if not (record.is_file() and json.loads(record.read_text()).get("status") == "finished"):
-        command = [sys.executable, "-m", "gcmvs.train", f"+size={table.tiny_size}", f"hydra.run.dir={model}"]
+        command = [sys.executable, "-m", "gcmvs.train", f"+size={table.tiny_size}", *table.checkpoint,
+                   f"hydra.run.dir={model}"]
         print(f"[experiments] {' '.join(['python', *command[1:]])}", flush=True)
         if subprocess.run(command).returncode != 0:
             raise RuntimeError(f"the tiny model of {table.name} did not train; see {model}")
@@ -84,13 +85,15 @@ def _run(table: Table, tiny: bool, sweep_dir: Path | None, out: Path | None, ove
                              "not mixing: choose another --dir")
     if table.experiment is None and not tiny and not any(o.startswith("evaluation.ckpt_path=")
                                                          for o in overrides):
-        raise TableError(f"{table.name} trains nothing: pass evaluation.ckpt_path=CKPT (the model to test)")
+        trained = f" trained with {' '.join(table.checkpoint)}" if table.checkpoint else ""
+        raise TableError(f"{table.name} trains nothing: pass evaluation.ckpt_path=CKPT (the model to test"
+                         f"{trained})")
     if table.experiment is None and tiny:
         overrides = [f"evaluation.ckpt_path={_tiny_checkpoint(table, sweep_dir)}", *overrides]
     command = job_command(table, sweep_dir, tiny, overrides)
     plan = {"table": table.name, "tiny": tiny, "command": ["python", *command[1:]]}
     atomic_write(plan_path, (json.dumps(plan, indent=2) + "\n").encode())
-    print(f"[experiments] {table.name}: {len(table.rows)} job(s) into {sweep_dir}", flush=True)
+    print(f"[experiments] {table.name}: {len(table.jobs)} job(s) into {sweep_dir}", flush=True)
     print(f"[experiments] {' '.join(plan['command'])}", flush=True)
     code = subprocess.run(command).returncode
     csv_path, md_path, markdown = write_outputs(table, sweep_dir, out or sweep_dir)

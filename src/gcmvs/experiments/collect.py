@@ -1,9 +1,11 @@
 """Gather the jobs of a table's multirun folder into a long CSV and a markdown table beside the paper's rows.
 
-Row ``i`` of the table is job folder ``MULTIRUN_DIR/i``. A job is ``ok`` when its ``eval.json`` says so,
-``failed`` when its ``eval.json`` or ``metrics.json`` says so (or it left an ``error.log``), ``incomplete``
-when the folder exists without either (still running, or killed), ``missing`` when there is no folder. Every
-row is written whatever its status: nothing is dropped, and a half-finished sweep collects what is there.
+Job row ``i`` of the table is job folder ``MULTIRUN_DIR/i``; the peers' rows (``paper_only``) are written with
+status ``paper``, their printed numbers and no value of ours, where the paper prints them. A job is ``ok``
+when its ``eval.json`` says so, ``failed`` when its ``eval.json`` or ``metrics.json`` says so (or it left an
+``error.log``), ``incomplete`` when the folder exists without either (still running, or killed), ``missing``
+when there is no folder. Every row is written whatever its status: nothing is dropped, and a half-finished
+sweep collects what is there.
 """
 
 from __future__ import annotations
@@ -12,13 +14,13 @@ import csv
 import io
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from omegaconf import OmegaConf
 
 from gcmvs.data.io import atomic_write
-from gcmvs.experiments.tables import Table, TableError
+from gcmvs.experiments.tables import Row, Table, TableError
 
 __all__ = ["CSV_HEADER", "EVAL_RECORD", "PLAN", "JobResult", "collect", "read_jobs", "to_csv", "to_markdown",
            "write_outputs"]
@@ -30,6 +32,14 @@ SYNTHETIC_WARNING = ("**Synthetic numbers.** This is the tiny CPU-sized variant:
                      "generated scenes. Its values only test the table machinery (train, test, fuse, score, "
                      "collect); they say nothing about the method and must not be compared with the paper.")
 BETTER = {"lower": "↓", "higher": "↑"}
+PEER_STATUS = "paper"  # a peer's row: the paper's numbers, no job of ours
+PROTOCOL = ("fusion", "epoch_selection")  # eval.json keys the markdown states
+SELECTION_TEXT = {
+    "test": "the optimal epoch (and the values reported) is the best of every epoch's checkpoint on the DTU "
+            "test scans themselves, as the paper did: the epoch is chosen on the test set, an optimistic "
+            "protocol",
+    "val": "the optimal epoch is chosen on the DTU validation scans (every epoch scored there); only that "
+           "epoch is scored on the test scans (a clean protocol, not the paper's)"}
 
 
 @dataclass(frozen=True)
@@ -39,6 +49,7 @@ class JobResult:
     metrics: dict[str, float | None]
     reason: str  # why a job is not ok ("" when it is)
     synthetic: bool | None
+    protocol: dict = field(default_factory=dict)  # eval.json's fusion and epoch_selection (ok jobs)
 
 
 def _json(path: Path) -> dict:
@@ -69,7 +80,8 @@ def _job(folder: Path, job: int) -> JobResult:
     if record.get("status") == "ok":
         metrics = {k: (None if v is None or not math.isfinite(v) else float(v))
                    for k, v in (record.get("metrics") or {}).items()}
-        return JobResult(job, "ok", metrics, "", record.get("synthetic"))
+        protocol = {k: record[k] for k in PROTOCOL if record.get(k) is not None}
+        return JobResult(job, "ok", metrics, "", record.get("synthetic"), protocol)
     if record.get("status") == "failed":
         reason = record.get("error") or f"{EVAL_RECORD}: failed"
         return JobResult(job, "failed", {}, reason, record.get("synthetic"))
@@ -83,7 +95,7 @@ def _job(folder: Path, job: int) -> JobResult:
 
 
 def read_jobs(table: Table, multirun_dir: str | Path) -> list[JobResult]:
-    """One :class:`JobResult` per row of ``table`` from ``multirun_dir`` (``multirun_dir/i`` is row ``i``).
+    """One :class:`JobResult` per job row of ``table`` from ``multirun_dir`` (folder ``i`` is job ``i``).
 
     Raises:
         TableError: the folder is not a multirun folder, or a job was made with other overrides.
@@ -94,7 +106,7 @@ def read_jobs(table: Table, multirun_dir: str | Path) -> list[JobResult]:
     if not (root / "multirun.yaml").is_file() and not any(p.name.isdigit() for p in root.iterdir()):
         raise TableError(f"{root}: not a Hydra multirun folder (no multirun.yaml, no job folders 0, 1, ...)")
     results = []
-    for i, row in enumerate(table.rows):
+    for i, row in enumerate(table.jobs):
         folder = root / str(i)
         if folder.is_dir():
             _check_overrides(folder, row.override, row.name)
@@ -110,18 +122,25 @@ def _is_synthetic(root: Path, jobs: list[JobResult]) -> bool:
 
 
 def collect(table: Table, multirun_dir: str | Path) -> tuple[list[dict], list[JobResult], bool]:
-    """The long-format records (one per row and metric, :data:`CSV_HEADER`), the jobs, and whether the run
-    is synthetic."""
+    """The long-format records (one per row and metric, :data:`CSV_HEADER`; a peer's row has job ``""``
+    and status ``paper``), the jobs, and whether the run is synthetic."""
     jobs = read_jobs(table, multirun_dir)
     synthetic = _is_synthetic(Path(multirun_dir), jobs)
     records = []
-    for row, job in zip(table.rows, jobs, strict=True):
+    for row, job in _row_jobs(table, jobs):
         for metric in table.metrics.values():
-            records.append({"table": table.name, "row": row.name, "job": job.job, "status": job.status,
-                            "metric": metric.name, "value": job.metrics.get(metric.name),
+            records.append({"table": table.name, "row": row.name, "job": "" if job is None else job.job,
+                            "status": PEER_STATUS if job is None else job.status, "metric": metric.name,
+                            "value": None if job is None else job.metrics.get(metric.name),
                             "paper": row.paper[metric.name], "unit": metric.unit, "better": metric.better,
                             "synthetic": synthetic})
     return records, jobs, synthetic
+
+
+def _row_jobs(table: Table, jobs: list[JobResult]) -> list[tuple[Row, JobResult | None]]:
+    """Every row of ``table`` in the paper's order with its job (None for a peer's row)."""
+    results = iter(jobs)
+    return [(row, None if row.paper_only else next(results)) for row in table.rows]
 
 
 def _cell(value: float | None) -> str:
@@ -151,21 +170,34 @@ def to_markdown(table: Table, records: list[dict], jobs: list[JobResult], synthe
     by_row: dict[str, dict[str, dict]] = {}
     for r in records:
         by_row.setdefault(r["row"], {})[r["metric"]] = r
-    for row, job in zip(table.rows, jobs, strict=True):
-        cells = [row.name, str(job.job), job.status]
+    for row, job in _row_jobs(table, jobs):
+        cells = [row.name, "–", PEER_STATUS] if job is None else [row.name, str(job.job), job.status]
         for m in table.metrics:
             r = by_row[row.name][m]
             cells += [_cell(r["value"]) or "–", _cell(r["paper"]) or "–"]
         lines.append("| " + " | ".join(cells) + " |")
-    bad = [(row, job) for row, job in zip(table.rows, jobs, strict=True) if job.status != "ok"]
+    bad = [(row, job) for row, job in zip(table.jobs, jobs, strict=True) if job.status != "ok"]
     lines += ["", f"{len(jobs) - len(bad)} of {len(jobs)} jobs ok."]
     if bad:
         lines += ["", "Jobs not ok:", ""]
         lines += [f"- job {job.job} ({row.name}): **{job.status}** — {job.reason}" for row, job in bad]
+    lines += _protocol_lines(jobs)
     notes = [f"{row.name}: {row.note}" for row in table.rows if row.note] + list(table.notes)
     if notes:
         lines += ["", "Notes:", ""] + [f"- {n}" for n in notes]
     return "\n".join(lines) + "\n"
+
+
+def _protocol_lines(jobs: list[JobResult]) -> list[str]:
+    """What the ok jobs fused with and how they chose their epoch, as their eval.json says."""
+    lines = []
+    fusions = sorted({json.dumps(j.protocol["fusion"], sort_keys=True)
+                      for j in jobs if "fusion" in j.protocol})
+    if fusions:
+        lines.append("Fusion (from the jobs' eval.json): " + "; ".join(f"`{f}`" for f in fusions) + ".")
+    for selection in sorted({j.protocol["epoch_selection"] for j in jobs if "epoch_selection" in j.protocol}):
+        lines.append(f"Epoch selection `{selection}`: {SELECTION_TEXT.get(selection, selection)}.")
+    return ["", *lines] if lines else []
 
 
 def write_outputs(table: Table, multirun_dir: str | Path, out: str | Path) -> tuple[Path, Path, str]:

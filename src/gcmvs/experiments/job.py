@@ -1,24 +1,38 @@
 """``python -m gcmvs.experiments.job [-m] +evaluation=NAME [train overrides]``: one job of a paper table.
 
 A job trains exactly as ``python -m gcmvs.train`` does (same config, same run folder, ``metrics.json``), then
-in the same process — so inside the same SLURM job with ``hydra/launcher=submitit_slurm`` — evaluates its
-``checkpoints/best.ckpt`` as ``evaluation`` says (``conf/evaluation/``): depth maps of the test scenes
-(``gcmvs.test``), fusion, and the benchmark's scores, written last into ``eval.json`` in the job folder::
+in the same process — so inside the same SLURM job with ``hydra/launcher=submitit_slurm`` — evaluates as
+``evaluation`` says (``conf/evaluation/``): depth maps of the test scenes (``gcmvs.test``), fusion (the
+configured method and settings), and the benchmark's scores, written last into ``eval.json`` in the job
+folder::
 
     {"status": "ok" | "failed", "benchmark": "dtu", "metrics": {"acc": ..., "epoch": ...},
-     "scenes": [per-scene scores], "checkpoint": ..., "synthetic": false, "overrides": [...], "error": ...}
+     "scenes": [per-scene scores], "checkpoint": ..., "fusion": {...}, "epoch_selection": "test",
+     "epochs": [{"epoch": 1, "acc": ...}, ...], "synthetic": false, "overrides": [...], "error": ...}
 
-With ``evaluation.ckpt_path=CKPT`` nothing is trained (test-time sweeps). A job whose ``eval.json`` is ok
-is not redone, and a finished training is not repeated, so a rerun or a requeue continues where it stopped.
-Intermediate files go to ``eval/`` (``depth/``, ``fused/`` or ``submission/``, the score tables).
+DTU (the paper's "Opt. Epoch"): every epoch's checkpoint (``checkpoints/epochNNN.ckpt``) is scored through
+the point-cloud pipeline and the best epoch by overall is reported, with its 1-based number as ``epoch``.
+``evaluation.epoch_selection`` says on which scans: ``test`` (what the paper did) scores every epoch on the
+test scans and reports the best; ``val`` scores every epoch on ``evaluation.val_scenes`` and then only the
+chosen one on the test scans (a clean protocol). Each epoch's score goes to ``eval/epochs/epochNNN.json``
+(atomically), so a killed job re-scores only the epochs it has not scored; an epoch's depth maps are removed
+once it is scored, its fused clouds once a better epoch is known. Other benchmarks test ``best.ckpt``.
+
+With ``evaluation.ckpt_path=CKPT`` nothing is trained: that checkpoint (a gcmvs one, a converted one or the
+reference's released one) is scored once. A job whose ``eval.json`` is ok is not redone, and a finished
+training is not repeated, so a rerun or a requeue continues where it stopped. Intermediate files go to
+``eval/`` (``depth/``, ``fused/`` or ``submission/``, the score tables; ``epochs/``).
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import math
+import shutil
 import sys
 import traceback
+from collections.abc import Callable
 from pathlib import Path
 
 import hydra
@@ -31,11 +45,14 @@ from gcmvs.config import ConfigError, register_resolvers
 from gcmvs.data.io import atomic_write
 from gcmvs.experiments.collect import EVAL_RECORD
 
-__all__ = ["EVAL_RECORD", "main", "run_job"]
+__all__ = ["EPOCH_SELECTIONS", "EVAL_RECORD", "best_epoch", "epoch_checkpoints", "main", "run_job",
+           "score_epochs"]
 
 log = logging.getLogger("gcmvs.experiments.job")
 CONF_DIR = str(Path(__file__).resolve().parents[3] / "conf")
 TNT_GROUPS = ("intermediate", "advanced")
+EPOCH_SELECTIONS = ("test", "val")
+DTU_KEYS = ("acc", "comp", "overall")
 
 register_resolvers()
 
@@ -78,8 +95,65 @@ def _list(values) -> str:
     return "[" + ",".join(str(v) for v in values) + "]"
 
 
-def _depth_maps(ev: dict, root: Path, ckpt: Path, out: Path) -> DictConfig:
-    """``gcmvs.test`` with the job's checkpoint into ``out``; returns the test config it ran."""
+def epoch_checkpoints(folder: Path) -> list[Path]:
+    """``folder/epochNNN.ckpt`` of every epoch of a finished training, in epoch order (0-based NNN).
+
+    Raises:
+        FileNotFoundError: there is none, or one of the epochs lacks its checkpoint.
+    """
+    found = sorted(p for p in folder.glob("epoch[0-9][0-9][0-9].ckpt"))
+    if not found:
+        raise FileNotFoundError(f"{folder}: no epochNNN.ckpt (the training saves one per epoch: "
+                                "callbacks.epochs)")
+    expected = [folder / f"epoch{e:03d}.ckpt" for e in range(len(found))]
+    if found != expected:
+        missing = next(p for p in expected if p not in found)
+        raise FileNotFoundError(f"{missing}: missing, but later epochs have a checkpoint")
+    return found
+
+
+def score_epochs(ckpts: list[Path], folder: Path, score: Callable[[Path, Path], dict]) -> list[dict]:
+    """``score(ckpt, work_dir)`` of each checkpoint, kept in ``folder/{ckpt stem}.json`` (written atomically);
+    an epoch with that file is read, not scored again. ``score`` returns ``{"metrics": ..., "scenes": ...}``
+    or raises ``ValueError`` (e.g. no point fused: an early epoch), recorded as a failed epoch.
+
+    Returns:
+        one record per checkpoint: ``{"epoch": 1-based, "checkpoint", "status": ok | failed, "metrics",
+        "scenes" | "error"}``.
+    """
+    from tqdm import tqdm
+
+    records = []
+    for ckpt in tqdm(ckpts, desc="scoring epochs", unit="epoch", disable=len(ckpts) < 2):
+        path = folder / f"{ckpt.stem}.json"
+        record = _read_json(path)
+        if record.get("status") not in ("ok", "failed"):
+            record = {"epoch": int(ckpt.stem.removeprefix("epoch")) + 1, "checkpoint": str(ckpt)}
+            try:
+                record.update(status="ok", **score(ckpt, folder / ckpt.stem))
+            except ValueError as err:
+                record.update(status="failed", metrics=None, error=str(err).strip().splitlines()[-1])
+                log.warning("epoch %d: %s", record["epoch"], record["error"])
+            atomic_write(path, (json.dumps(record, indent=2, sort_keys=True) + "\n").encode())
+        records.append(record)
+    return records
+
+
+def best_epoch(records: list[dict], key: str = "overall") -> dict:
+    """The record of :func:`score_epochs` with the lowest finite ``metrics[key]`` (the earliest of equals).
+
+    Raises:
+        ValueError: no epoch was scored.
+    """
+    scored = [r for r in records if r["status"] == "ok" and math.isfinite(r["metrics"][key])]
+    if not scored:
+        errors = "; ".join(f"epoch {r['epoch']}: {r.get('error')}" for r in records)
+        raise ValueError(f"no epoch could be scored ({errors})")
+    return min(scored, key=lambda r: (r["metrics"][key], r["epoch"]))
+
+
+def _depth_maps(ev: dict, root: Path, ckpt: Path, out: Path, scenes: list[str] | None = None) -> DictConfig:
+    """``gcmvs.test`` with ``ckpt`` into ``out`` (the preset's scenes, or ``scenes``); returns its config."""
     from hydra import compose
 
     from gcmvs.test import run
@@ -87,12 +161,16 @@ def _depth_maps(ev: dict, root: Path, ckpt: Path, out: Path) -> DictConfig:
     overrides = [f"scenes={ev['scenes']}", f"scenes.root={root}", f"ckpt_path={ckpt}", f"out_dir={out}"]
     if ev["depth_interval_ratios"] is not None:
         overrides.append(f"cascade.depth_interval_ratios={_list(ev['depth_interval_ratios'])}")
-    test_cfg = compose("test", overrides=[*overrides, *ev["test_overrides"]])
+    overrides += ev["test_overrides"]
+    if scenes is not None:
+        overrides.append(f"scenes.scenes={_list(scenes)}")
+    test_cfg = compose("test", overrides=overrides)
     run(test_cfg)
     return test_cfg
 
 
 def _score_dtu(ev: dict, test_cfg: DictConfig, depth: Path, gt_root: Path, out: Path) -> tuple[dict, list]:
+    """Fuse every scan of ``depth`` into ``out/fused`` and score it; returns the means and per-scan rows."""
     from gcmvs.evaluation import evaluate_dtu_scans, mean_scores, write_scores_csv, write_scores_markdown
     from gcmvs.fusion import fuse_scene, ply_name
 
@@ -107,7 +185,41 @@ def _score_dtu(ev: dict, test_cfg: DictConfig, depth: Path, gt_root: Path, out: 
     write_scores_csv(rows, out / "dtu_scores.csv")
     write_scores_markdown(rows, out / "dtu_scores.md")
     mean = mean_scores(rows)
-    return {k: mean[k] for k in ("acc", "comp", "overall")}, rows
+    return {k: mean[k] for k in DTU_KEYS}, rows
+
+
+def _dtu_checkpoint(ev: dict, root: Path, gt_root: Path, ckpt: Path, out: Path,
+                    scenes: list[str] | None = None) -> dict:
+    """Depth maps, fusion and DTU scores of one checkpoint into ``out``; the depth maps are removed after."""
+    test_cfg = _depth_maps(ev, root, ckpt, out / "depth", scenes)
+    metrics, rows = _score_dtu(ev, test_cfg, out / "depth", gt_root, out)
+    shutil.rmtree(out / "depth")
+    return {"metrics": metrics, "scenes": rows}
+
+
+def _select_dtu_epoch(ev: dict, root: Path, gt_root: Path, job_dir: Path) -> tuple[dict, list[dict]]:
+    """Score the epochs of ``job_dir``'s training (:func:`score_epochs`) on the scans of
+    ``evaluation.epoch_selection``; returns the chosen epoch's test record and every epoch's record."""
+    selection = ev["epoch_selection"]
+    if selection not in EPOCH_SELECTIONS:
+        raise ConfigError(f"evaluation.epoch_selection={selection}: expected test or val")
+    ckpts = epoch_checkpoints(job_dir / "checkpoints")
+    out = job_dir / "eval"
+    if selection == "test":
+        folder, val_root, scenes = out / "epochs", root, None
+    else:  # a generated (tiny) set holds its validation scans beside the test ones
+        folder, scenes = out / "epochs_val", list(ev["val_scenes"])
+        val_root = Path(ev["val_scenes_root"] or root)
+    records = score_epochs(ckpts, folder, lambda c, o: _dtu_checkpoint(ev, val_root, gt_root, c, o, scenes))
+    best = best_epoch(records)
+    for r in records:  # the fused clouds of the other epochs: gigabytes on the real test set
+        if r is not best:
+            shutil.rmtree(folder / Path(r["checkpoint"]).stem / "fused", ignore_errors=True)
+    if selection == "test":
+        return best, records
+    chosen = {"epoch": best["epoch"], "checkpoint": best["checkpoint"],
+              **_dtu_checkpoint(ev, root, gt_root, Path(best["checkpoint"]), out)}
+    return chosen, records
 
 
 def _score_blendedmvs(depth: Path, root: Path, out: Path) -> tuple[dict, list]:
@@ -189,21 +301,28 @@ def run_job(cfg: DictConfig, job_dir: Path) -> dict:
         return {}
 
     out = job_dir / "eval"
-    test_cfg = _depth_maps(ev, Path(root), ckpt, out / "depth")
-    if ev["benchmark"] == "dtu":
-        metrics, scenes = _score_dtu(ev, test_cfg, out / "depth", Path(gt_root), out)
-    elif ev["benchmark"] == "blendedmvs":
-        metrics, scenes = _score_blendedmvs(out / "depth", Path(root), out)
-    elif ev["benchmark"] == "tnt":
-        metrics, scenes = _score_tnt(ev, test_cfg, out / "depth", out)
+    extra = {}
+    if ev["benchmark"] == "dtu" and not ev["ckpt_path"]:
+        chosen, epochs = _select_dtu_epoch(ev, Path(root), Path(gt_root), job_dir)
+        metrics, scenes, ckpt = {**chosen["metrics"], "epoch": chosen["epoch"]}, chosen["scenes"], \
+            Path(chosen["checkpoint"])
+        extra = {"epoch_selection": ev["epoch_selection"],
+                 "epochs": [{"epoch": r["epoch"], **(r["metrics"] or {"error": r.get("error")})}
+                            for r in epochs]}
+    elif ev["benchmark"] == "dtu":
+        scored = _dtu_checkpoint(ev, Path(root), Path(gt_root), ckpt, out)
+        metrics, scenes = scored["metrics"], scored["scenes"]
     else:
-        raise ConfigError(f"evaluation.benchmark={ev['benchmark']}: expected dtu, blendedmvs or tnt")
-    best = _read_json(job_dir / "metrics.json").get("best") or {}
-    if not ev["ckpt_path"] and best.get("epoch") is not None:
-        metrics["epoch"] = best["epoch"] + 1  # 1-based, as the paper counts epochs
+        test_cfg = _depth_maps(ev, Path(root), ckpt, out / "depth")
+        if ev["benchmark"] == "blendedmvs":
+            metrics, scenes = _score_blendedmvs(out / "depth", Path(root), out)
+        elif ev["benchmark"] == "tnt":
+            metrics, scenes = _score_tnt(ev, test_cfg, out / "depth", out)
+        else:
+            raise ConfigError(f"evaluation.benchmark={ev['benchmark']}: expected dtu, blendedmvs or tnt")
     record = {"status": "ok", "benchmark": ev["benchmark"], "metrics": metrics, "scenes": scenes,
-              "checkpoint": str(ckpt), "synthetic": bool(ev["synthetic"]),
-              "overrides": list(HydraConfig.get().overrides.task)}
+              "checkpoint": str(ckpt), "fusion": ev["fusion"], "synthetic": bool(ev["synthetic"]),
+              "overrides": list(HydraConfig.get().overrides.task), **extra}
     _write_record(job_dir, record)
     log.info("%s: %s", EVAL_RECORD, ", ".join(f"{k} {v:.4g}" for k, v in metrics.items()))
     return record

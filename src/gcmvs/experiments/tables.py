@@ -1,8 +1,9 @@
 """The paper's tables as data: ``experiments/paper_tables.yaml`` read and checked, and the jobs of a sweep.
 
-A table is a list of rows in job order; row ``i`` is job ``i`` of its Hydra multirun (folder ``i``), made by
-the row's ``override`` strings. :func:`sweep_overrides` expands a ``conf/sweep/*.yaml`` file the way Hydra's
-basic sweeper does, so the two can be compared (tests, and ``collect`` for each job folder).
+A table is a list of rows in the paper's order: job rows (made by their ``override`` strings; the ``i``-th job
+row is job ``i`` of the table's Hydra multirun, folder ``i``) and the peers' rows the paper prints
+(``paper_only``: its numbers, no job). :func:`sweep_overrides` expands a ``conf/sweep/*.yaml`` file the way
+Hydra's basic sweeper does, so the two can be compared (tests, and ``collect`` for each job folder).
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ class Row:
     override: tuple[str, ...]
     paper: dict[str, float | None]
     note: str | None = None
+    paper_only: bool = False  # a peer's row as the paper prints it: no job
 
 
 @dataclass(frozen=True)
@@ -57,6 +59,13 @@ class Table:
     metrics: dict[str, Metric]
     rows: tuple[Row, ...]
     notes: tuple[str, ...] = field(default=())
+    tiny_overrides: tuple[str, ...] = field(default=())
+    checkpoint: tuple[str, ...] = field(default=())  # test-time tables: the training of the tested checkpoint
+
+    @property
+    def jobs(self) -> tuple[Row, ...]:
+        """The rows that are jobs, in job order."""
+        return tuple(r for r in self.rows if not r.paper_only)
 
 
 def _need(node: dict, key: str, where: str, kind: type | tuple[type, ...]):
@@ -77,12 +86,20 @@ def _metric(name: str, node, where: str) -> Metric:
     return Metric(name, _need(node, "label", where, str), _need(node, "unit", where, str), better)
 
 
+def _strings(node: dict, key: str, where: str) -> tuple[str, ...]:
+    values = _need(node, key, where, list)
+    if not all(isinstance(o, str) for o in values):
+        raise TableError(f"{where}.{key}: expected a list of override strings, got {values!r}")
+    return tuple(values)
+
+
 def _row(node, metrics: dict[str, Metric], where: str) -> Row:
     if not isinstance(node, dict):
-        raise TableError(f"{where}: expected a mapping with name, override and paper")
-    override = _need(node, "override", where, list)
-    if not all(isinstance(o, str) for o in override):
-        raise TableError(f"{where}.override: expected a list of override strings, got {override!r}")
+        raise TableError(f"{where}: expected a mapping with name, override (or paper_only: true) and paper")
+    paper_only = node.get("paper_only", False)
+    if not isinstance(paper_only, bool) or paper_only == ("override" in node):
+        raise TableError(f"{where}: expected either override (a job) or paper_only: true (a peer's row)")
+    override = () if paper_only else _strings(node, "override", where)
     paper = _need(node, "paper", where, dict)
     if set(paper) != set(metrics):
         raise TableError(f"{where}.paper: keys {sorted(paper)} differ from the table's metrics "
@@ -90,8 +107,8 @@ def _row(node, metrics: dict[str, Metric], where: str) -> Row:
     for key, value in paper.items():
         if value is not None and (isinstance(value, bool) or not isinstance(value, int | float)):
             raise TableError(f"{where}.paper.{key}: expected a number or null, got {value!r}")
-    return Row(_need(node, "name", where, str), tuple(override),
-               {k: None if v is None else float(v) for k, v in paper.items()}, node.get("note"))
+    return Row(_need(node, "name", where, str), override,
+               {k: None if v is None else float(v) for k, v in paper.items()}, node.get("note"), paper_only)
 
 
 def _table(name: str, node, where: str) -> Table:
@@ -105,6 +122,9 @@ def _table(name: str, node, where: str) -> Table:
     rows = _need(node, "rows", where, list)
     if not rows:
         raise TableError(f"{where}.rows: empty")
+    parsed = tuple(_row(r, metrics, f"{where}.rows[{i}]") for i, r in enumerate(rows))
+    if all(r.paper_only for r in parsed):
+        raise TableError(f"{where}.rows: no job row (every row is paper_only)")
     tiny = _need(node, "tiny", where, dict)
     experiment, sweep = node.get("experiment"), node.get("sweep")
     for key, value, group in (("experiment", experiment, "experiment"), ("sweep", sweep, "sweep"),
@@ -116,9 +136,9 @@ def _table(name: str, node, where: str) -> Table:
     return Table(name, _need(node, "title", where, str), _need(node, "numbering", where, str), benchmark,
                  experiment, sweep, _need(node, "evaluation", where, str),
                  _need(tiny, "size", f"{where}.tiny", str), _need(tiny, "evaluation", f"{where}.tiny", str),
-                 metrics,
-                 tuple(_row(r, metrics, f"{where}.rows[{i}]") for i, r in enumerate(rows)),
-                 tuple(node.get("notes") or ()))
+                 metrics, parsed, tuple(node.get("notes") or ()),
+                 _strings(tiny, "overrides", f"{where}.tiny") if "overrides" in tiny else (),
+                 _strings(node, "checkpoint", where) if node.get("checkpoint") is not None else ())
 
 
 def load_tables(path: str | os.PathLike = PAPER_TABLES) -> dict[str, Table]:
