@@ -283,12 +283,15 @@ def test_blended_sample_matches_naive(tmp_path):
     values = sample["depth_values"]
     assert values.shape == (128,) and values[0] == 6.0 and abs(values[-1].item() - upper) < 1e-4
     assert sample["depth_interval"].item() == pytest.approx(interval)
+    assert sample["eval_interval"].item() == pytest.approx(interval)
 
 
 def test_blended_min_max_line_and_errors(tmp_path):
     make_blended(tmp_path, "s", depth_range={"depth_min": 6.0, "depth_max": 12.4})  # a 'min max' line
     ds = BlendedMVSDataset(tmp_path, ["s"], num_views_net=3, num_gc_views=2, num_depth=64)
     assert ds[0]["depth_values"][0] == 6.0 and ds[0]["depth_interval"].item() == pytest.approx(6.4 / 64)
+    # the metrics' unit stays the evaluation's interval (Darmon et al.: / 128) whatever the planes
+    assert ds[0]["eval_interval"].item() == pytest.approx(6.4 / 128)
 
     write_pfm(tmp_path / "s" / "rendered_depth_maps" / "00000001.pfm", np.ones((48, 60), np.float32))
     with pytest.raises(MVSFormatError, match=r"00000001\.pfm: depth map is 60x48, the image 00000001\.jpg "

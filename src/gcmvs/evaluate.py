@@ -16,6 +16,8 @@ import sys
 import time
 from pathlib import Path
 
+from gcmvs.data.datasets import EVAL_NUM_DEPTH
+
 __all__ = ["main"]
 
 
@@ -44,7 +46,7 @@ def _parser() -> argparse.ArgumentParser:
     bld.add_argument("--root", required=True, help="BlendedMVS root ({scene}/rendered_depth_maps, cams)")
     bld.add_argument("--scenes", default="validation_list.txt",
                      help="list file under --root, one scene per line (default: %(default)s)")
-    bld.add_argument("--num-depth", type=int, default=128,
+    bld.add_argument("--num-depth", type=int, default=EVAL_NUM_DEPTH,
                      help="planes of the depth range: the interval is (max - min) / this (default: 128)")
     bld.add_argument("--out", required=True, help="folder for blendedmvs_scores.json (created)")
     tnt = sub.add_parser("tnt", help="Tanks and Temples training scenes: precision, recall, F-score at tau",

@@ -14,6 +14,8 @@ key                 shape / type              meaning
 ``extrinsics``      float32 [V, 4, 4]         world -> camera, same views
 ``depth_values``    float32 [D]               hypotheses of the reference range (first/last span stage 1)
 ``depth_interval``  float32 []                spacing used to build ``depth_values``
+``eval_interval``   float32 []                BlendedMVS only: the evaluation's interval, (max - min) / 128
+                                              (Darmon et al.), the unit of the ``val/epe_intervals`` metrics
 ``depth``           {stage: float32 [h, w]}   reference ground truth, nearest-downsampled
 ``mask``            {stage: bool [h, w]}      valid reference ground truth
 ``src_depths``      {stage: float32 [M,h,w]}  ground truth of the M GC source views (0 = invalid)
@@ -42,10 +44,11 @@ from torch.utils.data import Dataset
 from gcmvs.data.errors import MVSFormatError
 from gcmvs.data.io import Camera, check_pair_views, read_cam, read_depth, read_gray, read_image, read_pair
 
-__all__ = ["STAGES", "BlendedMVSDataset", "DTUTrainDataset", "depth_hypotheses", "dtu_scan_name",
-           "stage_pyramid"]
+__all__ = ["EVAL_NUM_DEPTH", "STAGES", "BlendedMVSDataset", "DTUTrainDataset", "depth_hypotheses",
+           "dtu_scan_name", "stage_pyramid"]
 
 STAGES = ("stage1", "stage2", "stage3")
+EVAL_NUM_DEPTH = 128  # BlendedMVS evaluation (Darmon et al.): errors in intervals of (max - min) / 128
 _STAGE_STRIDES = {"stage1": 4, "stage2": 2, "stage3": 1}
 
 PathLike = str | os.PathLike
@@ -252,6 +255,8 @@ class BlendedMVSDataset(Dataset):
     images read), the M GC views (whose ground truth is read) the first ``num_gc_views``. The reference
     loader has M = N - 1. The hypotheses span the reference camera's [depth_min, depth_max] with interval
     ``(max - min) / num_depth``; the mask is ``depth_min <= depth <= depth_min + interval * (num_depth - 1)``.
+    The metrics' unit is the evaluation's interval (``eval_interval`` = ``(max - min) /``
+    :data:`EVAL_NUM_DEPTH`, whatever ``num_depth``).
     References with fewer than V - 1 sources are skipped. The cameras of every used view are read (and
     checked) once, here.
 
@@ -337,5 +342,7 @@ class BlendedMVSDataset(Dataset):
                                     f"{ref_cam.depth_max:g}] (range of {ref_cam.path})")
         sample = _sample(images, cameras, 1.0, depth_hypotheses(ref_cam.depth_min, interval, self.num_depth),
                          interval, depth, mask, depths[1:])
-        sample.update(view_ids=torch.tensor(view_ids), scan=scene, ref_view=ref, light=-1)
+        eval_interval = (ref_cam.depth_max - ref_cam.depth_min) / EVAL_NUM_DEPTH
+        sample.update(view_ids=torch.tensor(view_ids), scan=scene, ref_view=ref, light=-1,
+                      eval_interval=torch.tensor(eval_interval, dtype=torch.float32))
         return sample

@@ -141,7 +141,8 @@ class MVSModule(L.LightningModule):
         if self.metric_kind == "dtu":
             self.val_metrics.update(last["depth"], gt, mask)
         else:
-            self.val_metrics.update(last["depth"], gt, mask, batch["depth_interval"])
+            # the evaluation's interval (Darmon et al.), not the hypotheses' (which follows data.num_depth)
+            self.val_metrics.update(last["depth"], gt, mask, batch["eval_interval"])
         return {"outputs": outputs}
 
     def on_validation_epoch_end(self) -> None:
