@@ -230,6 +230,79 @@ def test_collect_refuses_a_sweep_of_another_table(tmp_path):
     assert "Traceback" not in proc.stderr
 
 
+def test_every_epoch_is_scored_once_and_the_best_is_reported(tmp_path):
+    """score_epochs: one record per epoch checkpoint, kept on disk, so that a killed job re-scores only the
+    epochs it had not scored; a failed epoch (nothing fused) is recorded and never chosen; best_epoch takes
+    the lowest overall, the earlier of equal ones."""
+    from gcmvs.experiments.job import best_epoch, epoch_checkpoints, score_epochs
+
+    ckpts = tmp_path / "checkpoints"
+    ckpts.mkdir()
+    for name in ("epoch000", "epoch001", "epoch002", "epoch003", "best", "last", "step00000012"):
+        (ckpts / f"{name}.ckpt").write_bytes(b"")
+    paths = epoch_checkpoints(ckpts)
+    assert [p.name for p in paths] == [f"epoch00{e}.ckpt" for e in range(4)]
+    overall = {1: 0.3, 2: 0.3, 3: 0.4}  # epoch 0 fuses no point; epochs 1 and 2 tie
+    calls, killed = [], {2}
+
+    def score(ckpt: Path, work: Path) -> dict:
+        epoch = int(ckpt.stem.removeprefix("epoch"))
+        calls.append(epoch)
+        if epoch in killed:
+            raise KeyboardInterrupt  # the job is killed while scoring this epoch
+        if epoch == 0:
+            raise ValueError("scan1: no point passed the fusion checks")
+        return {"metrics": {"acc": 2 * overall[epoch], "comp": 0.0, "overall": overall[epoch]}, "scenes": []}
+
+    folder = tmp_path / "eval" / "epochs"
+    with pytest.raises(KeyboardInterrupt):
+        score_epochs(paths, folder, score)
+    assert calls == [0, 1, 2] and sorted(p.name for p in folder.glob("*.json")) == ["epoch000.json",
+                                                                                    "epoch001.json"]
+    calls.clear()
+    killed.clear()
+    records = score_epochs(paths, folder, score)
+    assert calls == [2, 3]  # the scored epochs, the failed one included, are read back
+    assert [(r["epoch"], r["status"]) for r in records] == [(1, "failed"), (2, "ok"), (3, "ok"), (4, "ok")]
+    assert "no point passed" in records[0]["error"]
+    best = best_epoch(records)
+    assert (best["epoch"], best["metrics"]["overall"], best["checkpoint"]) == (2, 0.3, str(paths[1]))
+    assert score_epochs(paths, folder, score) == records and calls == [2, 3]  # nothing left to score
+    with pytest.raises(ValueError, match="no epoch could be scored"):
+        best_epoch(records[:1])
+    (ckpts / "epoch001.ckpt").unlink()
+    with pytest.raises(FileNotFoundError, match=r"epoch001\.ckpt: missing"):
+        epoch_checkpoints(ckpts)
+
+
+def test_collect_prints_the_peers_rows_as_the_papers(tmp_path):
+    """table2: the peers' rows in the paper's order with status paper and no value of ours; the job row with
+    ours; the fusion and epoch selection of the jobs named under the table."""
+    table = load_tables()["table2"]
+    sweep = tmp_path / "sweep"
+    _fake_job(sweep / "0", ["+evaluation=blendedmvs"],
+              {"status": "ok", "metrics": {"epe": 0.5, "e1": 8.0, "e3": 3.0}, "synthetic": False,
+               "fusion": None})
+    csv_path, _, markdown = write_outputs(table, sweep, tmp_path / "out")
+    rows = _rows(csv_path)
+    assert [(r["row"], r["job"], r["status"]) for r in rows if r["metric"] == "e1"] == [
+        *((name, "", "paper") for name in ("MVSNet", "CasMVSNet", "CVP-MVSNet", "Vis-MVSNet", "EPP-MVSNet",
+                                           "TransMVSNet")), ("GC-MVSNet", "0", "ok")]
+    assert {r["value"] for r in rows if r["status"] == "paper"} == {""}
+    assert "| MVSNet | – | paper | – | 1.49 | – | 21.98 | – | 8.32 |" in markdown
+    assert "| GC-MVSNet | 0 | ok | 0.5 | 0.48 | 8 | 7.48 | 3 | 2.78 |" in markdown
+    assert "1 of 1 jobs ok" in markdown and "Fusion" not in markdown
+
+    table6 = load_tables()["table6"]
+    for i, row in enumerate(table6.jobs):
+        _fake_job(tmp_path / "t6" / str(i), list(row.override),
+                  {"status": "ok", "metrics": {"overall": 0.3, "epoch": 2}, "synthetic": False,
+                   "fusion": {"method": "normal"}, "epoch_selection": "test"})
+    markdown = write_outputs(table6, tmp_path / "t6", tmp_path / "out")[2]
+    assert 'Fusion (from the jobs\' eval.json): `{"method": "normal"}`.' in markdown
+    assert "Epoch selection `test`" in markdown and "chosen on the test set" in markdown
+
+
 @pytest.mark.slow
 def test_tiny_table_runs_end_to_end_and_collects(tmp_path, synthetic_cache):
     run_dir, out = tmp_path / "table1", tmp_path / "tables"
@@ -239,10 +312,23 @@ def test_tiny_table_runs_end_to_end_and_collects(tmp_path, synthetic_cache):
     record = json.loads((run_dir / "0" / "eval.json").read_text())
     assert record["status"] == "ok" and record["synthetic"] is True
     assert (run_dir / "0" / "metrics.json").is_file()
-    assert (run_dir / "0" / "checkpoints" / "best.ckpt").is_file()
-    assert list((run_dir / "0" / "eval" / "fused").glob("mvsnet001_l3.ply"))
+    # both epochs of the tiny training scored through the point-cloud pipeline; the best one reported
+    epochs = record["epochs"]
+    assert [e["epoch"] for e in epochs] == [1, 2] and record["epoch_selection"] == "test"
+    best = min(epochs, key=lambda e: (e["overall"], e["epoch"]))
+    assert record["metrics"] == {k: best[k] for k in ("acc", "comp", "overall", "epoch")}
+    assert record["checkpoint"] == str(run_dir.resolve() / "0" / "checkpoints" /
+                                       f"epoch{best['epoch'] - 1:03d}.ckpt")
+    for e in epochs:
+        work = run_dir / "0" / "eval" / "epochs" / f"epoch{e['epoch'] - 1:03d}"
+        scored = json.loads(work.with_suffix(".json").read_text())
+        assert scored["status"] == "ok" and scored["metrics"]["overall"] == e["overall"]
+        fused = work / "fused" / "mvsnet001_l3.ply"
+        assert fused.is_file() == (e is best)  # the other epochs' clouds are removed
+    assert record["fusion"] == {"method": "normal", "thres_view": 1, "conf": 0.0}  # conf/evaluation/dtu_tiny
     rows = _rows(out / "table1.csv")
     assert list(rows[0]) == list(CSV_HEADER)
+    rows = [r for r in rows if r["status"] != "paper"]
     assert [(r["row"], r["metric"], r["status"]) for r in rows] == [
         ("GC-MVSNet", m, "ok") for m in ("acc", "comp", "overall")]
     for r in rows:
@@ -250,14 +336,52 @@ def test_tiny_table_runs_end_to_end_and_collects(tmp_path, synthetic_cache):
         assert r["synthetic"] == "true" and r["unit"] == "mm"
     overall = {r["metric"]: float(r["value"]) for r in rows}
     assert overall["overall"] == pytest.approx((overall["acc"] + overall["comp"]) / 2, rel=1e-5)
-    assert "Synthetic numbers" in (out / "table1.md").read_text()
+    markdown = (out / "table1.md").read_text()
+    assert "Synthetic numbers" in markdown and "Epoch selection `test`" in markdown
+    assert "| MVSNet | – | paper | – | 0.396 |" in markdown  # the peers' rows, as the paper prints them
 
     # half finished: the job lost its record -> incomplete, listed; the CLI still writes the table
     (run_dir / "0" / "eval.json").unlink()
     proc = _cli(["collect", "table1", str(run_dir), "--out", str(out)], tmp_path)
     assert proc.returncode == 0, proc.stderr
-    assert [r["status"] for r in _rows(out / "table1.csv")] == ["incomplete"] * 3
+    assert [r["status"] for r in _rows(out / "table1.csv") if r["job"]] == ["incomplete"] * 3
     assert "job 0 (GC-MVSNet): **incomplete** — no eval.json (training finished)" in proc.stdout
     shutil.rmtree(run_dir / "0")
     proc = _cli(["collect", "table1", str(run_dir), "--out", str(out)], tmp_path)
-    assert [r["status"] for r in _rows(out / "table1.csv")] == ["missing"] * 3
+    assert [r["status"] for r in _rows(out / "table1.csv") if r["job"]] == ["missing"] * 3
+
+
+@pytest.mark.slow
+def test_table1_scores_a_released_checkpoint_without_training(tmp_path, synthetic_cache):
+    """`run table1 evaluation.ckpt_path=CKPT`: no training; the given checkpoint, here random weights in the
+    reference's released layout ({"model": state_dict}), scored once on the generated DTU test scan. The real
+    variant's test settings are the paper's (864 x 1152, N = 5, DIR 1.6/0.7/0.3)."""
+    import torch
+    from hydra import compose, initialize_config_dir
+
+    from gcmvs.models import GCMVSNet
+    from gcmvs.models.reference import to_reference_state_dict
+
+    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
+        evaluation = compose("train", overrides=["+evaluation=dtu"]).evaluation
+        preset = compose("test", overrides=[f"scenes={evaluation.scenes}"])
+    assert (list(preset.scenes.max_size), preset.scenes.num_views) == ([864, 1152], 5)
+    assert list(preset.cascade.depth_interval_ratios) == [1.6, 0.7, 0.3] and len(preset.scenes.scenes) == 22
+
+    torch.manual_seed(0)
+    ckpt = tmp_path / "released" / "model_000009.ckpt"
+    ckpt.parent.mkdir()
+    torch.save({"epoch": 9, "model": to_reference_state_dict(GCMVSNet())}, ckpt)
+    run_dir = tmp_path / "table1"
+    proc = _cli(["run", "table1", "--tiny", "--dir", str(run_dir), f"evaluation.ckpt_path={ckpt}",
+                 f"paths.cache_dir={synthetic_cache}"], tmp_path)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    job = run_dir / "0"
+    assert not (job / "metrics.json").exists() and not (job / "checkpoints").exists()  # nothing trained
+    record = json.loads((job / "eval.json").read_text())
+    assert record["status"] == "ok" and record["checkpoint"] == str(ckpt) and "epochs" not in record
+    assert set(record["metrics"]) == {"acc", "comp", "overall"}  # no epoch: one given checkpoint
+    assert [row["scan"] for row in record["scenes"]] == [1]
+    assert (job / "eval" / "fused" / "mvsnet001_l3.ply").is_file()
+    ours = {r["metric"]: float(r["value"]) for r in _rows(run_dir / "table1.csv") if r["job"] == "0"}
+    assert ours == pytest.approx(record["metrics"], rel=1e-5)

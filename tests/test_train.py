@@ -99,26 +99,31 @@ TABLE5 = [([4, 3, 2], [0.04, 0.03, 0.02]), ([3, 2.25, 1.5], [0.03, 0.0225, 0.015
 
 
 def test_sweeps_compose_into_their_tables():
-    base = ["+experiment=dtu_m8"]
+    base = ["+experiment=dtu_ablation"]
     jobs = sweep_jobs([*base, "+sweep=table3"])
-    assert [j.gc.max_penalty for j in jobs] == [2, 3]
+    assert [j.gc.max_penalty for j in jobs] == [3, 2]  # the paper's row order
     jobs = sweep_jobs([*base, "+sweep=table4"])
     assert [(j.gc.num_gc_views, j.data.num_gc_views) for j in jobs] == [(m, m) for m in range(4, 11)]
+    # 16 epochs: every row contains the paper's optimal epoch (12 and 13 for M = 4, 5)
+    assert all((j.trainer.max_epochs, list(j.module.lr_milestones)) == (16, [8, 12]) for j in jobs)
     jobs = sweep_jobs([*base, "+sweep=table5"])
     assert [(list(j.gc.pixel_thresh), list(j.gc.depth_thresh)) for j in jobs] == TABLE5  # pairs, not 49 jobs
     assert all(j.gc.max_penalty == 2.0 and j.gc.num_gc_views == 8 for j in jobs)
     jobs = sweep_jobs([*base, "+sweep=table6"])
     rows = [(j.model._target_.rsplit(".", 1)[1], j.loss._target_.rsplit(".", 1)[1], j.loss.get("gamma"),
-             j.gc.enabled) for j in jobs]
-    assert rows == [("CasMVSNet", "DepthRegressionLoss", None, False),
-                    ("CasMVSNet", "DepthRegressionLoss", None, True),
-                    ("TransMVSNet", "CrossEntropyLoss", 2.0, False),
-                    ("TransMVSNet", "CrossEntropyLoss", 2.0, True),
-                    ("TransMVSNet", "CrossEntropyLoss", 0.0, False),
-                    ("TransMVSNet", "CrossEntropyLoss", 0.0, True),
-                    ("GCMVSNet", "CrossEntropyLoss", 0.0, False), ("GCMVSNet", "CrossEntropyLoss", 0.0, True)]
-    assert all(j.data.root is None and j.trainer.max_epochs == 9
-               for j in jobs)  # the experiment still applies
+             (j.model.feature, j.model.norm) == ("deformable", "gn_ws"), j.gc.enabled) for j in jobs]
+    cas, trans = ("CasMVSNet", "DepthRegressionLoss", None), ("TransMVSNet", "CrossEntropyLoss", 2.0)
+    trans_b, gcmvs = ("TransMVSNet", "CrossEntropyLoss", 0.0), ("GCMVSNet", "CrossEntropyLoss", 0.0)
+    assert rows == [(*cas, False, False), (*cas, True, False), (*cas, False, True),
+                    (*trans, False, False), (*trans, True, False), (*trans, False, True),
+                    (*trans_b, False, False), (*gcmvs, True, False), (*trans_b, False, True),
+                    (*gcmvs, True, True)]
+    # each network's schedule: CasMVSNet's train.py and TransMVSNet's train.sh (16 epochs), GC-MVSNet's
+    # rows the experiment's
+    schedules = [(j.trainer.max_epochs, list(j.module.lr_milestones), j.module.weight_decay) for j in jobs]
+    assert schedules == [(16, [10, 12, 14], 0.0)] * 3 + [(16, [6, 8, 12], 1e-4)] * 3 + [
+        (16, [6, 8, 12], 1e-4), (16, [8, 12], 1e-4), (16, [6, 8, 12], 1e-4), (16, [8, 12], 1e-4)]
+    assert all(j.data.root is None and j.data.batch_size == 3 for j in jobs)  # the experiment still applies
 
 
 def test_run_and_sweep_dirs_never_collide():

@@ -5,6 +5,8 @@
 # Network, loss and GC settings are the defaults of model=gcmvsnet loss=ce gc=default, so a +sweep= or
 # +pipeline= can still replace them.
 #   python -m gcmvs.train +experiment=dtu_m8 data.root=/path/to/dtu_training
+# This is also the setting of the reference's released checkpoint (its folder def_8S_InConsAvg12_b3_DI284_G7:
+# M = 8, ξp in [1, 2], batch 3, DIR 2.0/0.8/0.4). The DTU ablations train it 16 epochs: +experiment=dtu_ablation.
 # Differs from the reference train.sh (reproduced by +experiment=dtu_reference_script): N = 3 there, ξp in
 # [1, 3], batch 1, 36 epochs with lr halved after 8, 12, 16, 20. As in the reference: validation feeds the
 # network all M + 1 views (data.val_views=net for N), all 7 lights, weight decay 1e-4, no augmentation.
