@@ -37,6 +37,7 @@ from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
+from hydra.errors import InstantiationException
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import InterpolationResolutionError
@@ -334,10 +335,11 @@ def main(cfg: DictConfig) -> None:
     try:
         run_job(cfg, job_dir)
     except Exception as err:
-        message = str(err).strip().splitlines()[-1] if str(err).strip() else type(err).__name__
+        shown = err.__cause__ if isinstance(err, InstantiationException) and err.__cause__ else err
+        message = str(shown).strip().splitlines()[-1] if str(shown).strip() else type(shown).__name__
         job_dir.mkdir(parents=True, exist_ok=True)
         (job_dir / "error.log").write_text("".join(traceback.format_exception(err)))
-        _write_record(job_dir, {"status": "failed", "error": f"{type(err).__name__}: {message}",
+        _write_record(job_dir, {"status": "failed", "error": f"{type(shown).__name__}: {message}",
                                 "overrides": list(HydraConfig.get().overrides.task)})
         print(f"gcmvs.experiments.job: error: {message}\n  (traceback in {job_dir / 'error.log'})",
               file=sys.stderr)
