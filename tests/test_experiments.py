@@ -340,6 +340,25 @@ def test_tiny_table_runs_end_to_end_and_collects(tmp_path, synthetic_cache):
     assert "Synthetic numbers" in markdown and "Epoch selection `test`" in markdown
     assert "| MVSNet | – | paper | – | 0.396 |" in markdown  # the peers' rows, as the paper prints them
 
+    # the clean protocol on the same job: the finished training is kept, every epoch is scored on the
+    # validation scans (here the generated set's one scan), then only the chosen epoch on the test scans
+    ckpt_times = {p.name: p.stat().st_mtime_ns for p in (run_dir / "0" / "checkpoints").iterdir()}
+    (run_dir / "0" / "eval.json").unlink()
+    proc = _cli(["run", "table1", "--tiny", "--dir", str(run_dir), "--out", str(out),
+                 f"paths.cache_dir={synthetic_cache}", "evaluation.epoch_selection=val",
+                 "evaluation.val_scenes=[scan1]"], tmp_path)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert {p.name: p.stat().st_mtime_ns for p in (run_dir / "0" / "checkpoints").iterdir()} == ckpt_times
+    clean = json.loads((run_dir / "0" / "eval.json").read_text())
+    val = [json.loads(p.read_text()) for p in sorted((run_dir / "0" / "eval" / "epochs_val").glob("*.json"))]
+    assert [v["epoch"] for v in val] == [1, 2]
+    assert [v["scenes"][0]["scan"] for v in val] == [1, 1] and clean["epoch_selection"] == "val"
+    chosen = min(val, key=lambda v: (v["metrics"]["overall"], v["epoch"]))
+    assert clean["metrics"]["epoch"] == chosen["epoch"] and clean["checkpoint"] == chosen["checkpoint"]
+    assert [row["scan"] for row in clean["scenes"]] == [1]
+    assert (run_dir / "0" / "eval" / "fused" / "mvsnet001_l3.ply").is_file()  # the test scoring
+    assert "Epoch selection `val`" in (out / "table1.md").read_text()
+
     # half finished: the job lost its record -> incomplete, listed; the CLI still writes the table
     (run_dir / "0" / "eval.json").unlink()
     proc = _cli(["collect", "table1", str(run_dir), "--out", str(out)], tmp_path)
