@@ -16,7 +16,8 @@ the point-cloud pipeline and the best epoch by overall is reported, with its 1-b
 test scans and reports the best; ``val`` scores every epoch on ``evaluation.val_scenes`` and then only the
 chosen one on the test scans (a clean protocol). Each epoch's score goes to ``eval/epochs/epochNNN.json``
 (atomically), so a killed job re-scores only the epochs it has not scored; an epoch's depth maps are removed
-once it is scored, its fused clouds once a better epoch is known. Other benchmarks test ``best.ckpt``.
+once it is scored, its fused clouds once a better epoch is known (the best epoch's stay in its folder).
+Other benchmarks test ``best.ckpt``.
 
 With ``evaluation.ckpt_path=CKPT`` nothing is trained: that checkpoint (a gcmvs one, a converted one or the
 reference's released one) is scored once. A job whose ``eval.json`` is ok is not redone, and a finished
@@ -113,10 +114,12 @@ def epoch_checkpoints(folder: Path) -> list[Path]:
     return found
 
 
-def score_epochs(ckpts: list[Path], folder: Path, score: Callable[[Path, Path], dict]) -> list[dict]:
+def score_epochs(ckpts: list[Path], folder: Path, score: Callable[[Path, Path], dict],
+                 after: Callable[[list[dict]], None] | None = None) -> list[dict]:
     """``score(ckpt, work_dir)`` of each checkpoint, kept in ``folder/{ckpt stem}.json`` (written atomically);
     an epoch with that file is read, not scored again. ``score`` returns ``{"metrics": ..., "scenes": ...}``
-    or raises ``ValueError`` (e.g. no point fused: an early epoch), recorded as a failed epoch.
+    or raises ``ValueError`` (e.g. no point fused: an early epoch), recorded as a failed epoch. ``after`` is
+    called with the records so far after each epoch.
 
     Returns:
         one record per checkpoint: ``{"epoch": 1-based, "checkpoint", "status": ok | failed, "metrics",
@@ -137,6 +140,8 @@ def score_epochs(ckpts: list[Path], folder: Path, score: Callable[[Path, Path], 
                 log.warning("epoch %d: %s", record["epoch"], record["error"])
             atomic_write(path, (json.dumps(record, indent=2, sort_keys=True) + "\n").encode())
         records.append(record)
+        if after is not None:
+            after(records)
     return records
 
 
@@ -198,6 +203,17 @@ def _dtu_checkpoint(ev: dict, root: Path, gt_root: Path, ckpt: Path, out: Path,
     return {"metrics": metrics, "scenes": rows}
 
 
+def _keep_best_clouds(folder: Path, records: list[dict]) -> None:
+    """Remove the fused clouds of every scored epoch but the best so far (gigabytes per epoch on DTU)."""
+    try:
+        best = best_epoch(records)
+    except ValueError:  # nothing scored yet
+        return
+    for r in records:
+        if r is not best:
+            shutil.rmtree(folder / Path(r["checkpoint"]).stem / "fused", ignore_errors=True)
+
+
 def _select_dtu_epoch(ev: dict, root: Path, gt_root: Path, job_dir: Path) -> tuple[dict, list[dict]]:
     """Score the epochs of ``job_dir``'s training (:func:`score_epochs`) on the scans of
     ``evaluation.epoch_selection``; returns the chosen epoch's test record and every epoch's record."""
@@ -211,11 +227,9 @@ def _select_dtu_epoch(ev: dict, root: Path, gt_root: Path, job_dir: Path) -> tup
     else:  # a generated (tiny) set holds its validation scans beside the test ones
         folder, scenes = out / "epochs_val", list(ev["val_scenes"])
         val_root = Path(ev["val_scenes_root"] or root)
-    records = score_epochs(ckpts, folder, lambda c, o: _dtu_checkpoint(ev, val_root, gt_root, c, o, scenes))
+    records = score_epochs(ckpts, folder, lambda c, o: _dtu_checkpoint(ev, val_root, gt_root, c, o, scenes),
+                           after=lambda done: _keep_best_clouds(folder, done))
     best = best_epoch(records)
-    for r in records:  # the fused clouds of the other epochs: gigabytes on the real test set
-        if r is not best:
-            shutil.rmtree(folder / Path(r["checkpoint"]).stem / "fused", ignore_errors=True)
     if selection == "test":
         return best, records
     chosen = {"epoch": best["epoch"], "checkpoint": best["checkpoint"],
