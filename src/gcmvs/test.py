@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import logging
 import os
-import shutil
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -137,16 +136,15 @@ def infer_views(model: nn.Module, dataset: MVSTestDataset, out: str | os.PathLik
     import torch
     from tqdm import tqdm
 
-    from gcmvs.data.io import Camera, write_cam, write_image, write_pfm
+    from gcmvs.data.io import Camera, atomic_write, write_cam, write_image, write_pfm
 
     out = Path(out)
     todo = [i for i, (scene, ref, _) in enumerate(dataset.samples)
             if overwrite or not _done(out / scene, ref)]
     log.info("%d of %d views to infer (%d already written) into %s", len(todo), len(dataset.samples),
              len(dataset.samples) - len(todo), out)
-    for scene in dataset.scenes:  # the scene's view selection
-        (out / scene).mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(dataset.root / scene / dataset.pair_file, out / scene / "pair.txt")
+    for scene in dataset.scenes:  # the scene's view selection (atomic: a kill never leaves half of it)
+        atomic_write(out / scene / "pair.txt", (dataset.root / scene / dataset.pair_file).read_bytes())
     ranges = _depth_ranges(dataset)
 
     # its own generator: iterating draws a seed, which must not come from (and shift) a training run's RNG

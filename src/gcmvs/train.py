@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import logging
+import secrets
 import subprocess
 import sys
 import traceback
@@ -34,6 +35,7 @@ CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 ROOT_KEYS = {"data", "model", "loss", "gc", "module", "callbacks", "logger", "trainer", "paths", "task_name",
              "seed", "ckpt_path", "init_ckpt", "train", "monitor", "monitor_mode", "tags"}
 CONFIG_SNAPSHOT = "run_config.yaml"
+WANDB_ID = "wandb_id.txt"
 
 register_resolvers()
 
@@ -78,23 +80,44 @@ def _same_command_runs(cfg: DictConfig, run_dir: Path) -> Path | None:
     return best
 
 
+def _config_text(cfg: DictConfig) -> str:
+    """The config as the run folder records it (``run_config.yaml``), less the resume choice."""
+    return OmegaConf.to_yaml(OmegaConf.masked_copy(cfg, [k for k in cfg if k != "ckpt_path"]))
+
+
+def _check_same_config(cfg: DictConfig, run_dir: Path) -> None:
+    snapshot = run_dir / CONFIG_SNAPSHOT
+    if snapshot.is_file() and snapshot.read_text() != _config_text(cfg):
+        raise ConfigError(f"{run_dir} holds a run with a different config ({snapshot}); not mixing them: "
+                          f"choose another hydra.run.dir, or rerun with the same settings to resume")
+
+
+def finished_sweep_job(cfg: DictConfig, run_dir: Path) -> dict | None:
+    """The record of a sweep job that an earlier launch of the same sweep finished, else None.
+
+    Rerunning an interrupted ``-m`` sweep with the same ``hydra.sweep.dir`` skips such jobs (their folder is
+    left as it is) and resumes the others; outside a sweep a finished folder is refused instead.
+    """
+    status = _read_status(run_dir)
+    if HydraConfig.get().mode != RunMode.MULTIRUN or not cfg.train or status.get("status") != "finished":
+        return None
+    _check_same_config(cfg, run_dir)
+    return status
+
+
 def prepare_run_dir(cfg: DictConfig, run_dir: Path, rank_zero: bool) -> str | None:
     """Refuse to overwrite a finished run or to reuse a folder with another config; pick what to resume from.
 
     Returns:
         the Lightning checkpoint to resume from, or None to start fresh.
     """
-    snapshot = run_dir / CONFIG_SNAPSHOT
-    current = OmegaConf.to_yaml(OmegaConf.masked_copy(cfg, [k for k in cfg if k != "ckpt_path"]))
     status = _read_status(run_dir)
     if rank_zero and cfg.train:
         if status.get("status") == "finished":
             raise ConfigError(f"{run_dir} holds a finished run (step {status.get('step')}); not overwriting "
                               f"it: choose another hydra.run.dir, or delete that folder to train again")
-        if snapshot.is_file() and snapshot.read_text() != current:
-            raise ConfigError(f"{run_dir} holds a run with a different config ({snapshot}); not mixing them: "
-                              f"choose another hydra.run.dir, or rerun with the same settings to resume")
-        atomic_write(snapshot, current.encode())
+        _check_same_config(cfg, run_dir)
+        atomic_write(run_dir / CONFIG_SNAPSHOT, _config_text(cfg).encode())
     if cfg.ckpt_path is None:
         ckpt = _newest_checkpoint(run_dir) if cfg.train else None  # validate-only: the weights as configured
     elif cfg.ckpt_path == "last":
@@ -109,6 +132,29 @@ def prepare_run_dir(cfg: DictConfig, run_dir: Path, rank_zero: bool) -> str | No
     if ckpt is not None:
         log.info("resuming from %s", ckpt)
     return str(ckpt) if ckpt else None
+
+
+def wandb_run_id(run_dir: Path, rank_zero: bool) -> str | None:
+    """The wandb run id of ``run_dir``, made and stored there (``wandb_id.txt``) on first use.
+
+    A run resumed in its folder (a SLURM requeue, the same command again) logs into the same wandb run; every
+    sweep job has its own folder, so its own run. Other ranks only read it (they log nothing to wandb).
+    """
+    path = run_dir / WANDB_ID
+    if path.is_file():
+        return path.read_text().strip()
+    if not rank_zero:
+        return None
+    run_id = secrets.token_hex(4)  # wandb ids: letters and digits
+    atomic_write(path, f"{run_id}\n".encode())
+    return run_id
+
+
+def _logger_run_id(node: DictConfig, run_dir: Path, rank_zero: bool) -> dict:
+    """``id`` of a WandbLogger whose ``id`` is not set (``conf/logger/wandb.yaml``): :func:`wandb_run_id`."""
+    if not str(node.get("_target_", "")).endswith("WandbLogger") or node.get("id") is not None:
+        return {}
+    return {"id": wandb_run_id(run_dir, rank_zero)}
 
 
 # --- checks
@@ -203,6 +249,10 @@ def run(cfg: DictConfig) -> float | None:
     check_config(cfg, ROOT_KEYS)
     _refuse_ddp_in_multirun(cfg)
     run_dir = Path(cfg.paths.output_dir)
+    done = finished_sweep_job(cfg, run_dir)
+    if done is not None:
+        log.info("%s: finished by an earlier launch of this sweep (step %s); skipped", run_dir, done.get("step"))
+        return (done.get("best") or {}).get("value")
     ckpt_path = prepare_run_dir(cfg, run_dir, rank_zero_only.rank == 0)
     if cfg.seed is not None:
         L.seed_everything(cfg.seed, workers=True)
@@ -223,7 +273,8 @@ def run(cfg: DictConfig) -> float | None:
             "experiment": HydraConfig.get().runtime.choices.get("experiment")}
     callbacks = [_build(c) for c in (cfg.callbacks or {}).values() if c is not None]
     callbacks.append(RunRecord(run_dir / "metrics.json", cfg.monitor, cfg.monitor_mode, info))
-    loggers = [_build(c) for c in (cfg.logger or {}).values() if c is not None]
+    loggers = [_build(c, **_logger_run_id(c, run_dir, rank_zero_only.rank == 0))
+               for c in (cfg.logger or {}).values() if c is not None]
     trainer = _build(cfg.trainer, callbacks=callbacks, logger=loggers or False,
                           plugins=[AtomicCheckpointIO()])
     for logger in trainer.loggers:

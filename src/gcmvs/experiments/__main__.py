@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 from gcmvs.data.io import atomic_write
-from gcmvs.experiments.collect import PLAN, write_outputs
+from gcmvs.experiments.collect import PLAN, read_jobs, write_outputs
 from gcmvs.experiments.tables import Table, TableError, load_tables
 
 __all__ = ["job_command", "main"]
@@ -117,6 +117,10 @@ def main(argv: list[str] | None = None) -> None:
         csv_path, md_path, markdown = write_outputs(table, args.multirun_dir, args.out or args.multirun_dir)
         print(markdown, end="")
         print(f"[experiments] {csv_path}, {md_path}")
+        problems = [job.problem for job in read_jobs(table, args.multirun_dir) if job.problem]
+        if problems:  # the table is written, but a corrupt record is an error to look at
+            print("\n".join(f"gcmvs.experiments: error: {p}" for p in problems), file=sys.stderr)
+            raise SystemExit(1)
     except (TableError, RuntimeError, OSError) as err:
         print(f"gcmvs.experiments: error: {err}", file=sys.stderr)
         raise SystemExit(1) from None

@@ -39,6 +39,7 @@ class JobResult:
     metrics: dict[str, float | None]
     reason: str  # why a job is not ok ("" when it is)
     synthetic: bool | None
+    problem: str = ""  # a record that is unreadable or holds non-finite metrics, naming the file
 
 
 def _json(path: Path) -> dict:
@@ -47,7 +48,8 @@ def _json(path: Path) -> dict:
     except FileNotFoundError:
         return {}
     except (OSError, ValueError) as err:
-        return {"status": "failed", "error": f"{path.name} unreadable ({err})"}
+        return {"status": "failed", "error": f"{path.name} unreadable ({err})",
+                "problem": f"{path}: unreadable ({err})"}
 
 
 def _check_overrides(folder: Path, row_override: tuple[str, ...], row: str) -> None:
@@ -69,12 +71,15 @@ def _job(folder: Path, job: int) -> JobResult:
     if record.get("status") == "ok":
         metrics = {k: (None if v is None or not math.isfinite(v) else float(v))
                    for k, v in (record.get("metrics") or {}).items()}
-        return JobResult(job, "ok", metrics, "", record.get("synthetic"))
+        bad = sorted(k for k, v in metrics.items() if v is None and record["metrics"][k] is not None)
+        problem = f"{folder / EVAL_RECORD}: non-finite metric(s) {', '.join(bad)}" if bad else ""
+        return JobResult(job, "ok", metrics, "", record.get("synthetic"), problem)
     if record.get("status") == "failed":
         reason = record.get("error") or f"{EVAL_RECORD}: failed"
-        return JobResult(job, "failed", {}, reason, record.get("synthetic"))
+        return JobResult(job, "failed", {}, reason, record.get("synthetic"), record.get("problem", ""))
     if train.get("status") == "failed":
-        return JobResult(job, "failed", {}, f"training failed: {train.get('error', '')}".strip(), None)
+        return JobResult(job, "failed", {}, f"training failed: {train.get('error', '')}".strip(), None,
+                         train.get("problem", ""))
     if (folder / "error.log").is_file():
         lines = (folder / "error.log").read_text().strip().splitlines()
         return JobResult(job, "failed", {}, lines[-1] if lines else "error.log", None)

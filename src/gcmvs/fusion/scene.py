@@ -183,6 +183,9 @@ def _fuse_view(scene: _Scene, ref: int, filt: Callable, kwargs: dict, band: int 
     conf = read_pfm(conf_path)
     if conf.ndim != 2:
         raise MVSFormatError.at(conf_path, "expected a single-channel confidence map ('Pf')")
+    if not np.isfinite(conf).all():  # a NaN would silently drop its pixel (every comparison is False)
+        raise MVSFormatError.at(conf_path, f"{int(np.count_nonzero(~np.isfinite(conf)))} non-finite "
+                                           f"confidence value(s) (NaN/inf)")
     _check_size(conf_path, conf.shape, size, "the confidence map")
     image = read_image(image_path)
     _check_size(image_path, image.shape, size, "the image")
