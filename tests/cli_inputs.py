@@ -1,4 +1,4 @@
-"""Tiny inputs in the real layouts for the command-line tests of tests/test_kill.py and tests/test_cli_faults.py,
+"""Tiny inputs in the real layouts for the command-line tests (tests/test_kill.py, tests/test_cli_faults.py),
 and the way those tests run a command: ``python -m MODULE`` in a subprocess, optionally under the kill hook of
 ``tests/killhook`` (which SIGKILLs the command's process group when it opens a chosen output for writing)."""
 

@@ -1,5 +1,5 @@
-"""Every command line answers a missing file, a truncated file, NaN values and a wrong layout with exit status 1
-and one error line naming the offending file, no traceback — through the real commands in subprocesses
+"""Every command line answers a missing file, a truncated file, NaN values and a wrong layout with exit status
+1 and one error line naming the offending file, no traceback — through the real commands in subprocesses
 (``gcmvs.test``, ``gcmvs.fusion``, ``gcmvs.evaluate dtu|blendedmvs|tnt``, ``gcmvs.experiments run|collect``).
 
 Each case copies tiny synthetic inputs in the real layouts, breaks one file, and runs the command; the cases
@@ -141,7 +141,8 @@ def _run(work: Path, inp: dict, fault: str):
     return "gcmvs.experiments", ["run", "table1", "--dir", str(work / "runs"),
                                  f"evaluation.scenes_root={args['scenes.root']}",
                                  f"evaluation.gt_root={args['scenes.root']}",
-                                 f"evaluation.ckpt_path={args['ckpt_path']}", f"evaluation.test_overrides=[{tests}]",
+                                 f"evaluation.ckpt_path={args['ckpt_path']}",
+                                 f"evaluation.test_overrides=[{tests}]",
                                  "++evaluation.fusion.thres_view=0", "++evaluation.fusion.conf=0.0"], named
 
 

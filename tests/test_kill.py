@@ -64,7 +64,8 @@ def test_killed_inference_leaves_whole_views_and_resumes(scan, random_weights, t
     out, log = tmp_path / "depth", tmp_path / "writes.txt"
     args = [f"scenes.root={scan}", f"ckpt_path={random_weights}", f"out_dir={out}", *TEST_ARGS]
     # killed while writing view 1: after its depth and confidence maps, at its depth preview
-    proc = run_module("gcmvs.test", args, tmp_path, kill_at=r"depth_est/\.00000001\.png\.", watch=out, log=log)
+    proc = run_module("gcmvs.test", args, tmp_path, kill_at=r"depth_est/\.00000001\.png\.", watch=out,
+                      log=log)
     assert proc.returncode == KILLED, proc.stderr[-2000:]
     folder = out / "scan1"
     assert (folder / "depth_est" / "00000001.pfm").is_file()
@@ -122,8 +123,9 @@ def test_killed_scoring_leaves_whole_tables_and_reruns(scan, tmp_path):
 def test_killed_table_job_is_incomplete_then_finishes(scan, random_weights, tmp_path):
     runs, log = tmp_path / "table1", tmp_path / "writes.txt"
     tests = ",".join(f"'{a}'" for a in TEST_ARGS)
-    args = ["run", "table1", "--dir", str(runs), f"evaluation.scenes_root={scan}", f"evaluation.gt_root={scan}",
-            f"evaluation.ckpt_path={random_weights}", f"evaluation.test_overrides=[{tests}]",
+    args = ["run", "table1", "--dir", str(runs), f"evaluation.scenes_root={scan}",
+            f"evaluation.gt_root={scan}", f"evaluation.ckpt_path={random_weights}",
+            f"evaluation.test_overrides=[{tests}]",
             "++evaluation.fusion.thres_view=0", "++evaluation.fusion.conf=0.0"]
     # killed in the job's scoring step: depth maps and cloud written, the score tables half done
     proc = run_module("gcmvs.experiments", args, tmp_path, kill_at=r"/0/eval/\.dtu_scores\.md",

@@ -251,7 +251,8 @@ def run(cfg: DictConfig) -> float | None:
     run_dir = Path(cfg.paths.output_dir)
     done = finished_sweep_job(cfg, run_dir)
     if done is not None:
-        log.info("%s: finished by an earlier launch of this sweep (step %s); skipped", run_dir, done.get("step"))
+        log.info("%s: finished by an earlier launch of this sweep (step %s); skipped", run_dir,
+                 done.get("step"))
         return (done.get("best") or {}).get("value")
     ckpt_path = prepare_run_dir(cfg, run_dir, rank_zero_only.rank == 0)
     if cfg.seed is not None:
