@@ -9,6 +9,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -29,18 +30,22 @@ def run_module(module: str, args: list[str], cwd: Path, timeout: float = 300, ki
     env["PYTHONPATH"] = os.pathsep.join([str(KILL_HOOK), str(REPO / "src"), env.get("PYTHONPATH", "")])
     if watch is not None:
         env.update(GCMVS_KILL_WATCH=str(watch), GCMVS_KILL_LOG=str(log), GCMVS_KILL_AT=kill_at or "")
-    proc = subprocess.Popen([sys.executable, "-m", module, *args], cwd=cwd, env=env, text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
-    try:
-        out, err = proc.communicate(timeout=timeout)
-    finally:
-        if proc.poll() is None or kill_at:  # a timeout, or children left by a killed parent
-            try:
-                os.killpg(proc.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-            proc.wait()
-    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+    # files, not pipes: a helper process outside the group (wandb's service) must not hold the output open
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen([sys.executable, "-m", module, *args], cwd=cwd, env=env, text=True,
+                                stdout=out, stderr=err, start_new_session=True)
+        try:
+            proc.wait(timeout=timeout)
+        finally:
+            if proc.poll() is None or kill_at:  # a timeout, or children left by a killed parent
+                try:
+                    os.killpg(proc.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                proc.wait()
+        out.seek(0)
+        err.seek(0)
+        return subprocess.CompletedProcess(proc.args, proc.returncode, out.read(), err.read())
 
 
 def written(log: Path) -> list[Path]:

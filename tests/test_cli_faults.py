@@ -87,8 +87,10 @@ def _dtu(work: Path, inp: dict, fault: str):
     if fault == "missing":
         named = gt / "ObsMask" / "Plane1.mat"
         named.unlink()
-    elif fault == "truncated":  # an interrupted copy of a binary PLY
-        named = recon / "mvsnet001_l3.ply"
+    elif fault == "truncated":  # an interrupted copy of a binary PLY; a small one: open3d reads the missing
+        named = recon / "mvsnet001_l3.ply"  # vertices as zeros, and too many coincident points exhaust memory
+        points = np.loadtxt(inp["recon_xyz"])[:2000]
+        write_ply(named, points, np.zeros(points.shape, np.uint8))
         truncate(named, 0.6)
     elif fault == "nan":
         named = gt / "Points" / "stl" / "stl001_total.ply"
@@ -183,7 +185,7 @@ def results(tmp_path_factory, random_weights) -> dict:
     np.savetxt(base / "stl.xyz", read_points(inp["scan"] / "Points" / "stl" / "stl001_total.ply"))
     inp["recon_xyz"] = base / "stl.xyz"
     inp["bld"], inp["pred"] = blendedmvs_set(base)
-    inp["tnt_gt"], inp["tnt_recon"] = tnt_set(base)
+    inp["tnt_gt"], inp["tnt_recon"] = tnt_set(base / "tnt")
     cases = {}
     for command, fault in CASES:
         work = base / f"{command}-{fault}"

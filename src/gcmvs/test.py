@@ -178,15 +178,25 @@ def infer_views(model: nn.Module, dataset: MVSTestDataset, out: str | os.PathLik
     return len(todo)
 
 
+def _scenes(node: DictConfig) -> MVSTestDataset:
+    """The test scenes; a bad scene folder is the dataset's own one-line error, not Hydra's wrapper of it."""
+    from hydra.errors import InstantiationException
+    from hydra.utils import instantiate
+
+    try:
+        return instantiate(node)
+    except InstantiationException as err:
+        raise (err.__cause__ or err) from None
+
+
 def run(cfg: DictConfig) -> Path:
     import torch
-    from hydra.utils import instantiate
 
     from gcmvs.lit.checkpoint import load_model
 
     check_config(cfg, ROOT_KEYS)
     out = Path(cfg.out_dir)
-    dataset = instantiate(cfg.scenes)
+    dataset = _scenes(cfg.scenes)
     model = inference_model(load_model(cfg.ckpt_path), **cfg.cascade)  # test-time planes and ratios
     auto = "cuda" if torch.cuda.is_available() else "cpu"
     device = torch.device(auto if cfg.device == "auto" else cfg.device)

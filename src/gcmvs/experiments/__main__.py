@@ -96,6 +96,8 @@ def _run(table: Table, tiny: bool, sweep_dir: Path | None, out: Path | None, ove
     csv_path, md_path, markdown = write_outputs(table, sweep_dir, out or sweep_dir)
     print(markdown, end="")
     print(f"[experiments] {csv_path}, {md_path}")
+    if code == 0 and any(job.status != "ok" for job in read_jobs(table, sweep_dir)):
+        code = 1  # a failed job records itself and lets the sweep go on
     return code
 
 

@@ -222,9 +222,10 @@ def main(cfg: DictConfig) -> None:
                                 "overrides": list(HydraConfig.get().overrides.task)})
         print(f"gcmvs.experiments.job: error: {message}\n  (traceback in {job_dir / 'error.log'})",
               file=sys.stderr)
-        if HydraConfig.get().mode == RunMode.MULTIRUN:
-            raise RuntimeError(message) from None  # the sweep records this job as failed and goes on
-        raise SystemExit(1) from None
+        if HydraConfig.get().mode != RunMode.MULTIRUN:
+            raise SystemExit(1) from None
+        # in a sweep the job is recorded as failed (eval.json) and the sweep goes on: `gcmvs.experiments run`
+        # exits 1 when a job is not ok (raising here would only add Hydra's traceback of this same line)
 
 
 if __name__ == "__main__":
