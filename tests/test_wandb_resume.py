@@ -59,7 +59,7 @@ def test_interrupted_sweep_resumes_in_its_folder_with_its_wandb_runs(tmp_path, s
                 if p.is_file() and ".hydra" not in p.parts and p.suffix != ".log"}
     assert sweep / "0" / "checkpoints" / "last.ckpt" in finished
 
-    again = run_module("gcmvs.train", args, tmp_path, timeout=900)  # the same command, the same hydra.sweep.dir
+    again = run_module("gcmvs.train", args, tmp_path, timeout=900)  # same command, same hydra.sweep.dir
     log = again.stdout + again.stderr
     assert again.returncode == 0, log[-3000:]
     assert f"{sweep / '0'}: finished by an earlier launch of this sweep (step 3); skipped" in log

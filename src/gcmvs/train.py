@@ -9,7 +9,9 @@ Resuming: rerunning a command in the same run folder continues from its newest c
 SLURM requeue does); ``ckpt_path=last`` continues the newest unfinished run of the same command (same
 overrides) in a new folder; ``ckpt_path=PATH`` continues from that Lightning checkpoint. ``init_ckpt=PATH``
 only loads network weights (a gcmvs, converted or reference checkpoint) for a fine-tune. A finished run is
-never overwritten, and a run folder is never reused with a different config.
+never overwritten, and a run folder is never reused with a different config. An interrupted ``-m`` sweep
+resumes with the same command and ``hydra.sweep.dir``: finished jobs are skipped, the others resume in their
+folders. With wandb, a run folder keeps its wandb run id (``wandb_id.txt``), so a resumed run logs on into it.
 """
 
 from __future__ import annotations
