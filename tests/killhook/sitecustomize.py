@@ -3,8 +3,9 @@ PYTHONPATH; inert unless ``GCMVS_KILL_WATCH`` is set.
 
 Every file opened for writing below ``GCMVS_KILL_WATCH`` is appended to ``GCMVS_KILL_LOG`` (one path a
 line, as opened: a temporary name for an atomic write). The first such open whose path matches the regular
-expression ``GCMVS_KILL_AT`` SIGKILLs the whole process group before the open happens, as a cluster
-killing a job does. The group is the one the test started (``start_new_session``); a process outside such a
+expression ``GCMVS_KILL_AT`` (or the first rename of a file to such a path, for writers that make their
+temporary file elsewhere) SIGKILLs the whole process group before it happens, as a cluster killing a job
+does. The group is the one the test started (``start_new_session``); a process outside such a
 group only kills itself.
 """
 
@@ -27,11 +28,23 @@ if _WATCH:
             return any(c in mode for c in "wxa+")
         return bool(isinstance(flags, int) and flags & (os.O_WRONLY | os.O_RDWR | os.O_CREAT))
 
+    def _kill() -> None:
+        if os.environ.get("GCMVS_KILL_PGID") == str(os.getpgrp()):
+            os.killpg(os.getpgrp(), signal.SIGKILL)
+        os.kill(os.getpid(), signal.SIGKILL)
+
     def _hook(event: str, args: tuple) -> None:
-        if event != "open" or _busy or not isinstance(args[0], str | bytes | os.PathLike):
+        if _busy or event not in ("open", "os.rename", "os.replace"):
+            return
+        if event != "open":  # a file made elsewhere (e.g. fsspec's temporary) moved in: a kill point only
+            dst = args[1]
+            if _AT is not None and isinstance(dst, str | bytes | os.PathLike):
+                full = os.path.realpath(os.fsdecode(dst))
+                if full.startswith(_ROOT) and _AT.search(full):
+                    _kill()
             return
         path, mode, flags = args
-        if not _writing(mode, flags):
+        if not isinstance(path, str | bytes | os.PathLike) or not _writing(mode, flags):
             return
         _busy.append(1)  # the hook's own opens below raise the event again
         try:
@@ -42,9 +55,7 @@ if _WATCH:
             os.write(fd, (full + "\n").encode())
             os.close(fd)
             if _AT is not None and _AT.search(full):
-                if os.environ.get("GCMVS_KILL_PGID") == str(os.getpgrp()):
-                    os.killpg(os.getpgrp(), signal.SIGKILL)
-                os.kill(os.getpid(), signal.SIGKILL)
+                _kill()
         finally:
             _busy.clear()
 
