@@ -50,6 +50,7 @@ class JobResult:
     reason: str  # why a job is not ok ("" when it is)
     synthetic: bool | None
     protocol: dict = field(default_factory=dict)  # eval.json's fusion and epoch_selection (ok jobs)
+    problem: str = ""  # a record that is unreadable or holds non-finite metrics, naming the file
 
 
 def _json(path: Path) -> dict:
@@ -58,7 +59,8 @@ def _json(path: Path) -> dict:
     except FileNotFoundError:
         return {}
     except (OSError, ValueError) as err:
-        return {"status": "failed", "error": f"{path.name} unreadable ({err})"}
+        return {"status": "failed", "error": f"{path.name} unreadable ({err})",
+                "problem": f"{path}: unreadable ({err})"}
 
 
 def _check_overrides(folder: Path, row_override: tuple[str, ...], row: str) -> None:
@@ -81,12 +83,16 @@ def _job(folder: Path, job: int) -> JobResult:
         metrics = {k: (None if v is None or not math.isfinite(v) else float(v))
                    for k, v in (record.get("metrics") or {}).items()}
         protocol = {k: record[k] for k in PROTOCOL if record.get(k) is not None}
-        return JobResult(job, "ok", metrics, "", record.get("synthetic"), protocol)
+        bad = sorted(k for k, v in metrics.items() if v is None and record["metrics"][k] is not None)
+        problem = f"{folder / EVAL_RECORD}: non-finite metric(s) {', '.join(bad)}" if bad else ""
+        return JobResult(job, "ok", metrics, "", record.get("synthetic"), protocol, problem)
     if record.get("status") == "failed":
         reason = record.get("error") or f"{EVAL_RECORD}: failed"
-        return JobResult(job, "failed", {}, reason, record.get("synthetic"))
+        return JobResult(job, "failed", {}, reason, record.get("synthetic"),
+                         problem=record.get("problem", ""))
     if train.get("status") == "failed":
-        return JobResult(job, "failed", {}, f"training failed: {train.get('error', '')}".strip(), None)
+        return JobResult(job, "failed", {}, f"training failed: {train.get('error', '')}".strip(), None,
+                         problem=train.get("problem", ""))
     if (folder / "error.log").is_file():
         lines = (folder / "error.log").read_text().strip().splitlines()
         return JobResult(job, "failed", {}, lines[-1] if lines else "error.log", None)
