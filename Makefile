@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test lint bench experiments-tiny clean help
+.PHONY: install demo test test-isa lint bench experiments-tiny clean help
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*##' $(MAKEFILE_LIST) | sed 's/:.*##/\t/'
@@ -23,6 +23,10 @@ demo: install  ## generate the synthetic demo datasets and a preview figure
 
 test: install  ## run the whole test suite
 	$(PY) -m pytest -q
+
+ISA ?=
+test-isa: install  ## the float_sensitive tests under each CPU ISA here (default, avx2, avx512); or ISA="default"
+	@bash scripts/test_isa.sh $(PY) $(ISA)
 
 lint: install  ## ruff over the code and tests
 	$(PY) -m ruff check src tests benchmarks

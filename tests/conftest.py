@@ -87,10 +87,11 @@ def run_inprocess(overrides: list[str], run_dir: Path, cache: Path | None = None
     return run(compose_run(overrides, run_dir, cache))
 
 
-def run_cli(args: list[str], cwd: Path, timeout: float = 300, check: bool = True,
+def run_cli(args: list[str], cwd: Path, timeout: float = 300, check: bool = True, env: dict | None = None,
             **popen) -> subprocess.CompletedProcess:
-    """``python -m gcmvs.train ARGS`` in ``cwd`` (so that logs/ and cache/ land there)."""
-    env = {**os.environ, "PYTHONUNBUFFERED": "1", "HYDRA_FULL_ERROR": "0"}
+    """``python -m gcmvs.train ARGS`` in ``cwd`` (so that logs/ and cache/ land there); ``env`` adds to the
+    environment."""
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "HYDRA_FULL_ERROR": "0", **(env or {})}
     proc = subprocess.run([sys.executable, "-m", "gcmvs.train", *args], cwd=cwd, env=env, capture_output=True,
                           text=True, timeout=timeout, **popen)
     if check and proc.returncode != 0:

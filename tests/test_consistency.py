@@ -110,8 +110,10 @@ def remap(img, u, v):
     ).astype(np.float64)
 
 
-def naive(depth, K, E, srcd, Ks, Es, pixel_thresh, depth_thresh, sampler=bilinear, count_invalid=True):
-    """Returns (count, judged views) [B, H, W]; count_invalid=False keeps views landing on valid GT only."""
+def naive(depth, K, E, srcd, Ks, Es, pixel_thresh, depth_thresh, sampler=bilinear, count_invalid=True,
+          gaps=None):
+    """Returns (count, judged views) [B, H, W]; count_invalid=False keeps views landing on valid GT only.
+    ``gaps``: a list that receives the distances of PDE and RDD to their thresholds, ``[B, M, H, W]`` each."""
     B, M, H, W = srcd.shape
     count, judged = np.zeros((B, H * W)), np.zeros((B, H * W))
     y, x = np.mgrid[0:H, 0:W].astype(float)
@@ -132,6 +134,9 @@ def naive(depth, K, E, srcd, Ks, Es, pixel_thresh, depth_thresh, sampler=bilinea
                 pde = np.sqrt(((p2 - pix[:2]) ** 2).sum(0))
                 rdd = np.abs(X2_ref[2] - d) / d
             inconsistent = (pde > pixel_thresh) | (rdd > depth_thresh)
+            if gaps is not None:
+                gaps.append((np.abs(pde - pixel_thresh).reshape(H, W),
+                             np.abs(rdd - depth_thresh).reshape(H, W)))
             view = np.ones(H * W, bool)
             if not count_invalid:
                 valid = sampler((srcd[b, j] > 0).astype(float), u.reshape(H, W), v.reshape(H, W)).ravel()
@@ -139,6 +144,8 @@ def naive(depth, K, E, srcd, Ks, Es, pixel_thresh, depth_thresh, sampler=bilinea
             count[b] += inconsistent & view
             judged[b] += view
         count[b][d <= 0], judged[b][d <= 0] = M, M
+    if gaps is not None:
+        gaps[:] = [np.stack([g[k] for g in gaps]).reshape(B, M, H, W) for k in (0, 1)]
     return count.reshape(B, H, W), judged.reshape(B, H, W)
 
 
@@ -183,33 +190,61 @@ def noisy_estimate(scene, seed, rel=0.004):
 def test_matches_naive_loop_on_random_scenes(thresh, dtype):
     scene = make_scene(seed=1)
     est = noisy_estimate(scene, seed=2)
-    want, _ = naive_of(scene, est, pixel_thresh=thresh[0], depth_thresh=thresh[1])
+    gaps = []
+    want, _ = naive_of(scene, est, pixel_thresh=thresh[0], depth_thresh=thresh[1], gaps=gaps)
     got, views = inconsistency_count(
         *args_of(scene, est, dtype), pixel_thresh=thresh[0], depth_thresh=thresh[1]
     )
     assert got.dtype == views.dtype == dtype and (views == 4).all()
-    assert (got.numpy() == want).mean() >= 0.999
+    near = threshold_adjacent(gaps, dtype)
+    assert not near.any() if dtype == torch.float64 else near.mean() < 0.01
+    assert np.array_equal(got.numpy()[~near], want[~near])  # float64: exact on every pixel
     assert 0.1 < ((want > 0) & (want < 4)).mean()  # a mix of counts, not a trivial scene
+
+
+def threshold_adjacent(gaps, dtype) -> np.ndarray:
+    """``[B, H, W]`` pixels with a view whose PDE or RDD (``naive(gaps=…)``) is within float error of its
+    threshold, where two correct evaluations may decide differently.
+
+    Error model: PDE is a difference of pixel coordinates ≤ 64 px after ~20 roundings, RDD a relative depth
+    difference after as many: float32 (eps ≈ 1.19e-7) errs by ~20·eps·64 ≈ 1.5e-4 px and 20·eps ≈ 2.4e-6, so
+    margins 1e-3 px and 1e-5 (~6x, for bilinear taps across a depth edge); float64 (eps ≈ 2.2e-16) by ~3e-13
+    px and ~4e-15, so 1e-9 for both is far above its error and far below any gap these scenes have.
+    """
+    pde, rdd = (1e-9, 1e-9) if dtype == torch.float64 else (1e-3, 1e-5)
+    return ((gaps[0] < pde) | (gaps[1] < rdd)).any(1)
 
 
 def test_matches_reference_cv2_remap_sampling():
     scene = make_scene(seed=3)
     est = noisy_estimate(scene, seed=4)
     for pt, dt in STAGE_THRESH:
-        want, _ = naive_of(scene, est, pixel_thresh=pt, depth_thresh=dt, sampler=remap)
+        gaps = []
+        want, _ = naive_of(scene, est, pixel_thresh=pt, depth_thresh=dt, sampler=remap, gaps=gaps)
+        exact, _ = naive_of(scene, est, pixel_thresh=pt, depth_thresh=dt)
         got = gc_penalty(*args_of(scene, est, torch.float32), pixel_thresh=pt, depth_thresh=dt)
-        assert (got.numpy() == 1 + want / 4).mean() >= 0.999
+        # We sample exactly; cv2 quantises the sample position to 1/32 px. A pixel may differ only where that
+        # quantisation changes the float64 decision (remap vs exact bilinear) or float32 error can reach a
+        # threshold (none of either in this scene today, but both are legitimate).
+        free = (want == exact) & ~threshold_adjacent(gaps, torch.float32)
+        assert free.mean() > 0.99
+        assert np.array_equal(got.numpy()[free], 1 + want[free] / 4)
 
 
 def test_float32_agrees_with_float64():
     scene = make_scene(seed=5, b=1, m=6)
     est = noisy_estimate(scene, seed=6)
     for pt, dt in STAGE_THRESH:
+        gaps = []
+        naive_of(scene, est, pixel_thresh=pt, depth_thresh=dt, gaps=gaps)
         p64 = gc_penalty(*args_of(scene, est), pixel_thresh=pt, depth_thresh=dt)
         p32 = gc_penalty(*args_of(scene, est, torch.float32), pixel_thresh=pt, depth_thresh=dt)
         assert p64.dtype == torch.float64 and p32.dtype == torch.float32
-        same = (p32.double() - p64).abs() < 1e-6  # 1/6 steps round differently in float32
-        assert same.double().mean() >= 0.999
+        # ξp = 1 + count/6: the same count gives values within 2 float32 roundings of ~2 (≤ 5e-7); a count
+        # may differ only at a pixel within float32 error of a threshold.
+        free = ~threshold_adjacent(gaps, torch.float32)
+        assert free.mean() > 0.95  # 6 views per pixel: ~1.3 % have one near a threshold
+        assert ((p32.double() - p64).abs() < 1e-6).numpy()[free].all()
 
 
 @pytest.mark.parametrize("m", [1, 10])

@@ -38,6 +38,7 @@ from gcmvs.fusion import (
 )
 from gcmvs.fusion.__main__ import main as cli
 from gcmvs.fusion.gipuma import FUSIBILE_ENV, fusibile_command
+from gcmvs.geometry import backproject
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "real" / "dtu_scan1_mvsnet_predictions"
 GT_SPACING_MM = 0.2 * 640 / 160  # the generator's STL spacing at width 160
@@ -311,38 +312,89 @@ def test_gt_depth_fuses_to_gt_surface(gt_scan, method):
     assert (covered < GT_SPACING_MM).mean() > 0.8
 
 
+def threshold_adjacent(rp32: Reprojection, rp64: Reprojection, method: str) -> torch.Tensor:
+    """``[H, W]`` reference pixels with a (source, pixel) value within float32 error of a filter threshold.
+
+    Values are in threshold units: ``dist / 1 px`` and ``rel / 0.01`` against 1 (normal), the level
+    ``max(dist / 0.25, rel · 1300)`` against 2 … 10 (dynamic). The float32 error of an entry is set by its
+    conditioning: the sample position carries ~eps·W of rounding and a bilinear tap across a hole turns it
+    into a depth error of ~d·eps·W (levels off by up to ~0.07 here, median 5e-5). Another float32 evaluation
+    order (a vectorised loop's remainder without FMA, another ISA) errs by the same order at the same entry,
+    so an entry is adjacent within 4·|v32 − v64| (both evaluations and luckier rounding) plus a floor of 1e-3
+    (20x the median error) for entries that this evaluation happened to round well.
+    """
+    if method == "normal":
+        pairs = [(rp32.dist, rp64.dist, [1.0]), (rp32.rel / 0.01, rp64.rel / 0.01, [1.0])]
+    else:
+        level = [torch.maximum(rp.dist / 0.25, rp.rel * 1300) for rp in (rp32, rp64)]
+        pairs = [(*level, [float(i) for i in range(2, 11)])]
+    near = torch.zeros(rp64.dist.shape[2:], dtype=torch.bool)
+    for v32, v64, thresholds in pairs:
+        margin = 4 * (v32.double() - v64).abs().nan_to_num(0) + 1e-3
+        for t in thresholds:
+            near |= ((v64 - t).abs() < margin).any(1)[0]
+    return near
+
+
+@pytest.mark.float_sensitive
 @pytest.mark.parametrize("method", ["normal", "dynamic"])
 def test_fuse_scene_matches_dense_filter(small_scan, method):
     """Only pixels with depth and confidence are reprojected, views in parallel: the same cloud as filtering
     every pixel of every view in turn with the public reproject / filter / world_points."""
     rng = np.random.default_rng(0)
     views = range(8)
+    depths, confs = {}, {}
     for v in views:  # noisy depth with outliers and holes, random confidence: every mask matters
         path = small_scan / "depth_est" / f"{v:08d}.pfm"
         depth = read_pfm(path)
         depth = depth * (1 + rng.normal(0, 0.003, depth.shape)) * (rng.random(depth.shape) > 0.05)
         write_pfm(path, depth.astype(np.float32))
-        write_pfm(small_scan / "confidence" / f"{v:08d}.pfm", rng.random(depth.shape).astype(np.float32))
+        depths[v] = torch.from_numpy(depth.astype(np.float32))[None]
+        confs[v] = rng.random(depth.shape).astype(np.float32)
     pairs = {ref: sources for ref, sources in scene_files(small_scan).pairs.items() if ref < 3}  # time
     write_pair(small_scan / "pair.txt", pairs)
     params = {"normal": {"conf": 0.3, "thres_view": 2}, "dynamic": {"photo_threshold": 0.3, "thres_view": 2}}
-    cloud = fuse_scene(small_scan, method, "cpu", progress=False, **params[method])
-
     filt = normal_filter if method == "normal" else dynamic_filter
     cams = {v: read_cam(small_scan / "cams" / f"{v:08d}_cam.txt") for v in views}
-    depths = {v: torch.from_numpy(read_pfm(small_scan / "depth_est" / f"{v:08d}.pfm"))[None] for v in views}
-    start = 0
+    dense = {}
     for ref, sources in pairs.items():
         src = [s for s, _ in sources]
         K, E = (torch.from_numpy(getattr(cams[ref], a))[None] for a in ("intrinsic", "extrinsic"))
         sK, sE = (torch.from_numpy(np.stack([getattr(cams[s], a) for s in src]))[None]
                   for a in ("intrinsic", "extrinsic"))
-        rp = reproject(depths[ref], K, E, torch.cat([depths[s] for s in src])[None], sK, sE)
-        conf = torch.from_numpy(read_pfm(small_scan / "confidence" / f"{ref:08d}.pfm"))[None]
-        keep, fused = filt(rp, depths[ref], conf, **params[method])
+        src_depths = torch.cat([depths[s] for s in src])[None]
+        rp = reproject(depths[ref], K, E, src_depths, sK, sE)
+        # Inputs with no value within float error of a threshold: confidence 0 (never reprojected, never kept
+        # in either path) on the reference pixels that float rounding could flip. Source sampling does not
+        # read the confidence, so this leaves every other value unchanged.
+        rp64 = reproject(depths[ref].double(), K, E, src_depths.double(), sK, sE)
+        near = threshold_adjacent(rp, rp64, method)
+        assert near.float().mean() < 0.2  # the comparison still covers most of the view
+        confs[ref][near.numpy()] = 0
+        write_pfm(small_scan / "confidence" / f"{ref:08d}.pfm", confs[ref])
+        dense[ref] = (rp, K, E, len(src))
+    for v in views:
+        if v not in pairs:
+            write_pfm(small_scan / "confidence" / f"{v:08d}.pfm", confs[v])
+    cloud = fuse_scene(small_scan, method, "cpu", progress=False, **params[method])
+
+    eps = np.finfo(np.float32).eps
+    start = 0
+    for ref, (rp, K, E, s) in dense.items():
+        keep, fused = filt(rp, depths[ref], torch.from_numpy(confs[ref])[None], **params[method])
         want = world_points(fused, K, E)[0][:, keep[0]].T.numpy()
-        assert cloud.kept[ref] == len(want) > 0
-        np.testing.assert_allclose(cloud.points[start : start + len(want)], want, rtol=1e-6, atol=1e-4)
+        assert cloud.kept[ref] == len(want) > 0  # exact: no kept decision is within float error (above)
+        # Error model: both paths evaluate X = E⁻¹ K⁻¹ [p, 1] d in float32 by different formulas (a composed
+        # 3x4 lift in pixel_points; K⁻¹, then E⁻¹ in world_points) on a fused depth averaged over up to
+        # 1 + s terms of ~10 roundings each. Each rounding errs by ≤ eps times the largest intermediate,
+        # M = ‖X_cam‖ + ‖C‖ (camera-frame point and camera centre, ~10^3 mm; the world coordinates themselves
+        # can be small after cancellation). Depth of computation: (1 + s) + 10 for the depth, 8 for the lift
+        # in each path: |ΔX| ≤ 2·(s + 19)·eps·M.
+        x_cam = backproject(fused.double(), K)[0][:, keep[0]].T.numpy()
+        centre = -E[0, :3, :3].T @ E[0, :3, 3]
+        bound = 2 * (s + 19) * eps * (np.linalg.norm(x_cam, axis=1) + float(centre.norm()))
+        got = cloud.points[start : start + len(want)]
+        assert np.all(np.abs(got - want) <= bound[:, None])
         image = read_image(small_scan / "images" / f"{ref:08d}.jpg")
         np.testing.assert_array_equal(cloud.colours[start : start + len(want)], image[keep[0].numpy()])
         start += len(want)

@@ -7,16 +7,18 @@ from __future__ import annotations
 import json
 import math
 import shutil
+import time
 from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 
 from conftest import CONF, compose_run, run_inprocess
 from gcmvs.config import ConfigError
 from gcmvs.data.errors import DatasetLayoutError, MVSFormatError
 from gcmvs.lit.module import NonFiniteLossError
-from gcmvs.train import _user_message
+from gcmvs.train import _user_message, run
 
 FAST = ["trainer=cpu", "trainer.fast_dev_run=true", "data.num_workers=0", "data.batch_size=1"]
 SYNTH_SCANS = ["data.train_scans=[1,2]", "data.val_scans=[3]"]
@@ -35,7 +37,7 @@ def _metrics(run_dir: Path) -> dict:
     ("tnt_finetune", "blendedmvs", "val/epe_intervals"),
 ])
 def test_every_experiment_runs(experiment, data, monitor, tmp_path, synthetic_roots, synthetic_cache,
-                               random_weights):
+                               random_weights, monkeypatch):
     overrides = [f"+experiment={experiment}", *FAST]
     if data:
         overrides.append(f"data.root={synthetic_roots[data]}")
@@ -43,13 +45,74 @@ def test_every_experiment_runs(experiment, data, monitor, tmp_path, synthetic_ro
         overrides += ["data.train_scans=[1,2]", "data.val_scans=[3]"]
     if experiment.endswith("finetune"):
         overrides.append(f"init_ckpt={random_weights}")
-    run_inprocess(overrides, tmp_path / "run", synthetic_cache)
+    cfg = compose_run(overrides, tmp_path / "run", synthetic_cache)
+    seen = _spy_on_fit(monkeypatch)
+    run(cfg)
     record = _metrics(tmp_path / "run")
     assert record["status"] == "finished"
     assert record["monitor"] == monitor
     assert math.isfinite(record["final"][monitor])
     assert record["run"]["experiment"] == experiment
     assert record["run"]["parameters"]["total"] > 900_000
+
+    # The experiment's defining settings as they reach the network, the loss, the optimiser and the batches.
+    module, train, val = seen["module"], seen["train"], seen["val"]
+    group = seen["trainer"].optimizers[0].param_groups[0]
+    n, m = cfg.data.num_views_net, cfg.gc.num_gc_views
+    size = (cfg.data.height, cfg.data.width) if "height" in cfg.data else (128, 160)  # the roots' size
+    reached = {
+        "data.num_views_net": train["imgs"][0],
+        "gc.num_gc_views": (module.loss.penalty.num_gc_views, train["src_depths"][0]),
+        "gc.max_penalty": module.loss.penalty.max_penalty,
+        "data.num_depth": train["depth_values"][0],
+        "model.ndepths": [train["planes"][f"stage{k}"] for k in (1, 2, 3)],
+        "model.per_sample_range": module.model.hparams["per_sample_range"],
+        "module.lr": group["initial_lr"],
+        "module.weight_decay": group["weight_decay"],
+        "data.val_views": val["imgs"][0],
+    }
+    want = {
+        "data.num_views_net": n, "gc.num_gc_views": (m, m), "gc.max_penalty": cfg.gc.max_penalty,
+        "data.num_depth": cfg.data.num_depth, "model.ndepths": list(cfg.model.ndepths),
+        "model.per_sample_range": cfg.model.per_sample_range, "module.lr": cfg.module.lr,
+        "module.weight_decay": cfg.module.weight_decay,
+        "data.val_views": 1 + max(n - 1, m) if cfg.data.val_views == "all" else n,
+    }
+    assert reached == want
+    assert train["imgs"][-2:] == val["imgs"][-2:] == size
+    # and the composed values are the experiment file's, where it sets them (the test's FAST overrides aside)
+    own = OmegaConf.load(CONF / "experiment" / f"{experiment}.yaml")
+    for key in want:
+        if OmegaConf.select(own, key) is not None:
+            assert OmegaConf.select(cfg, key) == OmegaConf.select(own, key), key
+
+
+def _spy_on_fit(monkeypatch) -> dict:
+    """Record the trainer and module of the next ``Trainer.fit`` and the shapes of the first training and
+    validation batch the network sees (``imgs``, ``src_depths`` stage 3, ``depth_values``) with the
+    hypothesis count of each stage it returns."""
+    import lightning as L
+
+    seen, fit = {}, L.Trainer.fit
+
+    def spy(trainer, module, *args, **kwargs):
+        seen.update(trainer=trainer, module=module)
+        forward = module.model.forward
+
+        def recording(batch):
+            outputs = forward(batch)
+            seen.setdefault("train" if module.training else "val", {
+                "imgs": tuple(batch["imgs"].shape[1:]),
+                "src_depths": tuple(batch["src_depths"]["stage3"].shape[1:]),
+                "depth_values": tuple(batch["depth_values"].shape[1:]),
+                "planes": {k: out["depth_values"].shape[1] for k, out in outputs.items()}})
+            return outputs
+
+        monkeypatch.setattr(module.model, "forward", recording)
+        return fit(trainer, module, *args, **kwargs)
+
+    monkeypatch.setattr(L.Trainer, "fit", spy)
+    return seen
 
 
 def _cfg(overrides: str):
@@ -135,8 +198,13 @@ def test_run_and_sweep_dirs_never_collide():
         with open_dict(cfg):
             cfg.hydra.runtime.cwd = "/home/user/project"
         HydraConfig.instance().set_config(cfg)
-        dirs.append((str(cfg.hydra.run.dir), str(cfg.hydra.sweep.dir)))
-        assert str(cfg.hydra.run.dir) == str(cfg.hydra.run.dir)  # cached: stable within one config
+        run_dir, sweep_dir = str(cfg.hydra.run.dir), str(cfg.hydra.sweep.dir)
+        dirs.append((run_dir, sweep_dir))
+        # Each access resolves the interpolation again: ${now:} and ${gcmvs_uid:} are cached per config, so a
+        # later access (the clock has moved on) names the same folders, and both share one stamp.
+        time.sleep(0.002)
+        assert str(cfg.hydra.run.dir) == run_dir and str(cfg.hydra.sweep.dir) == sweep_dir
+        assert run_dir.rsplit("/", 1)[1] == sweep_dir.rsplit("/", 1)[1]
     assert dirs[0][0] != dirs[1][0] and dirs[0][1] != dirs[1][1]
     assert (dirs[0][0].startswith("/home/user/project/logs/train/runs/")
             and dirs[0][1].startswith("/home/user/project/logs/train/multiruns/"))

@@ -4,6 +4,7 @@ one, and a 2-process CPU DDP validation equal to the 1-process one."""
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import signal
@@ -58,7 +59,27 @@ def test_two_point_sweep_leaves_two_runs(tmp_path, synthetic_cache):
     for job, penalty in zip(jobs, (2, 3), strict=True):
         assert _record(job)["status"] == "finished" and (job / "checkpoints" / "last.ckpt").is_file()
         assert f"gc.max_penalty={penalty}" in (job / ".hydra" / "overrides.yaml").read_text()
-        assert _record(job)["final"]["val/stage3/mean_penalty"] <= penalty
+    # The override reached the loss. At step 0 both jobs have the same seeded weights and the same batch, so
+    # they find the same pixels inconsistent (equal shares), and ξp − 1 = count·(max_penalty − 1)/M doubles
+    # from max_penalty 2 to 3: ξ̄(3) − 1 = 2·(ξ̄(2) − 1).
+    # Error model: ξ̄ and the share are float32 means over the ≤ 128·160 pixels of a stage (pairwise sums:
+    # ≲ log2(n) ≈ 15 roundings of eps ≈ 1.19e-7, relative to the value); ξ̄ − 1 then carries an absolute error
+    # ≤ 16·eps·ξ̄, so the identity holds to 2·16·eps·(ξ̄(3) + 2·ξ̄(2)).
+    eps = torch.finfo(torch.float32).eps
+    two, three = (_first_train_step(job) for job in jobs)
+    for stage in ("stage1", "stage2", "stage3"):
+        xi2, xi3 = two[f"train/{stage}/mean_penalty"], three[f"train/{stage}/mean_penalty"]
+        assert xi2 - 1 > 0.01, stage  # some pixels are inconsistent, or the identity says nothing
+        assert abs((xi3 - 1) - 2 * (xi2 - 1)) <= 2 * 16 * eps * (xi3 + 2 * xi2), stage
+        share = f"train/{stage}/gc_inconsistent_frac"
+        assert three[share] == pytest.approx(two[share], rel=2 * 16 * eps, abs=0), stage
+
+
+def _first_train_step(run_dir: Path) -> dict[str, float]:
+    """The ``train/`` values logged at step 0 in the run's CSV log."""
+    with (run_dir / "csv" / "metrics.csv").open() as f:
+        rows = [r for r in csv.DictReader(f) if r["step"] == "0"]
+    return {k: float(v) for r in rows for k, v in r.items() if k.startswith("train/") and v != ""}
 
 
 def test_ddp_inside_a_sweep_is_refused(tmp_path, synthetic_cache):
@@ -115,14 +136,25 @@ def test_sigkill_then_rerun_ends_with_the_uninterrupted_weights(tmp_path, synthe
 def test_two_process_ddp_validation_equals_one_process(tmp_path, synthetic_cache):
     args = [*LIGHT, "train=false", "data.val_lights=[3]", "trainer.limit_val_batches=null",
             f"paths.cache_dir={synthetic_cache}"]
-    run_cli([*args, f"hydra.run.dir={tmp_path / 'one'}"], tmp_path)
-    run_cli([*args, "trainer=ddp_cpu", f"hydra.run.dir={tmp_path / 'two'}"], tmp_path)
+    # One thread in every process. Lightning gives each of the 2 DDP processes cores // 2 threads, and a
+    # different thread count can pick a different reduction order inside the convolutions: a few ulps in a
+    # depth, amplified by the cascade, flip pixels that sit at a consistency or error threshold (2 of ~10^5
+    # judged pairs on an AVX2 CPU). With the same thread count each sample goes through the same kernels in
+    # both runs and every per-sample value (the thresholded counts included) is bitwise the same.
+    single = {"OMP_NUM_THREADS": "1"}
+    run_cli([*args, f"hydra.run.dir={tmp_path / 'one'}"], tmp_path, env=single)
+    run_cli([*args, "trainer=ddp_cpu", f"hydra.run.dir={tmp_path / 'two'}"], tmp_path, env=single)
     one, two = _record(tmp_path / "one"), _record(tmp_path / "two")
     assert one["status"] == two["status"] == "validated"
     keys = [k for k in one["final"] if k.startswith("val/")]
     assert "val/abs_err_mm" in keys and set(keys) == {k for k in two["final"] if k.startswith("val/")}
+    # Error model: what differs is only the order of the float32 sums of the sum-reduced metric states (one
+    # sequence of 16 batches, or two partial sums of 8 all-reduced). A sum of n non-negative float32 terms
+    # is within (n − 1)·eps of the exact sum, eps = 2^-23 ≈ 1.19e-7: two orders differ by < 2·16·eps ≈ 3.8e-6
+    # relative (the weights are integer counts, exact).
+    rel = 2 * 16 * torch.finfo(torch.float32).eps
     for key in keys:
-        assert two["final"][key] == pytest.approx(one["final"][key], rel=1e-5), key
+        assert two["final"][key] == pytest.approx(one["final"][key], rel=rel, abs=0), key
 
 
 def test_demo_trains_through_the_entry_point_and_reports(tmp_path, synthetic_cache, monkeypatch, capsys):
