@@ -185,6 +185,7 @@ def noisy_estimate(scene, seed, rel=0.004):
 # against the naive loop
 
 
+@pytest.mark.float_sensitive
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 @pytest.mark.parametrize("thresh", [*STAGE_THRESH, (0.5, 1e3), (1e3, 0.005)])  # + PDE only, RDD only
 def test_matches_naive_loop_on_random_scenes(thresh, dtype):
@@ -215,6 +216,7 @@ def threshold_adjacent(gaps, dtype) -> np.ndarray:
     return ((gaps[0] < pde) | (gaps[1] < rdd)).any(1)
 
 
+@pytest.mark.float_sensitive
 def test_matches_reference_cv2_remap_sampling():
     scene = make_scene(seed=3)
     est = noisy_estimate(scene, seed=4)
@@ -231,6 +233,7 @@ def test_matches_reference_cv2_remap_sampling():
         assert np.array_equal(got.numpy()[free], 1 + want[free] / 4)
 
 
+@pytest.mark.float_sensitive
 def test_float32_agrees_with_float64():
     scene = make_scene(seed=5, b=1, m=6)
     est = noisy_estimate(scene, seed=6)

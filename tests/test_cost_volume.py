@@ -1,5 +1,6 @@
 """Correlation cost volume, view-weight aggregation and PixelwiseNet against naive loops."""
 
+import pytest
 import torch
 import torch.nn.functional as F
 
@@ -23,14 +24,18 @@ def naive_correlation(ref, warped):
     return out / c
 
 
+@pytest.mark.float_sensitive
 def test_correlation_matches_channel_loop():
     torch.manual_seed(0)
     ref, warped = torch.randn(2, 8, 5, 6), torch.randn(2, 3, 8, 4, 5, 6)
     got = correlation(ref, warped)
     assert got.shape == (2, 3, 4, 5, 6)
+    # Error model: a float32 mean of c = 8 products against float64: ≤ c·eps·mean|w·r| ≈ 8·1.19e-7·0.64
+    # ≈ 6e-7 even with every rounding one way ≤ atol 1e-6.
     torch.testing.assert_close(got.double(), naive_correlation(ref, warped), rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.float_sensitive
 def test_aggregate_views_matches_view_loop():
     torch.manual_seed(1)
     sims, weights = torch.randn(2, 3, 4, 5, 6), torch.rand(2, 3, 5, 6)
@@ -40,7 +45,10 @@ def test_aggregate_views_matches_view_loop():
         num += weights[:, i, None].double() * sims[:, i].double()
         den += weights[:, i, None].double()
     got = aggregate_views(sims, weights).double()
-    torch.testing.assert_close(got, num / (den + 1e-5), rtol=1e-5, atol=1e-6)
+    # Error model: float32 Σw·s (3 products, 2 sums) over Σw + 1e-5 (3 sums) and a division: ≤ 8 roundings of
+    # eps ≈ 1.19e-7 at the magnitude max|s| of the terms (a weighted mean can cancel to ~0, so absolute).
+    atol = 8 * torch.finfo(torch.float32).eps * float(sims.abs().max())
+    torch.testing.assert_close(got, num / (den + 1e-5), rtol=0, atol=atol)
     # all-zero weights give 0, not NaN (the 1e-5)
     assert torch.equal(aggregate_views(sims, torch.zeros(2, 3, 5, 6)), torch.zeros(2, 4, 5, 6))
 
@@ -54,6 +62,7 @@ def _cameras(b: int, s: int):
     return p
 
 
+@pytest.mark.float_sensitive
 def test_source_similarities_fold_views_into_the_batch():
     torch.manual_seed(2)
     b, s, c, d, h, w = 2, 3, 4, 5, 16, 24
@@ -65,9 +74,13 @@ def test_source_similarities_fold_views_into_the_batch():
     for i in range(s):  # one warp per view
         warped = homography_warp(src[:, i], proj[:, i + 1], proj[:, 0], hypos)
         expected = naive_correlation(ref, warped[:, None])[:, 0]
+        # Error model: the same float32 warp (the per-view homographies folded into the batch change no
+        # element's arithmetic); the c = 4 channel mean in float32 vs float64: ≤ 4·eps·mean|w·r| ≈ 4e-7 ≤
+        # 1e-6.
         torch.testing.assert_close(got[:, i].double(), expected, rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.float_sensitive
 def test_source_similarities_identity_pose_gives_feature_energy():
     torch.manual_seed(3)
     ref = torch.randn(1, 8, 8, 16)
@@ -75,6 +88,10 @@ def test_source_similarities_identity_pose_gives_feature_energy():
     hypos = torch.linspace(100, 900, 8)[None, :, None, None].expand(1, 8, 8, 16)
     sims = source_similarities(ref, ref[:, None], proj[:, 0], proj[:, 1:], hypos)
     energy = (ref**2).mean(dim=1)  # [1, h, w]
+    # Error model: the identity warp's float32 grid misses the pixel by ~10 roundings of eps at |u| ≤ 16 px
+    # and
+    # depths ≤ 900 (~2e-5 px); features vary by ~1 per px, so the sample and the energy (~1) move by ~2e-5:
+    # 1e-5 + 1e-4·energy.
     torch.testing.assert_close(sims[0, 0], energy.expand(8, 8, 16), rtol=1e-4, atol=1e-5)
 
 

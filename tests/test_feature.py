@@ -55,15 +55,22 @@ def naive_deform_conv(x, offset, mask, weight, bias, stride, padding):
     return out if bias is None else out + bias[None, :, None, None]
 
 
+@pytest.mark.float_sensitive
 @pytest.mark.parametrize(("k", "stride"), [(3, 1), (5, 2)])
 def test_deform_conv_zero_offsets_is_plain_conv(k, stride):
     torch.manual_seed(0)
     layer = DeformConv2d(4, 6, k, stride)
     x = torch.randn(2, 4, 12, 10)
     expected = F.conv2d(x, layer.weight, None, stride, k // 2)
+    # Error model: the same K-term float32 sums (K = 4·k² = 36 or 100) in two orders. Rounding errors add like
+    # a random walk, ~√K·eps·‖terms‖ ≈ 10·1.19e-7·0.5 ≈ 6e-7 per output (eps = 2^-23), ~4x that at the worst
+    # of
+    # ~2k outputs; 1e-5 + 1e-5·|y| is 4x above (every rounding one way, K·eps·Σ|terms| ≈ 1e-4, does not
+    # occur).
     torch.testing.assert_close(layer(x), expected, atol=1e-5, rtol=1e-5)
 
 
+@pytest.mark.float_sensitive
 def test_modulated_deform_conv_zero_offsets_is_half_conv_plus_bias():
     torch.manual_seed(0)
     layer = ModulatedDeformConv(4, 6)
@@ -71,6 +78,7 @@ def test_modulated_deform_conv_zero_offsets_is_half_conv_plus_bias():
         layer.bias.normal_()
     x = torch.randn(2, 4, 9, 11)
     expected = 0.5 * F.conv2d(x, layer.weight, None, 1, 1) + layer.bias[None, :, None, None]
+    # Error model: as above, K = 36-term float32 sums in two orders (~√K·eps·‖terms‖ ≈ 4e-7), plus 2 roundings
     torch.testing.assert_close(layer(x), expected, atol=1e-5, rtol=1e-5)
 
 
@@ -166,6 +174,7 @@ def test_ws_head_matches_formula():
 
 @pytest.mark.parametrize("fpn_factory", [DeformableFPN, lambda: PlainFPN(norm="bn"),
                                          lambda: PlainFPN(norm="gn")])
+@pytest.mark.float_sensitive
 def test_pyramid_wiring_and_shapes(fpn_factory):
     """stage1 = out1(c2), stage2 = out2(up(c2) + inner1(c1)), stage3 = out3(up(·) + inner2(c0))."""
     torch.manual_seed(0)
@@ -182,10 +191,14 @@ def test_pyramid_wiring_and_shapes(fpn_factory):
                     "stage3": fpn.out3(up(intra) + fpn.inner2(c0))}
     assert {k: v.shape for k, v in out.items()} == {"stage1": (2, 32, 8, 10), "stage2": (2, 16, 16, 20),
                                                     "stage3": (2, 8, 32, 40)}
+    # Error model: the same layers on the same tensors; only a kernel picking another summation order for the
+    # recomposed calls can differ, ~√K·eps·|y| per convolution (K ≤ 9·32 = 288: ≈ 2e-6), the normalisations
+    # keep |y| = O(1) across the ≤ 3 layers after a difference can start: ≲ 6e-6 ≤ 1e-5 + 1e-5·|y|.
     for k in expected:
         torch.testing.assert_close(out[k], expected[k], atol=1e-5, rtol=1e-5)
 
 
+@pytest.mark.float_sensitive
 def test_base_channels_and_multiview_batch():
     """Views flattened into the batch give the features of one view at a time (GroupNorm is per sample)."""
     torch.manual_seed(0)
@@ -195,6 +208,9 @@ def test_base_channels_and_multiview_batch():
         batched = fpn(imgs.flatten(0, 1))
         single = [fpn(imgs[:, v]) for v in range(3)]
     assert batched["stage1"].shape == (6, 16, 8, 8) and batched["stage3"].shape == (6, 4, 32, 32)
+    # Error model: batch 6 or 2 may pick convolution kernels with other summation orders: ~√K·eps·|y| per
+    # convolution (K ≤ 9·16 = 144: ≈ 1.4e-6) over the pyramid's ~8 convolutions, GroupNorm keeping |y| = O(1):
+    # a random walk of ~√8·1.4e-6 ≈ 4e-6 ≤ 1e-5 + 1e-5·|y|.
     for k in batched:
         torch.testing.assert_close(batched[k].unflatten(0, (2, 3)), torch.stack([s[k] for s in single], 1),
                                    atol=1e-5, rtol=1e-5)

@@ -65,6 +65,7 @@ def test_linear_attention_eps():
     assert not torch.allclose(out, dense_attention(q, k, v, eps=1e-8))
 
 
+@pytest.mark.float_sensitive
 @pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float16])
 def test_linear_attention_runs_in_fp32_under_autocast(dtype):
     """62k tokens of O(1) values: the sums overflow fp16 and lose digits in bf16."""
@@ -74,6 +75,9 @@ def test_linear_attention_runs_in_fp32_under_autocast(dtype):
         out = linear_attention(q, k, v)
     assert out.dtype == torch.float32
     expected = dense_attention(q.double(), k.double(), v.double())
+    # Error model: float32 sums over 62k tokens, pairwise ~log2(62k) ≈ 16 roundings (~2e-6 relative) in the
+    # numerator and the normaliser each, on O(1) values: ≲ 5e-6 ≤ 1e-5 + 1e-4·|y|. fp16 overflows (inf), bf16
+    # keeps ~3 digits (~1e-2 relative).
     torch.testing.assert_close(out.double(), expected, atol=1e-5, rtol=1e-4)
 
 
@@ -159,12 +163,16 @@ def test_matches_naive_per_view_loop():
         assert all(torch.equal(f[s], c[s]) for s in STAGES)
 
 
+@pytest.mark.float_sensitive
 def test_batched_sources_equal_one_source_at_a_time():
     torch.manual_seed(0)
     model = FMTWithPathway(max_shape=(16, 16))
     features = random_features(2, 5, 4, 6)
     with torch.no_grad():
         batched = model(features)
+        # Error model: batch 4 or 1 can pick other summation orders in the attention's float32 reductions and
+        # the linear layers: ~√K·eps·|y| each (K ≤ 256: ≈ 2e-6), through the ~4 attention layers: ≲ 5e-6
+        # ≤ 1e-5 + 1e-5·|y|.
         for v in range(1, 5):
             single = model([features[0], features[v]])
             for s in STAGES:

@@ -401,6 +401,7 @@ def test_fuse_scene_matches_dense_filter(small_scan, method):
     assert start == len(cloud.points)
 
 
+@pytest.mark.float_sensitive
 def test_float64_agrees_with_float32(gt_scan):
     c32 = fuse_scene(gt_scan["folder"], "normal", "cpu", thres_view=3, progress=False)
     c64 = fuse_scene(gt_scan["folder"], "normal", "cpu", dtype=torch.float64, thres_view=3, progress=False)

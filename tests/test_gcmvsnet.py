@@ -34,6 +34,7 @@ def test_base_interval_is_191_over_192_of_the_file_interval_from_batch_element_0
     torch.testing.assert_close(per, torch.tensor([2.6361917, 2 * 2.6361917]), rtol=1e-6, atol=0)
 
 
+@pytest.mark.float_sensitive
 def test_uniform_hypotheses_float32_order_and_float64_values():
     dv = torch.cat([dtu_depth_values(), dtu_depth_values(start=500.0, interval=1.5)])
     hyp = uniform_hypotheses(dv, 48, 4, 6)
@@ -42,6 +43,9 @@ def test_uniform_hypotheses_float32_order_and_float64_values():
         v0, vl = float(dv[b, 0]), float(dv[b, -1])
         # float64 re-derivation: 48 planes from first to last inclusive
         ref64 = [v0 + k * (vl - v0) / 47 for k in range(48)]
+        # Error model: float32 v0 + k·((vl − v0)/47): three roundings at ≤ |vl − v0| ≈ 506 and one at |v| ≤
+        # 931,
+        # ≤ eps/2·(3·506 + 931) ≈ 1.3·eps·|v| at the far planes (eps ≈ 1.19e-7): rtol 2e-7 ≈ 1.7·eps.
         np.testing.assert_allclose(hyp[b, :, 2, 3].double().numpy(), ref64, rtol=2e-7, atol=0)
         # the reference's float32 order v0 + k·((vl − v0)/(n − 1)), bit for bit
         f = np.float32
@@ -75,6 +79,7 @@ def naive_bilinear_upsample(img: np.ndarray, out_h: int, out_w: int) -> np.ndarr
     return out
 
 
+@pytest.mark.float_sensitive
 @pytest.mark.parametrize("stage_div", [2, 1])
 def test_local_hypotheses_match_float64_rederivation(stage_div):
     torch.manual_seed(0)
@@ -85,15 +90,20 @@ def test_local_hypotheses_match_float64_rederivation(stage_div):
     h, w = full_h // stage_div, full_w // stage_div
     hyp = local_hypotheses(prev, n, half, (full_h, full_w), (h, w))
     assert hyp.shape == (2, n, h, w)
+    # Error model: float32 bilinear upsampling (4 products, 3 sums), − half + k·step (3) and the ×1/2 block
+    # mean
+    # (4): ≤ 14 roundings of eps/2 at the depths' magnitude (≤ 700 + half).
+    atol = 14 * torch.finfo(torch.float32).eps / 2 * float(prev.max() + half)
     for b in range(2):
         cur = naive_bilinear_upsample(prev[b].double().numpy(), full_h, full_w)
         planes = np.stack([cur - half + k * (2 * half) / (n - 1) for k in range(n)])  # [n, H, W]
         if stage_div == 2:  # trilinear ×1/2 with half-pixel centres = mean of each 2×2 block
             planes = planes.reshape(n, h, 2, w, 2).mean(axis=(2, 4))
-        np.testing.assert_allclose(hyp[b].double().numpy(), planes, rtol=0, atol=2e-4)
-    # spacing n·r·I/(n−1) and centre = the (upsampled) previous depth
+        np.testing.assert_allclose(hyp[b].double().numpy(), planes, rtol=0, atol=atol)
+    # spacing n·r·I/(n−1) and centre = the (upsampled) previous depth; a difference of two planes: 2x the
+    # error
     spacing = hyp[:, 1:] - hyp[:, :-1]
-    torch.testing.assert_close(spacing, torch.full_like(spacing, 2 * half / (n - 1)), rtol=0, atol=2e-4)
+    torch.testing.assert_close(spacing, torch.full_like(spacing, 2 * half / (n - 1)), rtol=0, atol=2 * atol)
 
 
 def test_local_hypotheses_detach_do_not_clamp_and_accept_per_sample_ranges():
@@ -220,6 +230,7 @@ def test_forward_shapes_heads_and_stage1_range(model):
     torch.testing.assert_close(spacing, torch.full_like(spacing, 2 * half / 31), rtol=0, atol=1e-3)
 
 
+@pytest.mark.float_sensitive
 def test_per_sample_range_changes_only_mixed_batches():
     from gcmvs.models import GCMVSNet
 
@@ -232,6 +243,9 @@ def test_per_sample_range_changes_only_mixed_batches():
         a, b = ref(batch), per(batch)
     assert torch.equal(a["stage1"]["depth_values"], b["stage1"]["depth_values"])
     s_a, s_b = a["stage3"]["depth_values"].diff(dim=1), b["stage3"]["depth_values"].diff(dim=1)
+    # Error model: plane spacings are differences of float32 depths ≤ ~1400 mm after ~10 roundings each:
+    # ≤ 2·10·eps/2·1400 ≈ 1.7e-3 worst, ~4e-4 as a random walk; sample 0's range is the same in both
+    # (assert_close's float32 default, 1.3e-6 relative + 1e-5, holds for the identical arithmetic).
     torch.testing.assert_close(s_a[0], s_b[0])
     torch.testing.assert_close(s_b[1], 1.5 * s_a[1], rtol=1e-3, atol=1e-3)
 

@@ -103,6 +103,7 @@ def test_transform_points_and_relative_pose_match_world_round_trip():
     torch.testing.assert_close(transform_points(relative_pose(E_src, E_ref), X_ref), X_src)
 
 
+@pytest.mark.float_sensitive
 def test_project_known_values_and_round_trip():
     K = intrinsics(2, 6, 8)
     X = torch.tensor([[[0.5], [-0.25], [2.0]], [[0.0], [0.0], [4.0]]], dtype=torch.float64)
@@ -118,6 +119,10 @@ def test_project_known_values_and_round_trip():
     torch.testing.assert_close(uv, grid.expand(2, 2, 6, 8), rtol=0, atol=1e-12)
     torch.testing.assert_close(z, depth)
     uv32, _ = project(backproject(depth.float(), K.float()), K.float())
+    # Error model: K⁻¹ (float32 inverse), two 3-term products and a division, ~12 roundings of eps/2 at the
+    # camera-frame magnitudes scaled by K (|u| ≤ 7 px, up to ~f/|z|·|X| ≈ 100 px before the division): ~1e-5
+    # px
+    # ≤ 1e-4 (float64 above: ~1e-13 ≤ 1e-12).
     torch.testing.assert_close(uv32, grid.float().expand(2, 2, 6, 8), rtol=0, atol=1e-4)
 
 
@@ -231,6 +236,7 @@ def warp_case(dtype, seed=5):
     return [t.to(dtype) for t in (src, P_src, P_ref, hypos)]
 
 
+@pytest.mark.float_sensitive
 def test_homography_warp_matches_naive_loop_in_float64_and_float32():
     src, P_src, P_ref, hypos = warp_case(torch.float64)
     got = homography_warp(src, P_src, P_ref, hypos)
@@ -247,9 +253,13 @@ def test_homography_warp_matches_naive_loop_in_float64_and_float32():
         inside += bool(np.any(vals))
     assert inside > 20  # the cameras overlap: most samples land in the source image
     got32 = homography_warp(*warp_case(torch.float32))
+    # Error model: float64 vs the naive loop ~1e-13 (≤ 1e-10). Float32: the grid position rounds to
+    # ~10·eps·|u|
+    # ≈ 1.5e-5 px (|u| ≤ 12), times the source's slope (≤ ~10 per px for these features) ≈ 1.5e-4 ≤ 2e-4.
     torch.testing.assert_close(got32, got.float(), rtol=0, atol=2e-4)
 
 
+@pytest.mark.float_sensitive
 def test_homography_warp_keeps_fp32_coordinates_under_autocast():
     """bf16 matmuls would put the grid pixels off: the warp must equal the fp32 one (features aside)."""
     src, P_src, P_ref, hypos = warp_case(torch.float32)
@@ -257,6 +267,11 @@ def test_homography_warp_keeps_fp32_coordinates_under_autocast():
     with torch.autocast("cpu", dtype=torch.bfloat16):
         got = homography_warp(src, P_src, P_ref, hypos)
     assert got.dtype == torch.float32
+    # Error model: both warps run in float32 (autocast must not reach the coordinates); a kernel choosing
+    # another
+    # order for the 4x4 products moves the grid by ~eps·|u| ≈ 1.4e-6 px x slope ≤ ~1 here: 1e-6 ≈ 1 float32
+    # ulp of
+    # the O(1) features. bf16 coordinates would be off by ~2^-8·12 px ≈ 0.05 px.
     torch.testing.assert_close(got, want, rtol=0, atol=1e-6)
     got_half = homography_warp(src.to(torch.bfloat16), P_src, P_ref, hypos)
     assert got_half.dtype == torch.float32

@@ -31,12 +31,15 @@ def naive_standardize(w: torch.Tensor, dim: int, eps: float = 1e-5) -> torch.Ten
     return out
 
 
+@pytest.mark.float_sensitive
 @pytest.mark.parametrize("shape,dim", [((8, 3, 3, 3), 0), ((16, 8, 3, 3, 3), 0), ((4, 6, 3, 3, 3), 1)])
 def test_standardize_weight_matches_formula(shape, dim):
     torch.manual_seed(0)
     w = torch.randn(shape) * 0.3 + 0.1
     got = standardize_weight(w, dim)
     assert got.dtype == w.dtype and got.shape == w.shape
+    # Error model: float32 mean and std over n ≤ 216 entries (random-walk rounding ~√n·eps ≈ 2e-6 relative),
+    # then (w − mean)/std with |values| ≤ ~4: ~8e-6 at the worst entries ≤ 1e-5 + 1e-5·|y|.
     torch.testing.assert_close(got.double(), naive_standardize(w, dim), rtol=1e-5, atol=1e-5)
 
 
