@@ -1,4 +1,8 @@
-"""Baseline pipelines of the paper's Table 6 (CasMVSNet, TransMVSNet) on the shared cascade, ± GC."""
+"""Baseline pipelines of the paper's Table 6 (CasMVSNet, TransMVSNet) on the shared cascade, ± GC.
+
+Float comparisons (error model): float64 results against float64 references round ~10–10³ times at
+eps ≈ 2.2e-16 relative to O(1)–O(10³) magnitudes, ≲ 1e-13 relative, below the 1e-12 … 1e-9 tolerances
+used; float32 comparisons carry their own comment."""
 
 import math
 from pathlib import Path
@@ -110,6 +114,9 @@ def test_variance_volume_matches_view_loop():
               for i in range(s)]
     mean = sum(views) / (s + 1)
     want = sum((v - mean) ** 2 for v in views) / (s + 1)
+    # Error model: float32 warps (grid position ~10·eps·|u| ≈ 1e-5 px x slope ~1 of the features) and the
+    # 4-view mean/variance (~10 roundings of eps ≈ 1.19e-7 at |f|² ≲ 10): ≲ 1e-5 in practice, 1e-5 + 1e-5·|y|.
+    # The float64 identity below: ~10 roundings of 2.2e-16 at ≲ 10, ≤ 1e-10.
     torch.testing.assert_close(got.double(), want, rtol=1e-5, atol=1e-5)
     # and CasMVSNet's form E[f²] − E[f]²
     torch.testing.assert_close(want, sum(v ** 2 for v in views) / (s + 1) - mean ** 2, rtol=0, atol=1e-10)

@@ -1,4 +1,7 @@
-"""Correlation cost volume, view-weight aggregation and PixelwiseNet against naive loops."""
+"""Correlation cost volume, view-weight aggregation and PixelwiseNet against naive loops.
+
+Float comparisons (error model): each float32 comparison states its own; the PixelwiseNet ones
+compare the same arithmetic (``assert_close`` float32 defaults, rtol 1.3e-6, atol 1e-5)."""
 
 import pytest
 import torch

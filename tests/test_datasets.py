@@ -1,5 +1,7 @@
 """gcmvs.data.datasets on tiny DTU / BlendedMVS trees written with gcmvs.data.io: exact crops, K, masks, view
-counts (N network images, V = 1 + max(N - 1, M) cameras, M GC ground truths) and errors naming the file."""
+counts (N network images, V = 1 + max(N - 1, M) cameras, M GC ground truths) and errors naming the file.
+
+Float comparisons (error model): each one states its own (float32 values of float64 file numbers)."""
 
 from __future__ import annotations
 
@@ -109,6 +111,7 @@ def test_dtu_sample_matches_naive_pipeline(tmp_path):
     assert k.shape == (3, 3, 3) and k.dtype == torch.float32
     np.testing.assert_allclose(k[0].numpy(), [[4 * 51.0, 0.4, width / 2 + 1], [0, 208, height / 2 + 2],
                                               [0, 0, 1]])
+    # Error model: the file's float64 values as float32: eps/2 relative (≈ 6e-8) of entries ≤ ~100: ≤ 6e-6.
     np.testing.assert_allclose(sample["extrinsics"][2].numpy(), _extrinsic(3), atol=1e-5)
 
     for stage, s in STRIDE.items():
@@ -128,6 +131,8 @@ def test_dtu_sample_matches_naive_pipeline(tmp_path):
     values = sample["depth_values"]
     assert values.shape == (192,) and values.dtype == torch.float32
     assert values[0] == 425.0 and abs(values[-1].item() - 931.1488) < 1e-4  # reference float32 arange
+    # Error model: float32 planes 425 + k·2.649994 ≤ 931 (ulp 6.1e-5), each rounded once (≤ ulp/2): a
+    # difference of two is within one ulp, 6.1e-5 ≤ 1e-4, of the step.
     np.testing.assert_allclose(np.diff(values.numpy()), 2.649994, atol=1e-4)
     assert abs(sample["depth_interval"].item() - 2.65) < 1e-6
 

@@ -1,5 +1,11 @@
 """DTU point-cloud scoring and BlendedMVS depth metrics against naive implementations written here, known
-answers, error messages and the ``python -m gcmvs.evaluate`` command line."""
+answers, error messages and the ``python -m gcmvs.evaluate`` command line.
+
+Float comparisons (error model): float64 results against float64 references round ~10–10³ times at
+eps ≈ 2.2e-16 relative to O(1)–O(10³) magnitudes, ≲ 1e-13 relative, below the 1e-12 … 1e-9 tolerances
+used; float32 comparisons carry their own comment.
+The known-answer tolerances (abs 0.02 mm on 0.5 mm offsets) are the point samplings' geometry, not
+float error: the clouds are sampled at 0.2–0.4 mm spacing."""
 
 from __future__ import annotations
 
@@ -267,10 +273,14 @@ def test_far_points_are_dropped_not_capped(plane_gt):
     cluster = _plane_grid(0.5, 3.0, NORMAL, ORIGIN)
     far = evaluate_dtu(np.concatenate([recon, cluster + 25 * NORMAL]), gt)  # in the 30 mm mask, ≥ 20 mm off
     assert far["n_points_in_mask"] == base["n_points_in_mask"] + len(cluster)
+    # Error model: the same float64 distances of the same points (the far cluster only adds rows): equal up to
+    # the order of the mean's sum, ~n·2.2e-16·acc ≈ 1e-13 for n ~ 10^3 and acc ≲ 1 mm.
     assert far["acc"] == pytest.approx(base["acc"], abs=1e-12)
     assert far["comp"] == pytest.approx(base["comp"], abs=1e-12)
     near = evaluate_dtu(np.concatenate([recon, cluster + 15 * NORMAL]), gt)  # < 20 mm: counted
     n = base["n_points_in_mask"]
+    # the cluster points lie 15 mm from the plane up to the float32 cloud's rounding (~eps·|x| ≈ 1e-4 mm on
+    # coordinates ~500 mm), ~1e-5 relative per point and far less in the mean: rel 1e-6 on the mixed mean
     assert near["acc"] == pytest.approx((n * base["acc"] + 15 * len(cluster)) / (n + len(cluster)), rel=1e-6)
 
 

@@ -1,4 +1,10 @@
-"""Tanks and Temples scoring: precision / recall / F at τ inside the crop volume, the ICP refinement, logs."""
+"""Tanks and Temples scoring: precision / recall / F at τ inside the crop volume, the ICP refinement, logs.
+
+Float comparisons (error model): precision / recall / F are ratios of point counts, exact up to one
+division (``pytest.approx`` defaults, rel 1e-6); poses are written as exact float64 text, and the ones
+compared are float64 inverses of well-conditioned rigid transforms by two algorithms (~10 roundings at
+|t| ≤ 10: ≲ 1e-14, within atol 1e-7; open3d's reader inverts once more, within atol 1e-6); the
+known-answer scores (abs 2 points) are the crop geometry's sampling, not float error."""
 
 from __future__ import annotations
 

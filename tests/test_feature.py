@@ -1,4 +1,8 @@
-"""Deformable layers and feature pyramids: naive float64 references, init, shapes, reference keys."""
+"""Deformable layers and feature pyramids: naive float64 references, init, shapes, reference keys.
+
+Float comparisons (error model): float64 results against float64 references round ~10–10³ times at
+eps ≈ 2.2e-16 relative to O(1)–O(10³) magnitudes, ≲ 1e-13 relative, below the 1e-12 … 1e-9 tolerances
+used; float32 comparisons carry their own comment."""
 
 import math
 from pathlib import Path

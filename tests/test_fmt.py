@@ -1,5 +1,9 @@
 """FMT with pathway: linear attention and position encoding against naive float64 references, the batched
-source path against a per-view loop, parameter counts and reference keys, gradients and autocast."""
+source path against a per-view loop, parameter counts and reference keys, gradients and autocast.
+
+Float comparisons (error model): float64 results against float64 references round ~10–10³ times at
+eps ≈ 2.2e-16 relative to O(1)–O(10³) magnitudes, ≲ 1e-13 relative, below the 1e-12 … 1e-9 tolerances
+used; float32 comparisons carry their own comment."""
 
 import math
 from pathlib import Path

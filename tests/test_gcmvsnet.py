@@ -1,4 +1,10 @@
-"""Depth hypotheses, the 3-D U-Net and the full GC-MVSNet cascade."""
+"""Depth hypotheses, the 3-D U-Net and the full GC-MVSNet cascade.
+
+Float comparisons (error model): float64 results against float64 references round ~10–10³ times at
+eps ≈ 2.2e-16 relative to O(1)–O(10³) magnitudes, ≲ 1e-13 relative, below the 1e-12 … 1e-9 tolerances
+used; float32 comparisons carry their own comment.
+``assert_close`` with its float32 defaults (rtol 1.3e-6, atol 1e-5) compares the same arithmetic, or
+probabilities summing to 1 over ≤ 48 planes (≤ 48 roundings of 6e-8 ≈ 3e-6 ≤ 1e-5)."""
 
 import copy
 import math

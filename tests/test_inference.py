@@ -1,5 +1,9 @@
 """gcmvs.test: test scenes in the MVSNet layout (DTU test, Tanks and Temples, custom) and the per-view outputs
-fusion reads, on a synthetic DTU test scan and on a real COLMAP-converted capture."""
+fusion reads, on a synthetic DTU test scan and on a real COLMAP-converted capture.
+
+Float comparisons (error model): depth hypotheses are float32 with one rounding per plane
+(≤ ulp/2: 1.5e-5 at 427, 5.8e-6 relative to the 2.65 step ≤ rel 1e-5; ≤ 3e-5 relative to the
+steps of the other layouts ≤ rel 1e-4); camera values scaled once in float64 (default rtol 1e-7)."""
 
 from __future__ import annotations
 

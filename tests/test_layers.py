@@ -1,4 +1,10 @@
-"""Weight-standardised convolutions and conv+GN+ReLU blocks against their formulas."""
+"""Weight-standardised convolutions and conv+GN+ReLU blocks against their formulas.
+
+Float comparisons (error model): float64 results against float64 references round ~10–10³ times at
+eps ≈ 2.2e-16 relative to O(1)–O(10³) magnitudes, ≲ 1e-13 relative, below the 1e-12 … 1e-9 tolerances
+used; float32 comparisons carry their own comment.
+``assert_close`` defaults (float64: rtol 1e-7, atol 1e-7) on float64 convolutions are far above their
+~1e-15 error."""
 
 import math
 

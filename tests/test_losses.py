@@ -1,4 +1,9 @@
-"""Tests for gcmvs.losses against naive float64 per-pixel loops (loop over b, y, x, d)."""
+"""Tests for gcmvs.losses against naive float64 per-pixel loops (loop over b, y, x, d).
+
+Float comparisons (error model): float64 results against float64 references round ~10–10³ times at
+eps ≈ 2.2e-16 relative to O(1)–O(10³) magnitudes, ≲ 1e-13 relative, below the 1e-12 … 1e-9 tolerances
+used; float32 comparisons carry their own comment.
+Values compared with ``rel=1e-12`` or tighter are float64 throughout."""
 
 from __future__ import annotations
 
@@ -466,6 +471,10 @@ def test_logs_epe_penalty_and_stats():
 def test_half_and_float32_inputs_are_computed_in_float32():
     outputs, batch, xi = make_case(seed=18)
     ref, _ = CrossEntropyLoss(penalty=StubPenalty(xi))(outputs, batch)
+    # Error model: the float64 reference against the same loss from float32 (eps ≈ 1.19e-7) or float16 (eps ≈
+    # 9.8e-4) probabilities: the log of a probability p rounded by eps/2 moves by eps/2 (relative), and the
+    # float32 means over ~10^3 pixels add ≲ log2(n)·eps: ~1.5e-6 for float32 (1e-5 allowed) and ~5e-4 per
+    # pixel for float16, ~1e-2 at the worst small probabilities (2e-2 allowed).
     for dtype, rel in ((torch.float32, 1e-5), (torch.float16, 2e-2)):
         # AMP gives a half-precision probability volume; hypotheses stay float32
         low = {

@@ -1,4 +1,10 @@
-"""Depth / interval error metrics against a naive float64 reference with explicit loops over pixels."""
+"""Depth / interval error metrics against a naive float64 reference with explicit loops over pixels.
+
+Float comparisons (error model): float64 results against float64 references round ~10–10³ times at
+eps ≈ 2.2e-16 relative to O(1)–O(10³) magnitudes, ≲ 1e-13 relative, below the 1e-12 … 1e-9 tolerances
+used; float32 comparisons carry their own comment.
+The hand-computed cases (``pytest.approx`` defaults, rel 1e-6) are means of a few exactly representable
+float32 terms: ≤ a few roundings of 6e-8."""
 
 import math
 

@@ -1,4 +1,8 @@
-"""gcmvs.ops.deform_conv2d / deform_conv2d_gather against torchvision.ops.deform_conv2d and plain conv2d."""
+"""gcmvs.ops.deform_conv2d / deform_conv2d_gather against torchvision.ops.deform_conv2d and plain conv2d.
+
+Float comparisons (error model): float64 gathers and sums of ≤ 10² terms of O(1) values against
+float64 references: ≲ 1e-14, below atol 1e-12; gradcheck uses float64 finite differences of step 1e-6
+(truncation ~1e-12, rounding ~1e-10 per entry) against atol 1e-7."""
 
 from __future__ import annotations
 

@@ -1,6 +1,10 @@
 """gcmvs.lit.pointcloud: DTU point-cloud metrics as a training callback, on tiny synthetic scans — the logged
 values are the DTU scorer's on the clouds it wrote, it fires only every K epochs, bad paths stop the run when
-fitting starts, and the in-process inference loop writes what ``python -m gcmvs.test`` writes."""
+fitting starts, and the in-process inference loop writes what ``python -m gcmvs.test`` writes.
+
+Float comparisons (error model): logged values are the scorer's float64 numbers passed through
+float32 logging (≤ eps/2 ≈ 6e-8 relative ≤ rel 1e-6); cameras are written as exact float64 text, the
+test and training files holding one camera computed along two float64 paths (≲ 1e-12 apart, atol 1e-6)."""
 
 from __future__ import annotations
 

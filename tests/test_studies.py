@@ -1,5 +1,8 @@
 """The studies' analysis against hand-made curves with known answers, the CSV reader, and one tiny study run
-end to end through ``python -m gcmvs.experiments.studies`` (two trainings of one step each)."""
+end to end through ``python -m gcmvs.experiments.studies`` (two trainings of one step each).
+
+Float comparisons (error model): the analysis is float64 means and standard deviations of ≤ 10 values:
+≲ 10 roundings of 2.2e-16 at O(1), within the abs 1e-15 … 1e-12 used."""
 
 from __future__ import annotations
 

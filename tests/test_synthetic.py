@@ -3,6 +3,10 @@ relation, view selection, determinism, lights and the DTU evaluation ground trut
 
 The reprojection check is a naive float64 numpy reference written here, independent of the project's geometry
 code.
+
+Float comparisons (error model): float64 results against float64 references round ~10–10³ times at
+eps ≈ 2.2e-16 relative to O(1)–O(10³) magnitudes, ≲ 1e-13 relative, below the 1e-12 … 1e-9 tolerances
+used; float32 comparisons carry their own comment.
 """
 
 from __future__ import annotations
@@ -450,6 +454,10 @@ def test_render_gives_z_depth_through_integer_pixel_centres():
     ext = look_at(centre, target, np.array([0.0, 1.0, 0.0]))[0]
     k = np.array([[50.0, 0.0, 20.3], [0.0, 55.0, 14.7], [0.0, 0.0, 1.0]])
     hits = Renderer(scene).cast(ext, k, 30, 40)
+    # Error model: open3d casts float32 rays at float32 triangles (eps ≈ 1.19e-7): the hit distance errs by ~4
+    # roundings at |t| ≈ 500 and the z-depth by one more, ≲ 5·eps ≈ 6e-7 ≤ rtol 1e-6. The float32 hit point
+    # rotated into the camera adds ~4: ≲ 1.1e-6·|X|, and the camera-frame coordinates of pixel (3, 29) are
+    # ≥ |X|/4: ≤ 4.4e-6 ≤ rtol 1e-5.
     np.testing.assert_allclose(hits.depth, 500.0, rtol=1e-6)
     y, x = 29, 3
     cam = ext[:3, :3] @ hits.points[y, x] + ext[:3, 3]
