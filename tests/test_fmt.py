@@ -95,6 +95,8 @@ def test_position_encoding_matches_loop():
             for j in range(6):
                 arg = (j + 1 if c % 4 < 2 else i + 1) * div  # 1-based column (x) / row (y)
                 expected = math.sin(arg) if c % 2 == 0 else math.cos(arg)
+                # float32 arguments ≤ 6 rad (≤ 3.6e-7 off), sin / cos rounding (6e-8), x + pe − x at |x| ≲ 4
+                # (≤ 2.4e-7): ≲ 6.6e-7 < 1e-6
                 assert abs(out[1, c, i, j].item() - expected) < 1e-6, (c, i, j)
 
 
@@ -105,6 +107,8 @@ def test_position_encoding_default_table():
     for i, j in [(0, 0), (599, 599), (17, 423)]:
         expected = torch.stack([torch.sin((j + 1) * div), torch.cos((j + 1) * div),
                                 torch.sin((i + 1) * div), torch.cos((i + 1) * div)], 1).flatten()
+        # Error model: float32 arguments up to 600 rad (ulp 6.1e-5, and the float32 div adds eps/2 relative:
+        # ≤ 600·6e-8 ≈ 3.6e-5) move sin / cos by as much: ≲ 7e-5 ≤ 1e-4.
         torch.testing.assert_close(pe.pe[:, i, j].double(), expected, atol=1e-4, rtol=0)
     with pytest.raises(ValueError, match="max_shape"):
         pe(torch.zeros(1, 32, 601, 8))

@@ -287,6 +287,8 @@ def test_homography_warp_identity_pose_returns_input():
     for dtype in (torch.float64, torch.float32):
         got = homography_warp(src.to(dtype), P_ref.to(dtype), P_ref.to(dtype), hypos.to(dtype))
         want = src.to(dtype)[:, :, None].expand_as(got)
+        # Error model: identity homography K·K⁻¹ in the working dtype moves the grid by ~10·eps·|u| (float32:
+        # ~1.4e-5 px at |u| ≤ 12, float64: ~3e-14) times the features' slope (≲ 1 per px here): 1e-5 / 1e-10.
         torch.testing.assert_close(got, want, rtol=0, atol=1e-5 if dtype == torch.float32 else 1e-10)
 
 
