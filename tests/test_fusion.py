@@ -108,6 +108,7 @@ def as_batch(K, E, D, dtype=torch.float64):
             torch.from_numpy(D[None, 1:]).to(dtype), K_t.expand(1, s, 3, 3), torch.from_numpy(E[None, 1:]))
 
 
+@pytest.mark.float_sensitive
 @pytest.mark.parametrize("seed", [0, 1])
 def test_reproject_matches_naive_float64_loop(seed):
     K, E, D = random_scene(seed)
@@ -128,6 +129,11 @@ def test_reproject_matches_naive_float64_loop(seed):
     rp32 = reproject(*as_batch(K, E, D, torch.float32))
     assert rp32.dist.dtype == torch.float32
     finite = torch.isfinite(rp.dist) & (rp.dist < 1e3)
+    # Error model (float32, eps ≈ 1.19e-7): the sample position rounds by ~√10·eps·|u| ≈ 7.5e-6 px (|u| ≤ 20,
+    # ~10 roundings); a bilinear tap across a hole (depth jumps ~10 per px) turns that into ~7.5e-5 in d_s,
+    # ~7.5e-6 in s = 1 − d_s/z, and dist = |s|·‖c_xy − p·c_z‖/d'' (gain ≤ ~30 px here) moves by ≲ 2.3e-4 px,
+    # d'' = d + s·(c_z − d) by ≲ 7.5e-5 (|c_z − d| ≈ 10): within 1e-3 + 1e-3·dist and 1e-4 + 1e-5·d''.
+    # Float64 above: the same chain at eps ≈ 2.2e-16, ≲ 1e-13, within 1e-9 (1e-12 for the band: same code).
     torch.testing.assert_close(rp32.dist[finite].double(), rp.dist[finite], rtol=1e-3, atol=1e-3)
     torch.testing.assert_close(rp32.depth.double(), rp.depth, rtol=1e-5, atol=1e-4)
 
@@ -405,6 +411,13 @@ def test_fuse_scene_matches_dense_filter(small_scan, method):
 def test_float64_agrees_with_float32(gt_scan):
     c32 = fuse_scene(gt_scan["folder"], "normal", "cpu", thres_view=3, progress=False)
     c64 = fuse_scene(gt_scan["folder"], "normal", "cpu", dtype=torch.float64, thres_view=3, progress=False)
+    # Error model: float32 moves a pixel's consistency values by ≲ 1e-2 of a threshold where conditioning is
+    # worst (taps across a depth edge: ≤ 0.07 level units of 0.25 px measured on noisy depth in
+    # test_fuse_scene_matches_dense_filter), and on ground-truth depth only the occlusion-edge pixels lie near
+    # a threshold: ≲ 0.2 % of a view's kept pixels (+2 for tiny views) may flip. Points: float32 coordinates
+    # ~500 mm (ulp 3e-5) after ~20 roundings: median gap < 1e-4 mm. A flipped source moves a fused depth by
+    # up to the views' disagreement (mm), but such pixels (≤ 0.2 %) stay above the 99th percentile, which
+    # sees rounding amplified at edges only: < 1e-2 mm.
     for v, n in c64.kept.items():
         assert abs(c32.kept[v] - n) <= 0.002 * n + 2
     gap, _ = cKDTree(c64.points).query(c32.points)
