@@ -254,8 +254,12 @@ def test_float32_agrees_with_float64():
 def test_one_and_ten_source_views(m):
     scene = make_scene(seed=7, b=1, m=m, h=32, w=40)
     est = noisy_estimate(scene, seed=8)
-    want, _ = naive_of(scene, est, pixel_thresh=0.5, depth_thresh=0.005)
+    gaps = []
+    want, _ = naive_of(scene, est, pixel_thresh=0.5, depth_thresh=0.005, gaps=gaps)
     got = gc_penalty(*args_of(scene, est), pixel_thresh=0.5, depth_thresh=0.005)
+    # exact counts in float64: no (pixel, view) value within float64 error of a threshold (asserted); the
+    # 1e-12 is 1 + count/M rounded in two orders
+    assert not threshold_adjacent(gaps, torch.float64).any()
     torch.testing.assert_close(got, torch.from_numpy(1 + want / m), rtol=0, atol=1e-12)
     assert len(torch.unique(got)) > (1 if m == 1 else 5)  # steps of 1/M are used
 
@@ -282,7 +286,7 @@ def test_row_bands_do_not_change_the_result(monkeypatch):
     whole = inconsistency_count(*args_of(scene, est), **kw)
     monkeypatch.setattr(consistency, "_CHUNK", 1)  # one row per band
     rows = inconsistency_count(*args_of(scene, est), **kw)
-    for a, b in zip(whole, rows, strict=True):
+    for a, b in zip(whole, rows, strict=True):  # exact: the same float64 arithmetic per pixel, banded or not
         torch.testing.assert_close(a, b, rtol=0, atol=0)
 
 
@@ -372,6 +376,8 @@ def test_batch_samples_are_independent():
     for i in range(3):
         one = {k: v[i : i + 1] for k, v in scene.items()}
         alone = gc_penalty(*args_of(one, est[i : i + 1]), pixel_thresh=0.5, depth_thresh=0.005)
+        # exact: float64, and a batch of 3 or 1 at most reorders a 4-term product (≲ 1e-15 relative), far
+        # inside the ≥ 1e-9 gap such scenes keep to every threshold (test_matches_naive_loop_on_random_scenes)
         torch.testing.assert_close(together[i : i + 1], alone, rtol=0, atol=0)
     assert not torch.equal(together[0], together[1])
 
