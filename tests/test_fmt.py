@@ -1,5 +1,9 @@
 """FMT with pathway: linear attention and position encoding against naive float64 references, the batched
-source path against a per-view loop, parameter counts and reference keys, gradients and autocast."""
+source path against a per-view loop, parameter counts and reference keys, gradients and autocast.
+
+Float comparisons (error model): float64 results against float64 references round ~10–10³ times at
+eps ≈ 2.2e-16 relative to O(1)–O(10³) magnitudes, ≲ 1e-13 relative, below the 1e-12 … 1e-9 tolerances
+used; float32 comparisons carry their own comment."""
 
 import math
 from pathlib import Path
@@ -65,6 +69,7 @@ def test_linear_attention_eps():
     assert not torch.allclose(out, dense_attention(q, k, v, eps=1e-8))
 
 
+@pytest.mark.float_sensitive
 @pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float16])
 def test_linear_attention_runs_in_fp32_under_autocast(dtype):
     """62k tokens of O(1) values: the sums overflow fp16 and lose digits in bf16."""
@@ -74,6 +79,9 @@ def test_linear_attention_runs_in_fp32_under_autocast(dtype):
         out = linear_attention(q, k, v)
     assert out.dtype == torch.float32
     expected = dense_attention(q.double(), k.double(), v.double())
+    # Error model: float32 sums over 62k tokens, pairwise ~log2(62k) ≈ 16 roundings (~2e-6 relative) in the
+    # numerator and the normaliser each, on O(1) values: ≲ 5e-6 ≤ 1e-5 + 1e-4·|y|. fp16 overflows (inf), bf16
+    # keeps ~3 digits (~1e-2 relative).
     torch.testing.assert_close(out.double(), expected, atol=1e-5, rtol=1e-4)
 
 
@@ -87,6 +95,8 @@ def test_position_encoding_matches_loop():
             for j in range(6):
                 arg = (j + 1 if c % 4 < 2 else i + 1) * div  # 1-based column (x) / row (y)
                 expected = math.sin(arg) if c % 2 == 0 else math.cos(arg)
+                # float32 arguments ≤ 6 rad (≤ 3.6e-7 off), sin / cos rounding (6e-8), x + pe − x at |x| ≲ 4
+                # (≤ 2.4e-7): ≲ 6.6e-7 < 1e-6
                 assert abs(out[1, c, i, j].item() - expected) < 1e-6, (c, i, j)
 
 
@@ -97,6 +107,8 @@ def test_position_encoding_default_table():
     for i, j in [(0, 0), (599, 599), (17, 423)]:
         expected = torch.stack([torch.sin((j + 1) * div), torch.cos((j + 1) * div),
                                 torch.sin((i + 1) * div), torch.cos((i + 1) * div)], 1).flatten()
+        # Error model: float32 arguments up to 600 rad (ulp 6.1e-5, and the float32 div adds eps/2 relative:
+        # ≤ 600·6e-8 ≈ 3.6e-5) move sin / cos by as much: ≲ 7e-5 ≤ 1e-4.
         torch.testing.assert_close(pe.pe[:, i, j].double(), expected, atol=1e-4, rtol=0)
     with pytest.raises(ValueError, match="max_shape"):
         pe(torch.zeros(1, 32, 601, 8))
@@ -159,12 +171,16 @@ def test_matches_naive_per_view_loop():
         assert all(torch.equal(f[s], c[s]) for s in STAGES)
 
 
+@pytest.mark.float_sensitive
 def test_batched_sources_equal_one_source_at_a_time():
     torch.manual_seed(0)
     model = FMTWithPathway(max_shape=(16, 16))
     features = random_features(2, 5, 4, 6)
     with torch.no_grad():
         batched = model(features)
+        # Error model: batch 4 or 1 can pick other summation orders in the attention's float32 reductions and
+        # the linear layers: ~√K·eps·|y| each (K ≤ 256: ≈ 2e-6), through the ~4 attention layers: ≲ 5e-6
+        # ≤ 1e-5 + 1e-5·|y|.
         for v in range(1, 5):
             single = model([features[0], features[v]])
             for s in STAGES:

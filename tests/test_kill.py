@@ -126,7 +126,8 @@ def test_killed_table_job_is_incomplete_then_finishes(scan, random_weights, tmp_
     args = ["run", "table1", "--dir", str(runs), f"evaluation.scenes_root={scan}",
             f"evaluation.gt_root={scan}", f"evaluation.ckpt_path={random_weights}",
             f"evaluation.test_overrides=[{tests}]",
-            "++evaluation.fusion.thres_view=0", "++evaluation.fusion.conf=0.0"]
+            "evaluation.fusion.method=normal", "++evaluation.fusion.thres_view=0",
+            "++evaluation.fusion.conf=0.0"]
     # killed in the job's scoring step: depth maps and cloud written, the score tables half done
     proc = run_module("gcmvs.experiments", args, tmp_path, kill_at=r"/0/eval/\.dtu_scores\.md",
                       watch=runs, log=log)
