@@ -100,7 +100,7 @@ EvaluateHisto(o3d.io.read_point_cloud(ply), o3d.io.read_point_cloud(os.path.join
 """
 
 
-def _similarity(angle_deg: float, axis, scale: float, shift) -> np.ndarray:
+def similarity(angle_deg: float, axis, scale: float, shift) -> np.ndarray:
     """[4, 4] x -> scale R x + shift, R the rotation by ``angle_deg`` about ``axis`` (Rodrigues)."""
     a, k = np.deg2rad(angle_deg), np.asarray(axis, float) / np.linalg.norm(axis)
     cross = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
@@ -110,7 +110,7 @@ def _similarity(angle_deg: float, axis, scale: float, shift) -> np.ndarray:
     return transform
 
 
-def _apply(transform: np.ndarray, points: np.ndarray) -> np.ndarray:
+def apply_transform(transform: np.ndarray, points: np.ndarray) -> np.ndarray:
     return points @ transform[:3, :3].T + transform[:3, 3]
 
 
@@ -152,14 +152,14 @@ def _camera_poses(trans: np.ndarray) -> np.ndarray:
         right /= np.linalg.norm(right)
         look = np.stack([right, np.cross(forward, right), forward], 1)  # camera axes x, y, z in the GT frame
         poses[c, :3, :3] = rotation.T @ look
-        poses[c, :3, 3] = _apply(inverse, centre)
+        poses[c, :3, 3] = apply_transform(inverse, centre)
     return poses
 
 
 def make_case(root: Path, recon_points: int, gt_points: int, seed: int = 0) -> tuple[Path, Path, Path]:
     """Write the case (module docstring) under ``root``; the GT scene folder, reconstruction and its log."""
     rng = np.random.default_rng(seed)
-    trans = _similarity(_TRANS_ANGLE, _TRANS_AXIS, _TRANS_SCALE, _TRANS_SHIFT)
+    trans = similarity(_TRANS_ANGLE, _TRANS_AXIS, _TRANS_SCALE, _TRANS_SHIFT)
     gt_dir, recon_dir = root / "gt" / SCENE, root / "recon"
     gt_dir.mkdir(parents=True)
     gt = sample_surface(rng, gt_points)
@@ -177,9 +177,9 @@ def make_case(root: Path, recon_points: int, gt_points: int, seed: int = 0) -> t
         (surface[:, 0] > 0.999) & (np.hypot(surface[:, 1] - 0.2, surface[:, 2] - 0.6) < 0.3))
     surface = surface[~holes] + rng.normal(0, 0.3 * TAU, (int((~holes).sum()), 3))
     outliers = rng.uniform([-3, -3, -0.2], [3, 3, 2.0], (recon_points - len(surface), 3))
-    misaligned = _similarity(_MIS_ANGLE, _MIS_AXIS, _MIS_SCALE, _MIS_SHIFT)
-    recon = _apply(misaligned, np.concatenate([surface, outliers]))
-    recon = rng.permutation(_apply(np.linalg.inv(trans), recon))
+    misaligned = similarity(_MIS_ANGLE, _MIS_AXIS, _MIS_SCALE, _MIS_SHIFT)
+    recon = apply_transform(misaligned, np.concatenate([surface, outliers]))
+    recon = rng.permutation(apply_transform(np.linalg.inv(trans), recon))
     write_ply(recon_dir / f"{SCENE}.ply", recon, np.zeros(recon.shape, np.uint8))
     write_log(recon_dir / f"{SCENE}.log", extrinsics)
     return gt_dir, recon_dir / f"{SCENE}.ply", recon_dir / f"{SCENE}.log"

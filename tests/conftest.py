@@ -98,3 +98,26 @@ def run_cli(args: list[str], cwd: Path, timeout: float = 300, check: bool = True
         raise AssertionError(f"gcmvs.train {' '.join(args)} failed ({proc.returncode}):\n"
                              f"{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}")
     return proc
+
+
+@pytest.fixture(scope="module")
+def gt_scan(tmp_path_factory):
+    """A synthetic DTU test scan (8 views, 128×160) as a fusion input: ray-cast GT depth, confidence 1."""
+    import numpy as np
+
+    from gcmvs.data.io import read_cam, read_image, write_pfm
+    from gcmvs.data.synthetic import Renderer, generate, synthetic_scene
+
+    root = tmp_path_factory.mktemp("dtu_test")
+    generate("dtu_test", root, scenes=1, views=8, height=128, width=160, seed=0, progress=False)
+    scene, rig = synthetic_scene("dtu_test", 0, 0, 8, 128, 160)
+    renderer = Renderer(scene)
+    folder = root / "scan1"
+    for v in range(8):
+        cam = read_cam(folder / "cams" / f"{v:08d}_cam.txt")
+        np.testing.assert_allclose(cam.intrinsic, rig.intrinsics[v])  # the files are the rendered cameras
+        depth = renderer.depth(cam.extrinsic, cam.intrinsic, rig.height, rig.width)
+        write_pfm(folder / "depth_est" / f"{v:08d}.pfm", depth)
+        write_pfm(folder / "confidence" / f"{v:08d}.pfm", np.ones_like(depth))
+    assert read_image(folder / "images" / "00000000.jpg").shape[:2] == (rig.height, rig.width)
+    return {"root": root, "folder": folder, "scene": scene}

@@ -13,6 +13,7 @@ import json
 import numpy as np
 import open3d as o3d
 import pytest
+from benchmarks.bench_tnt import apply_transform, similarity
 from scipy.spatial import cKDTree
 
 from gcmvs.evaluation.tnt import evaluate_tnt, read_crop, refine_alignment, write_log
@@ -106,18 +107,6 @@ def test_log_round_trip(tmp_path):
 
 
 # --- python -m gcmvs.evaluate tnt
-def _similarity(angle_deg: float, axis: np.ndarray, scale: float, shift) -> np.ndarray:
-    """[4, 4] x -> scale * R x + shift, R the rotation about ``axis`` (Rodrigues, written out)."""
-    a, k = np.deg2rad(angle_deg), np.asarray(axis, float) / np.linalg.norm(axis)
-    cross = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    transform = np.eye(4)
-    transform[:3, :3] = scale * (np.eye(3) + np.sin(a) * cross + (1 - np.cos(a)) * cross @ cross)
-    transform[:3, 3] = shift
-    return transform
-
-
-def _apply(transform: np.ndarray, points: np.ndarray) -> np.ndarray:
-    return points @ transform[:3, :3].T + transform[:3, 3]
 
 
 def _flat(spacing: float = 0.002, size: float = 0.4) -> np.ndarray:
@@ -137,7 +126,7 @@ def _write_ply(path, points: np.ndarray) -> None:
 def tnt_gt(tmp_path, crop):
     """GT root with Barn and Meetingroom (τ = 0.01 both): the flat sheet z = 0, the crop fixture's volume and
     a similarity as the COLMAP -> GT alignment."""
-    trans = _similarity(20.0, [1, 2, 3], 2.0, [1.0, -2.0, 3.0])
+    trans = similarity(20.0, [1, 2, 3], 2.0, [1.0, -2.0, 3.0])
     for scene in ("Barn", "Meetingroom"):
         folder = tmp_path / "gt" / scene
         _write_ply(folder / f"{scene}.ply", _flat())
@@ -148,7 +137,7 @@ def tnt_gt(tmp_path, crop):
 
 def _write_recon(path, points_gt_frame: np.ndarray, trans: np.ndarray) -> None:
     """Write a reconstruction given in the GT frame as it would come out of MVS: in the COLMAP frame."""
-    _write_ply(path, _apply(np.linalg.inv(trans), points_gt_frame))
+    _write_ply(path, apply_transform(np.linalg.inv(trans), points_gt_frame))
 
 
 def _evaluate(*args: str) -> None:
@@ -377,7 +366,7 @@ def _naive_refinement(points, gt, tau, crop, init, icp) -> tuple[np.ndarray, lis
 
 def test_refinement_stops_as_the_toolbox_does(crop):
     gt = _surface(spacing=0.004)
-    recon = _apply(_similarity(3.0, [1, 0.3, 0], 1.03, [0.004, -0.003, 0.015]), gt)
+    recon = apply_transform(similarity(3.0, [1, 0.3, 0], 1.03, [0.004, -0.003, 0.015]), gt)
     ours = refine_alignment(recon, gt, TAU, crop, np.eye(4))
     naive, counts = _naive_refinement(recon, gt, TAU, crop, np.eye(4), _naive_icp)
     # float64 transforms of magnitude ~1 after ≤ 90 iterations of the same correspondences: open3d moves its
@@ -411,7 +400,7 @@ def test_trajectory_alignment(tmp_path):
     from gcmvs.evaluation.tnt import align_trajectory, read_log
 
     rng = np.random.default_rng(3)
-    gt_trans = _similarity(20.0, [1, 2, 3], 2.0, [1.0, -2.0, 3.0])
+    gt_trans = similarity(20.0, [1, 2, 3], 2.0, [1.0, -2.0, 3.0])
     reference = _poses(rng.uniform(-3, 3, (40, 3)), rng)
     # a reconstruction in the COLMAP frame with the reference cameras: X_trans.txt itself comes back. Every
     # 6-point sample fits the same similarity exactly; float64 Umeyama on coordinates ~10 leaves ~1e-13
@@ -420,13 +409,13 @@ def test_trajectory_alignment(tmp_path):
     write_log(tmp_path / "Barn.log", list(np.linalg.inv(reference)))
     np.testing.assert_allclose(read_log(tmp_path / "Barn.log"), reference, rtol=0, atol=5.01e-9)
     # a user's own SfM: another frame, 2 mm noise, five cameras 1 m off (RANSAC rejects them)
-    own = _similarity(-50.0, [0, 1, 1], 0.3, [5.0, 0.0, -1.0])
-    centres = _apply(own, reference[:, :3, 3]) + rng.normal(0, 0.002 * 0.3, (40, 3))
+    own = similarity(-50.0, [0, 1, 1], 0.3, [5.0, 0.0, -1.0])
+    centres = apply_transform(own, reference[:, :3, 3]) + rng.normal(0, 0.002 * 0.3, (40, 3))
     centres[:5] += 0.3 * np.array([1.0, 0, 0])
     aligned = align_trajectory(_poses(centres, rng), reference, gt_trans)
     expected = gt_trans @ np.linalg.inv(own)
     probe = rng.uniform(-3, 3, (100, 3))  # the alignment's error over the scene, GT units (m)
-    assert np.abs(_apply(aligned, probe) - _apply(expected, probe)).max() < 0.03
+    assert np.abs(apply_transform(aligned, probe) - apply_transform(expected, probe)).max() < 0.03
     # logs of every video frame (> 1600 poses): the mapping picks the reference's frames
     video = np.tile(np.eye(4), (1700, 1, 1))
     frames = rng.choice(1700, 40, replace=False)
@@ -525,12 +514,12 @@ def test_cli_trajectory_alignment_of_an_own_sfm(tnt_gt, tmp_path, capsys):
     reference = _poses(rng.uniform(-1, 1, (30, 3)), rng)
     write_log(gt_root / "Barn" / "Barn_COLMAP_SfM.log", list(np.linalg.inv(reference)))
     # the user's SfM frame: another similarity of the COLMAP frame; cameras and points both in it
-    own = _similarity(40.0, [1, 0, 1], 0.5, [0.2, 0.3, -0.1])
+    own = similarity(40.0, [1, 0, 1], 0.5, [0.2, 0.3, -0.1])
     user = reference.copy()
-    user[:, :3, 3] = _apply(own, reference[:, :3, 3])
+    user[:, :3, 3] = apply_transform(own, reference[:, :3, 3])
     write_log(tmp_path / "Barn.log", list(np.linalg.inv(user)))
-    colmap = _apply(np.linalg.inv(trans), _flat())
-    _write_ply(tmp_path / "fused" / "Barn.ply", _apply(own, colmap))
+    colmap = apply_transform(np.linalg.inv(trans), _flat())
+    _write_ply(tmp_path / "fused" / "Barn.ply", apply_transform(own, colmap))
     args = ("tnt", "--recon", str(tmp_path / "fused" / "Barn.ply"), "--gt", str(gt_root / "Barn"), "--traj",
             str(tmp_path / "Barn.log"))
     _evaluate(*args, "--out", str(tmp_path / "ransac"))
@@ -542,7 +531,7 @@ def test_cli_trajectory_alignment_of_an_own_sfm(tnt_gt, tmp_path, capsys):
     # the log's 8 decimals (~1e-8 relative on the camera centres, times the scale 4 and coordinates ~1). The
     # ICP may then slide the flat grid along itself by a grid step, which leaves the scores at 100 %.
     aligned = np.loadtxt(tmp_path / "ransac" / "Barn_refined_trans.txt")
-    assert np.abs(_apply(aligned, _apply(own, colmap)) - _flat()).max() < 1e-6
+    assert np.abs(apply_transform(aligned, apply_transform(own, colmap)) - _flat()).max() < 1e-6
     assert "(camera-log RANSAC, ICP-refined)" in (tmp_path / "s" / "tnt_scores.md").read_text()
 
 

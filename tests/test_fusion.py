@@ -19,7 +19,6 @@ from scipy.spatial import cKDTree
 from conftest import look_at
 from gcmvs.data.errors import MVSFormatError
 from gcmvs.data.io import read_cam, read_depth, read_image, read_pfm, write_image, write_pair, write_pfm
-from gcmvs.data.synthetic import Renderer, generate, synthetic_scene
 from gcmvs.fusion import (
     FusedCloud,
     Reprojection,
@@ -258,22 +257,6 @@ def test_normal_rule_matches_literal():
 # ground-truth depth of a synthetic DTU test scan
 
 
-@pytest.fixture(scope="module")
-def gt_scan(tmp_path_factory):
-    """A synthetic DTU test scan (8 views, 400×300) as a fusion input: ray-cast GT depth, confidence 1."""
-    root = tmp_path_factory.mktemp("dtu_test")
-    generate("dtu_test", root, scenes=1, views=8, height=128, width=160, seed=0, progress=False)
-    scene, rig = synthetic_scene("dtu_test", 0, 0, 8, 128, 160)
-    renderer = Renderer(scene)
-    folder = root / "scan1"
-    for v in range(8):
-        cam = read_cam(folder / "cams" / f"{v:08d}_cam.txt")
-        np.testing.assert_allclose(cam.intrinsic, rig.intrinsics[v])  # the files are the rendered cameras
-        depth = renderer.depth(cam.extrinsic, cam.intrinsic, rig.height, rig.width)
-        write_pfm(folder / "depth_est" / f"{v:08d}.pfm", depth)
-        write_pfm(folder / "confidence" / f"{v:08d}.pfm", np.ones_like(depth))
-    assert read_image(folder / "images" / "00000000.jpg").shape[:2] == (rig.height, rig.width)
-    return {"root": root, "folder": folder, "scene": scene}
 
 
 def in_obs_mask(points, root):

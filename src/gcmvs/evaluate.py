@@ -16,7 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-from gcmvs.data.datasets import EVAL_NUM_DEPTH
+from gcmvs.data.io import EVAL_NUM_DEPTH
 
 __all__ = ["main"]
 

@@ -42,13 +42,21 @@ import torch
 from torch.utils.data import Dataset
 
 from gcmvs.data.errors import MVSFormatError
-from gcmvs.data.io import Camera, check_pair_views, read_cam, read_depth, read_gray, read_image, read_pair
+from gcmvs.data.io import (
+    EVAL_NUM_DEPTH,
+    Camera,
+    check_pair_views,
+    read_cam,
+    read_depth,
+    read_gray,
+    read_image,
+    read_pair,
+)
 
 __all__ = ["EVAL_NUM_DEPTH", "STAGES", "BlendedMVSDataset", "DTUTrainDataset", "depth_hypotheses",
            "dtu_scan_name", "stage_pyramid"]
 
 STAGES = ("stage1", "stage2", "stage3")
-EVAL_NUM_DEPTH = 128  # BlendedMVS evaluation (Darmon et al.): errors in intervals of (max - min) / 128
 _STAGE_STRIDES = {"stage1": 4, "stage2": 2, "stage3": 1}
 
 PathLike = str | os.PathLike

@@ -25,6 +25,7 @@ import numpy as np
 from gcmvs.data.errors import MVSFormatError
 
 __all__ = [
+    "EVAL_NUM_DEPTH",
     "Camera",
     "MVSFormatError",
     "PlyElement",
@@ -49,6 +50,9 @@ PathLike = str | os.PathLike
 
 # Tolerances for "this number is exactly 0 or 1 in the file" (files print 6 to 17 significant digits) and for
 # the orthonormality of the extrinsic rotation (catches transposed, scaled or garbled matrices, not rounding).
+#: BlendedMVS evaluation (Darmon et al.): depth errors in intervals of (depth_max − depth_min) / 128 of the
+#: cam file, whatever the network's plane count (training metrics and ``gcmvs.evaluate blendedmvs`` alike).
+EVAL_NUM_DEPTH = 128
 _EXACT_ATOL = 1e-6
 _ROTATION_ATOL = 1e-3
 
