@@ -263,14 +263,24 @@ def _umeyama(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     return transform
 
 
+def _spatial_order(points: np.ndarray, cells: int = 64) -> np.ndarray:
+    """``[N]`` permutation sorting ``[N, 3]`` points by the cell of a ``cells``-per-side grid over their
+    bounding box (x, then y, then z): nearby points become nearby in memory, which makes the k-d tree
+    queries of :func:`_icp` ~3x faster than in open3d's voxel (hash) order. The ICP result does not depend on
+    the order beyond rounding."""
+    extent = np.ptp(points, axis=0).max()
+    key = np.floor((points - points.min(axis=0)) * (cells / extent if extent > 0 else 0.0)).astype(np.int64)
+    return np.lexsort(key.T[::-1])
+
+
 def _icp(source: np.ndarray, target: np.ndarray, threshold: float) -> np.ndarray:
     """open3d's ``registration_icp`` with point-to-point estimation with scaling, from the identity, under
     :data:`ICP_CRITERIA`: pair each source point with its nearest target point when nearer than
     ``threshold``, fit :func:`_umeyama`, move, repeat until fitness (paired share) and RMSE (of the paired
-    distances) change by less than the criteria. The same loop as open3d's (transforms equal to ~1e-14); the
-    nearest-neighbour search is scipy's bounded k-d tree query, about 1.8x faster than open3d's at a
-    threshold of 2τ, but 1.1-2.3x slower at the toolbox's 20τ and 80τ (measured on the benchmark's case),
-    hence only the last step uses it.
+    distances) change by less than the criteria. The same loop as open3d's (transforms equal to ~1e-14), with
+    one batched exact 1-NN query per iteration (open3d's tensor k-d tree) followed by the distance test, where
+    open3d's loop runs a radius-bounded hybrid search per point: 3-9x faster on the benchmark's case, most at
+    the toolbox's large thresholds, where far outliers make the bounded search costly.
 
     Args:
         source: ``[N, 3]``; target: ``[M, 3]``; threshold: max correspondence distance.
@@ -278,15 +288,15 @@ def _icp(source: np.ndarray, target: np.ndarray, threshold: float) -> np.ndarray
     Returns:
         ``[4, 4]`` source -> target.
     """
-    from scipy.spatial import cKDTree
-
-    tree = cKDTree(target)
+    source, target = source[_spatial_order(source)], target[_spatial_order(target)]
+    search = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(target))
+    search.knn_index()
 
     def match(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
-        distance, index = tree.query(points, k=1, distance_upper_bound=threshold, workers=-1)
-        paired = distance < threshold  # unpaired points come back at infinity
+        index, distance2 = (a.numpy()[:, 0] for a in search.knn_search(o3d.core.Tensor(points), 1))
+        paired = distance2 < threshold * threshold  # open3d's test, on squared distances
         count = int(paired.sum())
-        rmse = float(np.sqrt(np.square(distance[paired]).sum() / count)) if count else 0.0
+        rmse = float(np.sqrt(distance2[paired].sum() / count)) if count else 0.0
         return paired, index, count / len(points), rmse
 
     moved, transform = source, np.eye(4)
@@ -305,7 +315,7 @@ def _icp(source: np.ndarray, target: np.ndarray, threshold: float) -> np.ndarray
 def refine_alignment(points: np.ndarray, gt_points: np.ndarray, tau: float, crop,
                      init: np.ndarray) -> np.ndarray:
     """The toolbox's three ICP refinements (point-to-point with scaling, each stopped by
-    :data:`ICP_CRITERIA`; open3d's ICP, :func:`_icp` for the last): voxels τ with threshold 80τ, voxels
+    :data:`ICP_CRITERIA`, open3d's loop as :func:`_icp`): voxels τ with threshold 80τ, voxels
     τ/2 with 20τ, then the clouds thinned to ~4e6 points with 2τ. Each step moves the reconstruction by
     the transform so far, crops it, downsamples it, and runs ICP from the identity against the cropped,
     equally downsampled GT.
@@ -318,9 +328,6 @@ def refine_alignment(points: np.ndarray, gt_points: np.ndarray, tau: float, crop
     Returns:
         ``[4, 4]`` reconstruction -> GT frame.
     """
-    reg = o3d.pipelines.registration
-    estimation = reg.TransformationEstimationPointToPoint(with_scaling=True)
-    criteria = reg.ICPConvergenceCriteria(**ICP_CRITERIA)
     target = crop.crop_point_cloud(_cloud(gt_points))
     transform = np.asarray(init, dtype=np.float64)
     for voxel, threshold in _ICP_STEPS:
@@ -332,12 +339,7 @@ def refine_alignment(points: np.ndarray, gt_points: np.ndarray, tau: float, crop
         if len(source.points) == 0 or len(tgt.points) == 0:
             raise ValueError(f"nothing to align inside the crop volume: {len(source.points)} reconstruction "
                              f"and {len(tgt.points)} ground-truth points")
-        if voxel is None:  # the full clouds at 2τ: the costliest step, where _icp is faster than open3d
-            step = _icp(np.asarray(source.points), np.asarray(tgt.points), threshold * tau)
-        else:
-            step = reg.registration_icp(source, tgt, threshold * tau, np.eye(4), estimation,
-                                        criteria).transformation
-        transform = np.asarray(step) @ transform
+        transform = _icp(np.asarray(source.points), np.asarray(tgt.points), threshold * tau) @ transform
     return transform
 
 
