@@ -291,21 +291,30 @@ def _icp(source: np.ndarray, target: np.ndarray, threshold: float) -> np.ndarray
     source, target = source[_spatial_order(source)], target[_spatial_order(target)]
     search = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(target))
     search.knn_index()
+    index, distance2 = np.zeros(len(source), dtype=np.int64), np.full(len(source), np.inf)
+    # a point's distance to the target shrinks by at most its own move; a point whose last distance less its
+    # moves since exceeds the threshold stays unpaired and is not searched again. The bounds carry float64
+    # rounding of ~1e-15 x the coordinates; the relative margin 1e-6 (>= 2e-8 scene units) covers it.
+    lower, limit = np.zeros(len(source)), threshold * (1 + 1e-6)
 
-    def match(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
-        index, distance2 = (a.numpy()[:, 0] for a in search.knn_search(o3d.core.Tensor(points), 1))
+    def match(points: np.ndarray) -> tuple[np.ndarray, float, float]:
+        query = lower <= limit
+        found, found2 = (a.numpy()[:, 0] for a in search.knn_search(o3d.core.Tensor(points[query]), 1))
+        index[query], distance2[query], distance2[~query] = found, found2, np.inf
+        lower[query] = np.sqrt(found2)
         paired = distance2 < threshold * threshold  # open3d's test, on squared distances
         count = int(paired.sum())
         rmse = float(np.sqrt(distance2[paired].sum() / count)) if count else 0.0
-        return paired, index, count / len(points), rmse
+        return paired, count / len(points), rmse
 
     moved, transform = source, np.eye(4)
-    paired, index, fitness, rmse = match(moved)
+    paired, fitness, rmse = match(moved)
     for _ in range(ICP_CRITERIA["max_iteration"]):
         update = _umeyama(moved[paired], target[index[paired]])
-        moved, transform = _apply(update, moved), update @ transform
+        previous_points, moved, transform = moved, _apply(update, moved), update @ transform
+        lower -= np.sqrt(np.einsum("ij,ij->i", moved - previous_points, moved - previous_points))
         previous = fitness, rmse
-        paired, index, fitness, rmse = match(moved)
+        paired, fitness, rmse = match(moved)
         if (abs(fitness - previous[0]) < ICP_CRITERIA["relative_fitness"]
                 and abs(rmse - previous[1]) < ICP_CRITERIA["relative_rmse"]):
             break
