@@ -63,6 +63,8 @@ ICP_CRITERIA = {"relative_fitness": 1e-6, "relative_rmse": 20.0, "max_iteration"
 #: the clouds thinned uniformly to about :data:`_MAX_ICP_POINTS` (``registration_vol_ds`` twice, then
 #: ``registration_unif``).
 _ICP_STEPS = ((1.0, 80.0), (0.5, 20.0), (None, 2.0))
+#: Nearest target points kept per source point by :func:`_icp` between its searches.
+_ICP_CANDIDATES = 6
 #: The toolbox's camera-centre RANSAC: inlier distance (GT units), sample size, iterations. Its
 #: ``max_validation`` (1e5) has no counterpart in open3d >= 0.12, which stops at 99.9 % confidence instead.
 _RANSAC_DISTANCE, _RANSAC_N, _RANSAC_ITERATIONS = 0.2, 6, 100_000
@@ -278,9 +280,10 @@ def _icp(source: np.ndarray, target: np.ndarray, threshold: float) -> np.ndarray
     :data:`ICP_CRITERIA`: pair each source point with its nearest target point when nearer than
     ``threshold``, fit :func:`_umeyama`, move, repeat until fitness (paired share) and RMSE (of the paired
     distances) change by less than the criteria. The same loop as open3d's (transforms equal to ~1e-14), with
-    one batched exact 1-NN query per iteration (open3d's tensor k-d tree) followed by the distance test, where
-    open3d's loop runs a radius-bounded hybrid search per point: 3-9x faster on the benchmark's case, most at
-    the toolbox's large thresholds, where far outliers make the bounded search costly.
+    batched exact k-nearest queries (open3d's tensor k-d tree) on points in :func:`_spatial_order`, and only
+    where the answer is not already known (below), where open3d's loop runs a radius-bounded hybrid search
+    per point every iteration: ~3x fewer CPU seconds on the benchmark's case, most at the toolbox's large
+    thresholds, where far outliers make the bounded search costly.
 
     Args:
         source: ``[N, 3]``; target: ``[M, 3]``; threshold: max correspondence distance.
@@ -291,30 +294,46 @@ def _icp(source: np.ndarray, target: np.ndarray, threshold: float) -> np.ndarray
     source, target = source[_spatial_order(source)], target[_spatial_order(target)]
     search = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(target))
     search.knn_index()
-    index, distance2 = np.zeros(len(source), dtype=np.int64), np.full(len(source), np.inf)
-    # a point's distance to the target shrinks by at most its own move; a point whose last distance less its
-    # moves since exceeds the threshold stays unpaired and is not searched again. The bounds carry float64
-    # rounding of ~1e-15 x the coordinates; the relative margin 1e-6 (>= 2e-8 scene units) covers it.
-    lower, limit = np.zeros(len(source)), threshold * (1 + 1e-6)
+    k = min(_ICP_CANDIDATES, len(target))
+    # Searches are skipped where their answer is known. A search keeps a point's k nearest target points as
+    # candidates; since then the point has moved by at most ``travel`` (sum of its moves), so every other
+    # target point is now at least the k-th distance then less ``travel`` away: the nearest candidate is the
+    # nearest target point while nearer than that (the test below), and a point stays unpaired while its
+    # nearest distance then less ``travel`` exceeds the threshold. The distances carry float64 rounding of
+    # ~1e-15 x the coordinates over the <= 31 moves; ``slack`` covers it 1e5-fold.
+    candidates, travel = np.zeros((len(source), k), dtype=np.int64), np.zeros(len(source))
+    candidate_points = np.zeros((k, len(source), 3))
+    nearest, bound = np.zeros(len(source)), np.zeros(len(source))  # nothing known: every point searched
+    slack = 1e-9 * max(np.abs(source).max(), np.abs(target).max(), threshold)
 
-    def match(points: np.ndarray) -> tuple[np.ndarray, float, float]:
-        query = lower <= limit
-        found, found2 = (a.numpy()[:, 0] for a in search.knn_search(o3d.core.Tensor(points[query]), 1))
-        index[query], distance2[query], distance2[~query] = found, found2, np.inf
-        lower[query] = np.sqrt(found2)
-        paired = distance2 < threshold * threshold  # open3d's test, on squared distances
+    def match(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
+        index, distance2 = candidates[:, 0].copy(), np.full(len(points), np.inf)
+        for column, at in enumerate(candidate_points):
+            offsets = points - at
+            d2 = np.einsum("ij,ij->i", offsets, offsets)
+            nearer = d2 < distance2
+            index[nearer], distance2[nearer] = candidates[nearer, column], d2[nearer]
+        unpaired = nearest - travel > threshold + slack
+        query = ~unpaired & ~(np.sqrt(distance2) < bound - travel - slack)
+        found, found2 = (a.numpy() for a in search.knn_search(o3d.core.Tensor(points[query]), k))
+        candidates[query], index[query], distance2[query] = found, found[:, 0], found2[:, 0]
+        travel[query] = 0.0
+        candidate_points[:, query] = target[found.T]
+        nearest[query] = np.sqrt(found2[:, 0])
+        bound[query] = np.sqrt(found2[:, -1]) if k < len(target) else np.inf
+        paired = ~unpaired & (distance2 < threshold * threshold)  # open3d's test, on squared distances
         count = int(paired.sum())
         rmse = float(np.sqrt(distance2[paired].sum() / count)) if count else 0.0
-        return paired, count / len(points), rmse
+        return paired, index, count / len(points), rmse
 
     moved, transform = source, np.eye(4)
-    paired, fitness, rmse = match(moved)
+    paired, index, fitness, rmse = match(moved)
     for _ in range(ICP_CRITERIA["max_iteration"]):
         update = _umeyama(moved[paired], target[index[paired]])
         previous_points, moved, transform = moved, _apply(update, moved), update @ transform
-        lower -= np.sqrt(np.einsum("ij,ij->i", moved - previous_points, moved - previous_points))
+        travel += np.sqrt(np.einsum("ij,ij->i", moved - previous_points, moved - previous_points))
         previous = fitness, rmse
-        paired, fitness, rmse = match(moved)
+        paired, index, fitness, rmse = match(moved)
         if (abs(fitness - previous[0]) < ICP_CRITERIA["relative_fitness"]
                 and abs(rmse - previous[1]) < ICP_CRITERIA["relative_rmse"]):
             break
