@@ -30,10 +30,14 @@ Shims for the toolbox (open3d API renames only, applied in its process before ``
 - matplotlib draws with the Agg backend (no display).
 
 Wall and CPU (user + system, all threads) seconds are printed; on a shared machine compare CPU. Measured on a
-2-core machine shared with other jobs, ``--recon-points 300000 --gt-points 300000``: every score equal to the
-toolbox's to the 4 printed decimals (unrefined 64.3011 %, refined 75.9032 % F); CPU 5.6 s against 9.9 s
-unrefined (1.8x), 37.8-41.8 s against 54.9 s refined (1.3-1.45x: both run the same 3 ICP loops, which take
-~85 % of the time; the target of 2x is not reached).
+2-core machine shared with other jobs (load average 2-4), ``--recon-points 300000 --gt-points 300000``: every
+score equal to the toolbox's to the 4 printed decimals (unrefined 64.3011 %, refined 75.9032 % F). CPU s,
+gcmvs against the toolbox in the same run:
+
+- unrefined: 5.7-6.0 against 10.0-10.5 (1.75x);
+- refined, ICP with open3d's loop for the first two steps: 42.8 against 47.1 (1.1x);
+- refined, every step in ``_icp`` (batched k-nearest queries in spatial order, searching again only where
+  the kept candidates no longer settle the nearest): 20.6-24.4 against 47.5-51.4 (2.1-2.3x).
 """
 
 from __future__ import annotations
