@@ -63,6 +63,8 @@ ICP_CRITERIA = {"relative_fitness": 1e-6, "relative_rmse": 20.0, "max_iteration"
 #: the clouds thinned uniformly to about :data:`_MAX_ICP_POINTS` (``registration_vol_ds`` twice, then
 #: ``registration_unif``).
 _ICP_STEPS = ((1.0, 80.0), (0.5, 20.0), (None, 2.0))
+#: Nearest target points kept per source point by :func:`_icp` between its searches.
+_ICP_CANDIDATES = 6
 #: The toolbox's camera-centre RANSAC: inlier distance (GT units), sample size, iterations. Its
 #: ``max_validation`` (1e5) has no counterpart in open3d >= 0.12, which stops at 99.9 % confidence instead.
 _RANSAC_DISTANCE, _RANSAC_N, _RANSAC_ITERATIONS = 0.2, 6, 100_000
@@ -263,14 +265,25 @@ def _umeyama(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     return transform
 
 
+def _spatial_order(points: np.ndarray, cells: int = 64) -> np.ndarray:
+    """``[N]`` permutation sorting ``[N, 3]`` points by the cell of a ``cells``-per-side grid over their
+    bounding box (x, then y, then z): nearby points become nearby in memory, which makes the k-d tree
+    queries of :func:`_icp` ~3x faster than in open3d's voxel (hash) order. The ICP result does not depend on
+    the order beyond rounding."""
+    extent = np.ptp(points, axis=0).max()
+    key = np.floor((points - points.min(axis=0)) * (cells / extent if extent > 0 else 0.0)).astype(np.int64)
+    return np.lexsort(key.T[::-1])
+
+
 def _icp(source: np.ndarray, target: np.ndarray, threshold: float) -> np.ndarray:
     """open3d's ``registration_icp`` with point-to-point estimation with scaling, from the identity, under
     :data:`ICP_CRITERIA`: pair each source point with its nearest target point when nearer than
     ``threshold``, fit :func:`_umeyama`, move, repeat until fitness (paired share) and RMSE (of the paired
-    distances) change by less than the criteria. The same loop as open3d's (transforms equal to ~1e-14); the
-    nearest-neighbour search is scipy's bounded k-d tree query, about 1.8x faster than open3d's at a
-    threshold of 2τ, but 1.1-2.3x slower at the toolbox's 20τ and 80τ (measured on the benchmark's case),
-    hence only the last step uses it.
+    distances) change by less than the criteria. The same loop as open3d's (transforms equal to ~1e-14), with
+    batched exact k-nearest queries (open3d's tensor k-d tree) on points in :func:`_spatial_order`, and only
+    where the answer is not already known (below), where open3d's loop runs a radius-bounded hybrid search
+    per point every iteration: ~3x fewer CPU seconds on the benchmark's case, most at the toolbox's large
+    thresholds, where far outliers make the bounded search costly.
 
     Args:
         source: ``[N, 3]``; target: ``[M, 3]``; threshold: max correspondence distance.
@@ -278,22 +291,47 @@ def _icp(source: np.ndarray, target: np.ndarray, threshold: float) -> np.ndarray
     Returns:
         ``[4, 4]`` source -> target.
     """
-    from scipy.spatial import cKDTree
-
-    tree = cKDTree(target)
+    source, target = source[_spatial_order(source)], target[_spatial_order(target)]
+    search = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(target))
+    search.knn_index()
+    k = min(_ICP_CANDIDATES, len(target))
+    # Searches are skipped where their answer is known. A search keeps a point's k nearest target points as
+    # candidates; since then the point has moved by at most ``travel`` (sum of its moves), so every other
+    # target point is now at least the k-th distance then less ``travel`` away: the nearest candidate is the
+    # nearest target point while nearer than that (the test below), and a point stays unpaired while its
+    # nearest distance then less ``travel`` exceeds the threshold. The distances carry float64 rounding of
+    # ~1e-15 x the coordinates over the <= 31 moves; ``slack`` covers it 1e5-fold.
+    candidates, travel = np.zeros((len(source), k), dtype=np.int64), np.zeros(len(source))
+    candidate_points = np.zeros((k, len(source), 3))
+    nearest, bound = np.zeros(len(source)), np.zeros(len(source))  # nothing known: every point searched
+    slack = 1e-9 * max(np.abs(source).max(), np.abs(target).max(), threshold)
 
     def match(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
-        distance, index = tree.query(points, k=1, distance_upper_bound=threshold, workers=-1)
-        paired = distance < threshold  # unpaired points come back at infinity
+        index, distance2 = candidates[:, 0].copy(), np.full(len(points), np.inf)
+        for column, at in enumerate(candidate_points):
+            offsets = points - at
+            d2 = np.einsum("ij,ij->i", offsets, offsets)
+            nearer = d2 < distance2
+            index[nearer], distance2[nearer] = candidates[nearer, column], d2[nearer]
+        unpaired = nearest - travel > threshold + slack
+        query = ~unpaired & ~(np.sqrt(distance2) < bound - travel - slack)
+        found, found2 = (a.numpy() for a in search.knn_search(o3d.core.Tensor(points[query]), k))
+        candidates[query], index[query], distance2[query] = found, found[:, 0], found2[:, 0]
+        travel[query] = 0.0
+        candidate_points[:, query] = target[found.T]
+        nearest[query] = np.sqrt(found2[:, 0])
+        bound[query] = np.sqrt(found2[:, -1]) if k < len(target) else np.inf
+        paired = ~unpaired & (distance2 < threshold * threshold)  # open3d's test, on squared distances
         count = int(paired.sum())
-        rmse = float(np.sqrt(np.square(distance[paired]).sum() / count)) if count else 0.0
+        rmse = float(np.sqrt(distance2[paired].sum() / count)) if count else 0.0
         return paired, index, count / len(points), rmse
 
     moved, transform = source, np.eye(4)
     paired, index, fitness, rmse = match(moved)
     for _ in range(ICP_CRITERIA["max_iteration"]):
         update = _umeyama(moved[paired], target[index[paired]])
-        moved, transform = _apply(update, moved), update @ transform
+        previous_points, moved, transform = moved, _apply(update, moved), update @ transform
+        travel += np.sqrt(np.einsum("ij,ij->i", moved - previous_points, moved - previous_points))
         previous = fitness, rmse
         paired, index, fitness, rmse = match(moved)
         if (abs(fitness - previous[0]) < ICP_CRITERIA["relative_fitness"]
@@ -305,7 +343,7 @@ def _icp(source: np.ndarray, target: np.ndarray, threshold: float) -> np.ndarray
 def refine_alignment(points: np.ndarray, gt_points: np.ndarray, tau: float, crop,
                      init: np.ndarray) -> np.ndarray:
     """The toolbox's three ICP refinements (point-to-point with scaling, each stopped by
-    :data:`ICP_CRITERIA`; open3d's ICP, :func:`_icp` for the last): voxels τ with threshold 80τ, voxels
+    :data:`ICP_CRITERIA`, open3d's loop as :func:`_icp`): voxels τ with threshold 80τ, voxels
     τ/2 with 20τ, then the clouds thinned to ~4e6 points with 2τ. Each step moves the reconstruction by
     the transform so far, crops it, downsamples it, and runs ICP from the identity against the cropped,
     equally downsampled GT.
@@ -318,9 +356,6 @@ def refine_alignment(points: np.ndarray, gt_points: np.ndarray, tau: float, crop
     Returns:
         ``[4, 4]`` reconstruction -> GT frame.
     """
-    reg = o3d.pipelines.registration
-    estimation = reg.TransformationEstimationPointToPoint(with_scaling=True)
-    criteria = reg.ICPConvergenceCriteria(**ICP_CRITERIA)
     target = crop.crop_point_cloud(_cloud(gt_points))
     transform = np.asarray(init, dtype=np.float64)
     for voxel, threshold in _ICP_STEPS:
@@ -332,12 +367,7 @@ def refine_alignment(points: np.ndarray, gt_points: np.ndarray, tau: float, crop
         if len(source.points) == 0 or len(tgt.points) == 0:
             raise ValueError(f"nothing to align inside the crop volume: {len(source.points)} reconstruction "
                              f"and {len(tgt.points)} ground-truth points")
-        if voxel is None:  # the full clouds at 2τ: the costliest step, where _icp is faster than open3d
-            step = _icp(np.asarray(source.points), np.asarray(tgt.points), threshold * tau)
-        else:
-            step = reg.registration_icp(source, tgt, threshold * tau, np.eye(4), estimation,
-                                        criteria).transformation
-        transform = np.asarray(step) @ transform
+        transform = _icp(np.asarray(source.points), np.asarray(tgt.points), threshold * tau) @ transform
     return transform
 
 
