@@ -145,4 +145,5 @@ def test_killed_table_job_is_incomplete_then_finishes(scan, random_weights, tmp_
     assert f"0 of {VIEWS} views to infer ({VIEWS} already written)" in again.stdout + again.stderr
     record = json.loads((job / "eval.json").read_text())
     assert record["status"] == "ok" and {"acc", "comp", "overall"} <= set(record["metrics"])
-    assert {r["status"] for r in csv.DictReader((runs / "table1.csv").open())} == {"ok"}
+    statuses = {r["status"] for r in csv.DictReader((runs / "table1.csv").open())}
+    assert statuses == {"ok", "paper"}  # our job, and the peers' rows the paper prints
