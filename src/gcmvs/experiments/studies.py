@@ -259,20 +259,26 @@ def summarise(name: str, study: Study, curves: Mapping[tuple[str, int], Mapping[
     return summary
 
 
+def _band_panel(ax, curves: Mapping[tuple[str, int], Mapping[str, Curve]], variants: Sequence[str],
+                seeds: Sequence[int], metric: str, xlabel: str) -> None:
+    """Each variant's mean curve of ``metric`` over ``seeds`` with its min-max band, on ``ax``."""
+    for variant in variants:
+        steps, mean, low, high = seed_band([curves[(variant, s)][metric] for s in seeds])
+        line, = ax.plot(steps, mean, marker=".", label=variant)
+        ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(metric)
+    ax.grid(alpha=0.3)
+    ax.legend()
+
+
 def figure(name: str, study: Study, curves: Mapping[tuple[str, int], Mapping[str, Curve]],
            seeds: Sequence[int]) -> bytes:
     """One panel per (metric, variants): each variant's mean curve over seeds and the min-max band (PNG)."""
     fig = Figure(figsize=(5.0 * len(study.panels), 3.6))
     for i, (metric, variants) in enumerate(study.panels):
-        ax = fig.add_subplot(1, len(study.panels), i + 1)
-        for variant in variants:
-            steps, mean, low, high = seed_band([curves[(variant, s)][metric] for s in seeds])
-            line, = ax.plot(steps, mean, marker=".", label=variant)
-            ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
-        ax.set_xlabel("training steps")
-        ax.set_ylabel(metric)
-        ax.grid(alpha=0.3)
-        ax.legend()
+        _band_panel(fig.add_subplot(1, len(study.panels), i + 1), curves, variants, seeds, metric,
+                    "training steps")
     fig.suptitle(f"{name}: mean over seeds {list(seeds)}, band = min-max across seeds")
     fig.tight_layout()
     buf = io.BytesIO()
@@ -503,15 +509,7 @@ def warmstart_figure(curves: Mapping[tuple[str, int], Mapping[str, Curve]], hist
     """Val EPE and consistent share per arm (mean, min-max band), and the error histograms (PNG)."""
     fig = Figure(figsize=(14.0, 3.8))
     for i, metric in enumerate(("val/epe_intervals", CONSISTENT)):
-        ax = fig.add_subplot(1, 3, i + 1)
-        for arm in ARMS:
-            steps, mean, low, high = seed_band([curves[(arm, s)][metric] for s in seeds])
-            line, = ax.plot(steps, mean, marker=".", label=arm)
-            ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
-        ax.set_xlabel("steps after the warm start")
-        ax.set_ylabel(metric)
-        ax.grid(alpha=0.3)
-        ax.legend()
+        _band_panel(fig.add_subplot(1, 3, i + 1), curves, ARMS, seeds, metric, "steps after the warm start")
     ax = fig.add_subplot(1, 3, 3)
     centres = np.sqrt(HIST_EDGES[1:] * HIST_EDGES[:-1])
     for name, style in (("warm_start", "-"), ("gc", "--"), ("no_gc", ":")):
