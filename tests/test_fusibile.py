@@ -11,7 +11,6 @@ import numpy as np
 import open3d as o3d
 import pytest
 import torch
-from scipy.spatial import cKDTree
 
 from conftest import look_at
 from gcmvs.data.errors import MVSFormatError
@@ -199,7 +198,7 @@ def test_edge_cases():
 
 
 def test_gt_depth_fuses_to_gt_surface(gt_scan):
-    from test_fusion import in_obs_mask
+    from test_fusion import assert_covers_stl
 
     cloud = fuse_scene(gt_scan["folder"], "fusibile", "cpu", progress=False)
     assert cloud.points.dtype == np.float32 and cloud.colours.dtype == np.uint8
@@ -222,13 +221,7 @@ def test_gt_depth_fuses_to_gt_surface(gt_scan):
     to_mesh = mesh.compute_distance(o3d.core.Tensor(cloud.points)).numpy()
     assert np.median(to_mesh) < 0.5 and np.percentile(to_mesh, 95) < 2 * GT_SPACING_MM
 
-    stl = gt_scan["root"] / "Points" / "stl" / "stl001_total.ply"
-    gt = np.asarray(o3d.io.read_point_cloud(str(stl)).points)
-    pts = cloud.points[in_obs_mask(cloud.points, gt_scan["root"])]
-    to_gt, _ = cKDTree(gt).query(pts)
-    covered, _ = cKDTree(pts).query(gt)
-    assert np.median(to_gt) < GT_SPACING_MM
-    assert (covered < GT_SPACING_MM).mean() > 0.8
+    assert_covers_stl(cloud.points, gt_scan["root"])
 
 
 # ------------------------------------------------------------------------------------------------------------

@@ -259,6 +259,17 @@ def test_normal_rule_matches_literal():
 
 
 
+def assert_covers_stl(points, root):
+    """Points on the scan's STL ground truth (median distance below its spacing) and covering > 80 % of it,
+    inside the evaluation's observed volume as the DTU scorer counts."""
+    gt = np.asarray(o3d.io.read_point_cloud(str(root / "Points" / "stl" / "stl001_total.ply")).points)
+    pts = points[in_obs_mask(points, root)]
+    to_gt, _ = cKDTree(gt).query(pts)
+    covered, _ = cKDTree(pts).query(gt)
+    assert np.median(to_gt) < GT_SPACING_MM
+    assert (covered < GT_SPACING_MM).mean() > 0.8
+
+
 def in_obs_mask(points, root):
     mat = scipy.io.loadmat(root / "ObsMask" / "ObsMask1_10.mat")
     obs, bb, res = mat["ObsMask"].astype(bool), mat["BB"], float(mat["Res"].item())
@@ -292,13 +303,7 @@ def test_gt_depth_fuses_to_gt_surface(gt_scan, method):
     assert np.median(to_mesh) < 0.01 and np.percentile(to_mesh, 95) < 0.1
 
     # Against the STL ground truth, inside the evaluation's observed volume as the DTU scorer does.
-    stl = gt_scan["root"] / "Points" / "stl" / "stl001_total.ply"
-    gt = np.asarray(o3d.io.read_point_cloud(str(stl)).points)
-    pts = cloud.points[in_obs_mask(cloud.points, gt_scan["root"])]
-    to_gt, _ = cKDTree(gt).query(pts)
-    covered, _ = cKDTree(pts).query(gt)
-    assert np.median(to_gt) < GT_SPACING_MM
-    assert (covered < GT_SPACING_MM).mean() > 0.8
+    assert_covers_stl(cloud.points, gt_scan["root"])
 
 
 def threshold_adjacent(rp32: Reprojection, rp64: Reprojection, method: str) -> torch.Tensor:
