@@ -3,6 +3,11 @@
 Every ``_target_`` node is checked against the signature of what it builds (an unknown key is an error, not
 an ignored keyword), the root against the keys ``conf/train.yaml`` defines, and mandatory values (``???``)
 are named by their full key.
+
+:data:`CONF_DIR` is the one place that says where the configs are: the top-level ``conf/`` of a checkout
+(``PYTHONPATH=src`` or an editable install: the files users edit), or the copy a built wheel ships as
+``gcmvs/conf`` (``pyproject.toml`` maps ``conf/`` there). A user's own config folder is added on the command
+line with ``hydra.searchpath=[file:///path/to/my_conf]``.
 """
 
 from __future__ import annotations
@@ -10,12 +15,24 @@ from __future__ import annotations
 import inspect
 import secrets
 from collections.abc import Iterator
+from pathlib import Path
 
 from hydra.utils import get_object
 from omegaconf import DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import InterpolationResolutionError
 
-__all__ = ["ConfigError", "check_config", "register_resolvers", "target_nodes"]
+__all__ = ["CONF_DIR", "PAPER_TABLES", "ConfigError", "check_config", "register_resolvers", "target_nodes"]
+
+
+def _shipped(packaged: str, checkout: str) -> Path:
+    """A wheel's copy of a top-level file of the repository (``gcmvs/PACKAGED``), else the checkout's own."""
+    package = Path(__file__).resolve().parent
+    copy = package / packaged
+    return copy if copy.exists() else package.parents[1] / checkout
+
+
+CONF_DIR = _shipped("conf", "conf")
+PAPER_TABLES = _shipped("experiments/paper/paper_tables.yaml", "experiments/paper_tables.yaml")
 
 
 class ConfigError(ValueError):

@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING
 import hydra
 from omegaconf import DictConfig
 
-from gcmvs.config import ConfigError, check_config, register_resolvers
+from gcmvs.config import CONF_DIR, ConfigError, check_config, register_resolvers
 
 if TYPE_CHECKING:
     import torch
@@ -37,7 +37,6 @@ if TYPE_CHECKING:
     from gcmvs.data.testsets import MVSTestDataset
 
 log = logging.getLogger("gcmvs.test")
-CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 ROOT_KEYS = {"scenes", "cascade", "paths", "task_name", "ckpt_path", "out_dir", "device", "precision",
              "batch_size", "num_workers", "overwrite"}
 OUTPUTS = ("depth_est/{v:08d}.pfm", "confidence/{v:08d}.pfm", "cams/{v:08d}_cam.txt", "images/{v:08d}.jpg")
@@ -207,7 +206,7 @@ def run(cfg: DictConfig) -> Path:
     return out
 
 
-@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="test")
+@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="test")
 def main(cfg: DictConfig) -> None:
     from gcmvs.data.errors import DatasetLayoutError, MVSFormatError
 

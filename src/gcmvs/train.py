@@ -29,11 +29,10 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from gcmvs.config import ConfigError, check_config, register_resolvers
+from gcmvs.config import CONF_DIR, ConfigError, check_config, register_resolvers
 from gcmvs.data.io import atomic_write
 
 log = logging.getLogger("gcmvs.train")
-CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 ROOT_KEYS = {"data", "model", "loss", "gc", "module", "callbacks", "logger", "trainer", "paths", "task_name",
              "seed", "ckpt_path", "init_ckpt", "train", "monitor", "monitor_mode", "tags"}
 CONFIG_SNAPSHOT = "run_config.yaml"
@@ -313,7 +312,7 @@ def _user_errors() -> tuple[type[BaseException], ...]:
             FileExistsError)
 
 
-@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="train")
+@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="train")
 def main(cfg: DictConfig) -> float | None:
     try:
         return run(cfg)

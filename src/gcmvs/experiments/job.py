@@ -43,7 +43,7 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import InterpolationResolutionError
 
-from gcmvs.config import ConfigError, register_resolvers
+from gcmvs.config import CONF_DIR, ConfigError, register_resolvers
 from gcmvs.data.io import atomic_write
 from gcmvs.experiments.collect import EVAL_RECORD
 
@@ -51,7 +51,6 @@ __all__ = ["EPOCH_SELECTIONS", "EVAL_RECORD", "best_epoch", "epoch_checkpoints",
            "score_epochs"]
 
 log = logging.getLogger("gcmvs.experiments.job")
-CONF_DIR = str(Path(__file__).resolve().parents[3] / "conf")
 TNT_GROUPS = ("intermediate", "advanced")
 EPOCH_SELECTIONS = ("test", "val")
 DTU_KEYS = ("acc", "comp", "overall")
@@ -343,7 +342,7 @@ def run_job(cfg: DictConfig, job_dir: Path) -> dict:
     return record
 
 
-@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="train")
+@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="train")
 def main(cfg: DictConfig) -> None:
     job_dir = Path(HydraConfig.get().runtime.output_dir)
     try:

@@ -15,12 +15,11 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
+from gcmvs.config import CONF_DIR, PAPER_TABLES
+
 __all__ = ["BENCHMARKS", "PAPER_TABLES", "Metric", "Row", "Table", "TableError", "load_tables",
            "sweep_overrides"]
 
-REPO = Path(__file__).resolve().parents[3]
-PAPER_TABLES = REPO / "experiments" / "paper_tables.yaml"
-CONF_DIR = REPO / "conf"
 BENCHMARKS = ("dtu", "blendedmvs", "tnt")
 
 
@@ -142,7 +141,8 @@ def _table(name: str, node, where: str) -> Table:
 
 
 def load_tables(path: str | os.PathLike = PAPER_TABLES) -> dict[str, Table]:
-    """Every table of ``path`` (default: the repository's ``experiments/paper_tables.yaml``), checked.
+    """Every table of ``path`` (default: the repository's ``experiments/paper_tables.yaml``, or a wheel's
+    copy), checked.
 
     Raises:
         TableError: naming the file and the key that is wrong.
