@@ -12,15 +12,17 @@ _ROLE = re.compile(r":\w+:`~?(?:[\w.]*\.)?([^`]+)`")  # :func:`~gcmvs.fusion.ply
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
-    """Appends ``(default: X)`` to each option's help; an option whose default is None (computed at run time)
-    says what it is in its own help instead. A description keeps its paragraphs."""
+    """Appends ``(default: X)`` to each option's help unless the help says ``(default...`` itself, as an
+    option whose default is None (computed at run time) does. A description keeps its paragraphs; one that
+    starts indented (a list) is kept as it is."""
 
     def _fill_text(self, text: str, width: int, indent: str) -> str:
         fill = super()._fill_text
-        return "\n\n".join(fill(paragraph, width, indent) for paragraph in text.split("\n\n"))
+        return "\n\n".join(indent + p.replace("\n", "\n" + indent) if p.startswith(" ")
+                           else fill(p, width, indent) for p in text.split("\n\n"))
 
     def _get_help_string(self, action: argparse.Action) -> str:
-        if action.default is None:
+        if action.default is None or "(default" in (action.help or ""):
             return action.help or ""
         return super()._get_help_string(action)
 

@@ -16,13 +16,15 @@ import sys
 import time
 from pathlib import Path
 
+from gcmvs.cli import HelpFormatter
 from gcmvs.data.io import EVAL_NUM_DEPTH
 
 __all__ = ["main"]
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m gcmvs.evaluate", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m gcmvs.evaluate", description=__doc__.splitlines()[0],
+                                     formatter_class=HelpFormatter)
     sub = parser.add_subparsers(dest="benchmark", required=True)
     dtu = sub.add_parser("dtu", help="DTU point clouds: accuracy, completeness, overall (mm)",
                          description="Score DTU point clouds as the official MATLAB evaluation does.")
@@ -89,6 +91,8 @@ def _parser() -> argparse.ArgumentParser:
                      help="scene names, or the groups 'intermediate' and 'advanced' (default: both groups)")
     pkg.add_argument("--overwrite", action="store_true",
                      help="replace files of --out that hold other content (default: refuse)")
+    for child in sub.choices.values():
+        child.formatter_class = HelpFormatter
     return parser
 
 

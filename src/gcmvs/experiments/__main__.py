@@ -1,10 +1,14 @@
 """``python -m gcmvs.experiments {run,collect} TABLE ...``: run one paper table's sweep, gather its results.
 
-``run TABLE [--tiny] [--dir DIR] [--out OUT] [KEY=VALUE ...]`` launches every job of the table as one Hydra
-multirun of ``python -m gcmvs.experiments.job`` into ``DIR`` (train + test + fuse + score per job, so
-``hydra/launcher=submitit_slurm`` sends whole jobs to SLURM), then collects into ``OUT`` (default ``DIR``).
-Extra arguments are overrides of the jobs, e.g. ``data.root=... evaluation.scenes_root=...``. ``--tiny`` runs
-the CPU-sized synthetic variant (``tiny`` in ``experiments/paper_tables.yaml``).
+``run TABLE [--tiny] [--dry-run] [--dir DIR] [--out OUT] [KEY=VALUE ...]`` launches every job of the table
+as one Hydra multirun of ``python -m gcmvs.experiments.job`` into ``DIR`` (train + test + fuse + score per
+job, so ``hydra/launcher=submitit_slurm`` sends whole jobs to SLURM), then collects into ``OUT`` (default
+``DIR``).
+Extra arguments are overrides of the jobs, e.g. ``data.root=... evaluation.scenes_root=...``; ``run --help``
+lists what each table needs (:func:`~gcmvs.experiments.tables.needed_overrides`). ``--tiny`` runs the
+CPU-sized synthetic variant (``tiny`` in ``experiments/paper_tables.yaml``). ``--dry-run`` starts nothing and
+writes nothing: it prints the multirun's command and each job's command as a single run into its folder
+``DIR/i`` (a way to rerun one job alone).
 
 ``collect TABLE MULTIRUN_DIR [--out OUT]`` writes ``OUT/TABLE.csv`` (long format, one line per row and
 metric) and ``OUT/TABLE.md`` (ours beside the paper; missing, failed and incomplete jobs listed).
@@ -14,66 +18,113 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+from gcmvs.cli import HelpFormatter
 from gcmvs.data.io import atomic_write
 from gcmvs.experiments.collect import PLAN, read_jobs, write_outputs
-from gcmvs.experiments.tables import Table, TableError, load_tables
+from gcmvs.experiments.tables import Table, TableError, load_tables, needed_overrides, sweep_overrides
 
-__all__ = ["job_command", "main"]
+__all__ = ["job_command", "job_commands", "main"]
 
 
-def _parser(names: list[str]) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m gcmvs.experiments", description=__doc__.splitlines()[0])
+def _needs(tables: dict[str, Table]) -> str:
+    """``run --help``'s list of the overrides each table needs (an indented block: kept as it is)."""
+    lines = []
+    for name, table in tables.items():
+        lines += [f"  {name}:", *(f"    {key}=...  {what}" for key, what in needed_overrides(table).items())]
+    return ("What a run without --tiny must be given, per table (with evaluation.ckpt_path=CKPT nothing is "
+            "trained: no data.root, no init_ckpt):\n\n" + "\n".join(lines))
+
+
+def _parser(tables: dict[str, Table]) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m gcmvs.experiments", description=__doc__.splitlines()[0],
+                                     formatter_class=HelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run a table's jobs (Hydra multirun), then collect them",
-                         usage="python -m gcmvs.experiments run TABLE [--tiny] [--dir DIR] [--out OUT] "
-                               "[KEY=VALUE ...]",
+                         usage="python -m gcmvs.experiments run TABLE [--tiny] [--dry-run] [--dir DIR] "
+                               "[--out OUT] [KEY=VALUE ...]",
                          description="Run every job of a paper table, then collect the table. KEY=VALUE "
-                                     "arguments are overrides of every job, e.g. data.root=/data/dtu.")
-    run.add_argument("table", choices=names)
+                                     "arguments are overrides of every job, e.g. data.root=/data/dtu.",
+                         epilog=_needs(tables), formatter_class=HelpFormatter)
+    run.add_argument("table", choices=list(tables), metavar="TABLE", help=f"one of {', '.join(tables)}")
     run.add_argument("--tiny", action="store_true", help="the CPU-sized synthetic variant (machinery only)")
+    run.add_argument("--dry-run", action="store_true",
+                     help="start nothing, write nothing: print the sweep's command and every job's command")
     run.add_argument("--dir", type=Path, help="multirun folder (default: outputs/experiments/tiny/TABLE with "
                                               "--tiny, else outputs/experiments/TABLE/<time>)")
     run.add_argument("--out", type=Path, help="folder for TABLE.csv and TABLE.md (default: --dir)")
     col = sub.add_parser("collect", help="gather a multirun folder into TABLE.csv and TABLE.md",
-                         description="Gather every job of a table's multirun folder.")
-    col.add_argument("table", choices=names)
-    col.add_argument("multirun_dir", type=Path)
+                         description="Gather every job of a table's multirun folder.",
+                         formatter_class=HelpFormatter)
+    col.add_argument("table", choices=list(tables), metavar="TABLE", help=f"one of {', '.join(tables)}")
+    col.add_argument("multirun_dir", type=Path, help="the folder `run` swept into (its --dir)")
     col.add_argument("--out", type=Path, help="folder for TABLE.csv and TABLE.md (default: MULTIRUN_DIR)")
     return parser
 
 
+def _shared(table: Table, tiny: bool) -> list[str]:
+    """The job overrides every job of ``table`` starts with."""
+    shared = [f"+evaluation={table.tiny_evaluation if tiny else table.evaluation}"]
+    if tiny:
+        shared += [f"+size={table.tiny_size}", *table.tiny_overrides]
+    elif table.experiment:
+        shared.append(f"+experiment={table.experiment}")
+    return shared
+
+
 def job_command(table: Table, sweep_dir: Path, tiny: bool, overrides: list[str]) -> list[str]:
     """The ``python -m gcmvs.experiments.job -m ...`` command line of ``table``'s jobs."""
-    command = [sys.executable, "-m", "gcmvs.experiments.job", "-m",
-               f"+evaluation={table.tiny_evaluation if tiny else table.evaluation}"]
-    if tiny:
-        command += [f"+size={table.tiny_size}", *table.tiny_overrides]
-    elif table.experiment:
-        command.append(f"+experiment={table.experiment}")
+    command = [sys.executable, "-m", "gcmvs.experiments.job", "-m", *_shared(table, tiny)]
     if table.sweep:
         command.append(f"+sweep={table.sweep}")
     return [*command, f"hydra.sweep.dir={sweep_dir.resolve()}", *overrides]
 
 
-def _tiny_checkpoint(table: Table, sweep_dir: Path) -> Path:
-    """A test-time table's tiny variant tests a model trained first, once, by ``gcmvs.train``."""
+def job_commands(table: Table, sweep_dir: Path, tiny: bool, overrides: list[str]) -> list[list[str]]:
+    """Job ``i`` of :func:`job_command`'s sweep as a single run into ``sweep_dir/i``, for every job."""
+    return [[sys.executable, "-m", "gcmvs.experiments.job", *_shared(table, tiny), *job,
+             f"hydra.run.dir={(sweep_dir / str(i)).resolve()}", *overrides]
+            for i, job in enumerate(sweep_overrides(table.sweep))]
+
+
+def _shown(command: list[str]) -> str:
+    """A command line as a shell would take it, ``python`` for this interpreter."""
+    return shlex.join(["python", *command[1:]])
+
+
+def _tiny_model(table: Table, sweep_dir: Path) -> tuple[Path, list[str] | None]:
+    """A test-time table's tiny variant tests a model trained first, once, by ``gcmvs.train``: its folder,
+    and the command that trains it (None once it is trained)."""
     model = (sweep_dir / "model").resolve()
     record = model / "metrics.json"
-    if not (record.is_file() and json.loads(record.read_text()).get("status") == "finished"):
-        command = [sys.executable, "-m", "gcmvs.train", f"+size={table.tiny_size}", *table.checkpoint,
+    if record.is_file() and json.loads(record.read_text()).get("status") == "finished":
+        return model, None
+    return model, [sys.executable, "-m", "gcmvs.train", f"+size={table.tiny_size}", *table.checkpoint,
                    f"hydra.run.dir={model}"]
-        print(f"[experiments] {' '.join(['python', *command[1:]])}", flush=True)
-        if subprocess.run(command).returncode != 0:
-            raise RuntimeError(f"the tiny model of {table.name} did not train; see {model}")
-    return model / "checkpoints" / "best.ckpt"
 
 
-def _run(table: Table, tiny: bool, sweep_dir: Path | None, out: Path | None, overrides: list[str]) -> int:
+def _dry_run(table: Table, tiny: bool, sweep_dir: Path, overrides: list[str], train: list[str] | None) -> int:
+    print(f"[experiments] {table.name}: {len(table.jobs)} job(s) into {sweep_dir} (dry run: nothing started)")
+    if train:
+        print(f"[experiments] first, the model to test: {_shown(train)}")
+    print(f"[experiments] the sweep: {_shown(job_command(table, sweep_dir, tiny, overrides))}")
+    for i, command in enumerate(job_commands(table, sweep_dir, tiny, overrides)):
+        print(f"[experiments] job {i}: {_shown(command)}")
+    given = {o.split("=", 1)[0].lstrip("+") for o in overrides}
+    skip = {"data.root", "init_ckpt"} if "evaluation.ckpt_path" in given else set()
+    for key, what in ({} if tiny else needed_overrides(table)).items():
+        if key not in given | skip:
+            print(f"[experiments] not given: {key}=... ({what})")
+    return 0
+
+
+def _run(table: Table, tiny: bool, sweep_dir: Path | None, out: Path | None, overrides: list[str],
+         dry_run: bool = False) -> int:
     if sweep_dir is None:
         sweep_dir = (Path("outputs/experiments/tiny") / table.name if tiny else
                      Path("outputs/experiments") / table.name / time.strftime("%Y-%m-%d_%H-%M-%S"))
@@ -88,8 +139,16 @@ def _run(table: Table, tiny: bool, sweep_dir: Path | None, out: Path | None, ove
         trained = f" trained with {' '.join(table.checkpoint)}" if table.checkpoint else ""
         raise TableError(f"{table.name} trains nothing: pass evaluation.ckpt_path=CKPT (the model to test"
                          f"{trained})")
+    train = None
     if table.experiment is None and tiny:
-        overrides = [f"evaluation.ckpt_path={_tiny_checkpoint(table, sweep_dir)}", *overrides]
+        model, train = _tiny_model(table, sweep_dir)
+        overrides = [f"evaluation.ckpt_path={model / 'checkpoints' / 'best.ckpt'}", *overrides]
+    if dry_run:
+        return _dry_run(table, tiny, sweep_dir, overrides, train)
+    if train:
+        print(f"[experiments] {_shown(train)}", flush=True)
+        if subprocess.run(train).returncode != 0:
+            raise RuntimeError(f"the tiny model of {table.name} did not train; see {model}")
     command = job_command(table, sweep_dir, tiny, overrides)
     plan = {"table": table.name, "tiny": tiny, "command": ["python", *command[1:]]}
     atomic_write(plan_path, (json.dumps(plan, indent=2) + "\n").encode())
@@ -107,14 +166,14 @@ def _run(table: Table, tiny: bool, sweep_dir: Path | None, out: Path | None, ove
 def main(argv: list[str] | None = None) -> None:
     try:
         tables = load_tables()
-        parser = _parser(list(tables))
+        parser = _parser(tables)
         args, overrides = parser.parse_known_args(argv)  # the rest: job overrides, anywhere on the line
         unknown = [o for o in overrides if o.startswith("-") or "=" not in o]
         if unknown or (overrides and args.command != "run"):
             parser.error(f"unrecognized arguments: {' '.join(unknown or overrides)}")
         table = tables[args.table]
         if args.command == "run":
-            code = _run(table, args.tiny, args.dir, args.out, overrides)
+            code = _run(table, args.tiny, args.dir, args.out, overrides, args.dry_run)
             if code != 0:
                 print(f"[experiments] {table.name}: the sweep exited with status {code} (failed jobs are "
                       "listed above)", file=sys.stderr)

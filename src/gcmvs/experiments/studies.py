@@ -43,6 +43,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
+from gcmvs.cli import HelpFormatter, plain
 from gcmvs.data.io import atomic_write
 from gcmvs.train import _newest_checkpoint
 
@@ -560,17 +561,26 @@ def _report(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m gcmvs.experiments.studies", description=__doc__.split(
-        "\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("study", choices=sorted([*STUDIES, "warmstart"]))
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--out", type=Path, default=None, help="default: outputs/studies/<study>")
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m gcmvs.experiments.studies",
+                                     description=plain(__doc__.split("\n\n")[0]),
+                                     formatter_class=HelpFormatter)
+    parser.add_argument("study", choices=sorted([*STUDIES, "warmstart"]), help="the study (module docstring)")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2],
+                        help="one run per variant and seed (initialisation and data order)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="the study's folder: runs, curves, summary, figure (default: "
+                             "outputs/studies/<study>)")
     parser.add_argument("--steps", type=int, default=None,
                         help="training steps per run (default 60; warmstart: per arm, default 30)")
     parser.add_argument("--pretrain-steps", type=int, default=WARMSTART_PRETRAIN,
                         help="warmstart: steps of the no-GC run the arms start from "
                              f"(default {WARMSTART_PRETRAIN})")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = _parser()
     args = parser.parse_args(argv)
     args.steps = args.steps or (WARMSTART_STEPS if args.study == "warmstart" else 60)
     if min(args.steps, args.pretrain_steps) < 1:

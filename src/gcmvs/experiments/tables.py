@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import itertools
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -18,9 +19,10 @@ from omegaconf import OmegaConf
 from gcmvs.config import CONF_DIR, PAPER_TABLES
 
 __all__ = ["BENCHMARKS", "PAPER_TABLES", "Metric", "Row", "Table", "TableError", "load_tables",
-           "sweep_overrides"]
+           "needed_overrides", "sweep_overrides"]
 
 BENCHMARKS = ("dtu", "blendedmvs", "tnt")
+_REQUIRED = re.compile(r"\$\{required:([\w.]+),([^}]*)\}")  # conf: ${required:KEY,WHAT}
 
 
 class TableError(ValueError):
@@ -181,3 +183,40 @@ def sweep_overrides(sweep: str | None) -> list[tuple[str, ...]]:
         values = list(override.sweep_string_iterator()) if override.is_sweep_override() else [str(value)]
         axes.append([f"{key}={v}" for v in values])
     return [tuple(job) for job in itertools.product(*axes)]
+
+
+def _required(path: Path) -> dict[str, str]:
+    """``KEY -> WHAT`` of every ``${required:KEY,WHAT}`` of a config file."""
+    return {key: what.strip() for key, what in _REQUIRED.findall(path.read_text())}
+
+
+def _defaults(path: Path) -> list:
+    return OmegaConf.to_container(OmegaConf.load(path)).get("defaults") or []
+
+
+def _experiment_files(name: str) -> list[Path]:
+    """``conf/experiment/NAME.yaml`` after the experiments its defaults list names (``- dtu_m8``)."""
+    path = CONF_DIR / "experiment" / f"{name}.yaml"
+    parents = [d for d in _defaults(path) if isinstance(d, str) and d != "_self_"]
+    return [*(p for parent in parents for p in _experiment_files(parent)), path]
+
+
+def needed_overrides(table: Table) -> dict[str, str]:
+    """What a real (not ``--tiny``) run of ``table`` must be given on the command line: ``KEY -> WHAT``.
+
+    A training table: its experiment's data root (``root: null`` in ``conf/data/``) and its ``${required:}``
+    keys, unless ``evaluation.ckpt_path`` is given (then nothing is trained); a test-time table:
+    ``evaluation.ckpt_path``; both: the ``${required:}`` keys of the table's ``conf/evaluation/`` file."""
+    needed = {}
+    if table.experiment is None:
+        trained = f" (trained with {' '.join(table.checkpoint)})" if table.checkpoint else ""
+        needed["evaluation.ckpt_path"] = f"the checkpoint to test{trained}"
+    else:
+        data = None
+        for path in _experiment_files(table.experiment):
+            data = next((d["override /data"] for d in _defaults(path) if isinstance(d, dict)
+                         and "override /data" in d), data)
+            needed.update(_required(path))
+        if data is not None and OmegaConf.load(CONF_DIR / "data" / f"{data}.yaml").get("root", "") is None:
+            needed = {"data.root": f"the training set of conf/data/{data}.yaml", **needed}
+    return {**needed, **_required(CONF_DIR / "evaluation" / f"{table.evaluation}.yaml")}

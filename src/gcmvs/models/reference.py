@@ -21,6 +21,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
+from gcmvs.cli import HelpFormatter
 from gcmvs.geometry import projection_matrix
 from gcmvs.models.gcmvsnet import STAGES, GCMVSNet
 
@@ -176,16 +177,27 @@ def load_gcmvs_checkpoint(path: str | os.PathLike) -> GCMVSNet:
     return model.eval()
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m gcmvs.models.reference",
-                                     description="Reference GC-MVSNet checkpoint tools.")
+                                     description="Reference GC-MVSNet checkpoint tools.",
+                                     formatter_class=HelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
-    conv = sub.add_parser("convert", help="convert a reference checkpoint into a gcmvs checkpoint")
+    conv = sub.add_parser("convert", help="convert a reference checkpoint into a gcmvs checkpoint",
+                          formatter_class=HelpFormatter)
     conv.add_argument("input", type=Path, help="reference checkpoint ({'epoch', 'model', 'optimizer'})")
     conv.add_argument("output", type=Path, help="gcmvs checkpoint to write")
     conv.add_argument("--force", action="store_true", help="overwrite OUTPUT if it exists")
-    conv.add_argument("--ndepths", type=int, nargs=3, default=(48, 32, 8), metavar="N")
-    conv.add_argument("--depth-interval-ratios", type=float, nargs=3, default=(2.0, 0.8, 0.4), metavar="R")
+    conv.add_argument("--ndepths", type=int, nargs=3, default=(48, 32, 8), metavar="N",
+                      help="planes per stage the converted model runs with (the weights do not depend on "
+                           "them)")
+    conv.add_argument("--depth-interval-ratios", type=float, nargs=3, default=(2.0, 0.8, 0.4), metavar="R",
+                      help="depth-interval ratio per stage the converted model runs with (the reference's "
+                           "DTU test script uses 1.6 0.7 0.3)")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = _parser()
     args = parser.parse_args(argv)
     try:
         if args.output.exists() and not args.force:

@@ -5,12 +5,13 @@ from __future__ import annotations
 import argparse
 import time
 
+from gcmvs.cli import HelpFormatter
 from gcmvs.data.synthetic.layouts import FORMATS, generate
 
 
-def main(argv: list[str] | None = None) -> None:
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="python -m gcmvs.data.synthetic",
+        prog="python -m gcmvs.data.synthetic", formatter_class=HelpFormatter,
         description="Render textured primitives on a ground plane and write them in the exact layout of a "
                     "real MVS dataset: dtu (training: Rectified/, Cameras/, Depths_raw/), dtu_test "
                     "(scan*/images, cams, pair.txt, plus the evaluation ground truth Points/stl and "
@@ -26,6 +27,11 @@ def main(argv: list[str] | None = None) -> None:
                         help="image width; DTU: the training image width 640*s, a multiple of 80 "
                              "(default: 160)")
     parser.add_argument("--seed", type=int, default=0, help="random seed; it fixes every file (default: 0)")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = _parser()
     args = parser.parse_args(argv)
     start = time.perf_counter()
     try:
