@@ -16,14 +16,15 @@ import sys
 import time
 from pathlib import Path
 
-from gcmvs.cli import HelpFormatter
+from gcmvs.cli import HelpFormatter, plain
 from gcmvs.data.io import EVAL_NUM_DEPTH
 
 __all__ = ["main"]
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m gcmvs.evaluate", description=__doc__.splitlines()[0],
+    parser = argparse.ArgumentParser(prog="python -m gcmvs.evaluate",
+                                     description=plain(__doc__.splitlines()[0]),
                                      formatter_class=HelpFormatter)
     sub = parser.add_subparsers(dest="benchmark", required=True)
     dtu = sub.add_parser("dtu", help="DTU point clouds: accuracy, completeness, overall (mm)",
@@ -68,7 +69,8 @@ def _parser() -> argparse.ArgumentParser:
     tnt.add_argument("--traj",
                      help="camera log(s) of reconstructions in their own frame (a user's SfM): a .log file "
                           "(one scene) or a folder of {scene}.log; aligned by the toolbox's camera RANSAC "
-                          "instead of starting from SCENE_trans.txt")
+                          "instead of starting from SCENE_trans.txt (default: none, the clouds are in the "
+                          "reference COLMAP frame)")
     tnt.add_argument("--out", required=True,
                      help="folder for tnt_scores.csv, tnt_scores.md and per scene the precision / recall "
                           "curves (.txt, .png) and the refined transform (created)")

@@ -24,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-from gcmvs.cli import HelpFormatter
+from gcmvs.cli import HelpFormatter, plain
 from gcmvs.data.io import atomic_write
 from gcmvs.experiments.collect import PLAN, read_jobs, write_outputs
 from gcmvs.experiments.tables import Table, TableError, load_tables, needed_overrides, sweep_overrides
@@ -42,7 +42,8 @@ def _needs(tables: dict[str, Table]) -> str:
 
 
 def _parser(tables: dict[str, Table]) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m gcmvs.experiments", description=__doc__.splitlines()[0],
+    parser = argparse.ArgumentParser(prog="python -m gcmvs.experiments",
+                                     description=plain(__doc__.splitlines()[0]),
                                      formatter_class=HelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run a table's jobs (Hydra multirun), then collect them",
@@ -62,7 +63,7 @@ def _parser(tables: dict[str, Table]) -> argparse.ArgumentParser:
                          description="Gather every job of a table's multirun folder.",
                          formatter_class=HelpFormatter)
     col.add_argument("table", choices=list(tables), metavar="TABLE", help=f"one of {', '.join(tables)}")
-    col.add_argument("multirun_dir", type=Path, help="the folder `run` swept into (its --dir)")
+    col.add_argument("multirun_dir", type=Path, help="the folder run swept into (its --dir)")
     col.add_argument("--out", type=Path, help="folder for TABLE.csv and TABLE.md (default: MULTIRUN_DIR)")
     return parser
 
