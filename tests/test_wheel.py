@@ -1,6 +1,8 @@
 """A built wheel works from any folder: ``pip wheel`` of the repository, installed with ``pip install
 --target`` into a temporary folder, then the commands run from another temporary folder with only that folder
-on the path (no checkout, no ``src/``): the configs and the paper tables come from the wheel's copies."""
+on the path (no checkout, no ``src/``): the configs and the paper tables come from the wheel's copies:
+``--cfg job``, a user's config folder on Hydra's search path, a table's dry run and the smoke experiment
+itself (smaller)."""
 
 from __future__ import annotations
 
@@ -86,6 +88,12 @@ def test_installed_wheel_runs_from_any_folder(installed, tmp_path):
     job = yaml.safe_load(_run(["-m", "gcmvs.train", "+experiment=mine", f"hydra.searchpath=[file://{mine}]",
                                "--cfg", "job"], away, installed).stdout)
     assert job["tags"] == ["mine"] and job["trainer"]["limit_train_batches"] == 3  # smoke's, from the wheel
+
+    # the paper tables and the sweeps come from the wheel too
+    dry = _run(["-m", "gcmvs.experiments", "run", "table3", "--tiny", "--dry-run", "--dir", "t3"], away,
+               installed).stdout
+    assert [line.split("job ")[1][:2] for line in dry.splitlines() if "] job " in line] == ["0:", "1:"]
+    assert not (away / "t3").exists()
 
     run_dir = away / "run"
     _run(["-m", "gcmvs.train", "+experiment=smoke", *SMALL, f"hydra.run.dir={run_dir}"], away, installed)
