@@ -7,6 +7,7 @@ import argparse
 
 import pytest
 
+from gcmvs.cli import plain
 from gcmvs.data.synthetic.__main__ import _parser as synthetic_parser
 from gcmvs.evaluate import _parser as evaluate_parser
 from gcmvs.experiments.__main__ import _parser as experiments_parser
@@ -61,3 +62,8 @@ def test_fusion_help_names_the_method_defaults():
         assert option in text
     assert "(default: normal)" in text and "(default: float32)" in text
     assert "(default: fusibile 0.09 with --dataset dtu, 0.25 with tnt; gipuma 0.09)" in text
+
+
+def test_plain_drops_rest_markup_as_sphinx_shows_it():
+    text = "``python -m x``: see :func:`~gcmvs.fusion.ply.ply_name` and :mod:`gcmvs.evaluation.dtu`."
+    assert plain(text) == "python -m x: see ply_name and gcmvs.evaluation.dtu."

@@ -8,7 +8,7 @@ import re
 
 __all__ = ["HelpFormatter", "plain"]
 
-_ROLE = re.compile(r":\w+:`~?(?:[\w.]*\.)?([^`]+)`")  # :func:`~gcmvs.fusion.ply.ply_name` -> ply_name
+_ROLE = re.compile(r":\w+:`(~?)([^`]+)`")  # :func:`~a.b.name` -> name, :mod:`a.b` -> a.b, as Sphinx
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -29,4 +29,4 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 
 def plain(text: str) -> str:
     """``text`` (reST from a docstring) as terminal text: ``code`` and :role:`target` lose their markup."""
-    return _ROLE.sub(r"\1", text).replace("``", "")
+    return _ROLE.sub(lambda m: m[2].rsplit(".", 1)[-1] if m[1] else m[2], text).replace("``", "")

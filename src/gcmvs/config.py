@@ -4,10 +4,10 @@ Every ``_target_`` node is checked against the signature of what it builds (an u
 an ignored keyword), the root against the keys ``conf/train.yaml`` defines, and mandatory values (``???``)
 are named by their full key.
 
-:data:`CONF_DIR` is the one place that says where the configs are: the top-level ``conf/`` of a checkout
-(``PYTHONPATH=src`` or an editable install: the files users edit), or the copy a built wheel ships as
-``gcmvs/conf`` (``pyproject.toml`` maps ``conf/`` there). A user's own config folder is added on the command
-line with ``hydra.searchpath=[file:///path/to/my_conf]``.
+:data:`CONF_DIR` is the one place that says where the configs are (and :data:`PAPER_TABLES` where the paper
+tables are): the top-level ``conf/`` of a checkout (``PYTHONPATH=src`` or an editable install: the files users
+edit), or the copy a built wheel ships as ``gcmvs/conf`` (``setup.py`` maps ``conf/`` there). A user's own
+config folder is added on the command line with ``hydra.searchpath=[file:///path/to/my_conf]``.
 """
 
 from __future__ import annotations
