@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test test-isa lint bench experiments-tiny clean help
+.PHONY: install demo test test-isa lint bench gpu-check experiments-tiny clean help
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*##' $(MAKEFILE_LIST) | sed 's/:.*##/\t/'
@@ -33,6 +33,10 @@ lint: install  ## ruff over the code and tests
 
 bench: install  ## run the CPU benchmarks (numbers go in the closing notes, not in tests)
 	$(PY) -m benchmarks
+
+REFERENCE ?=
+gpu-check: install  ## on a CUDA machine: CUDA tests + GPU benchmarks -> outputs/gpu_check.json; REFERENCE=GC-MVSNet checkout
+	$(PY) -m benchmarks.gpu_check $(if $(REFERENCE),--reference $(REFERENCE))
 
 TABLES := table1 table2 tnt table3 table4 table5 table6 dir
 experiments-tiny: install  ## every paper table's tiny synthetic variant: outputs/experiments/tiny/<table>.{csv,md}
