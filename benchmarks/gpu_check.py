@@ -128,7 +128,7 @@ def check_tests(device: torch.device, quick: bool, args: argparse.Namespace) -> 
 def _stand_in_coeffs(model: torch.nn.Module, batch: dict) -> dict:
     """Random coefficients of the stand-in loss Σ prob · c (the benchmark's; covers every parameter)."""
     with torch.no_grad():
-        shapes = {s: o["prob_volume"].shape for s, o in model(batch).items()}
+        shapes = {s: o["prob_volume"].shape for s, o in model(batch).items() if s.startswith("stage")}
     gen = torch.Generator().manual_seed(1)
     return {s: torch.rand(shape, generator=gen).to(batch["imgs"].device) for s, shape in shapes.items()}
 
