@@ -5,8 +5,8 @@ Run ``python -m benchmarks.gpu_check [--reference GC-MVSNET_CHECKOUT] [--out out
 (about 5 minutes on one GPU). Sections, each in its own ``try`` so that one failure still leaves the others
 and its error in the JSON:
 
-- ``tests``: ``pytest -k cuda`` over ``tests/`` (every CUDA-vs-CPU test); with CUDA present a skipped one is
-  a failure (it would mean the CUDA path silently did not run);
+- ``tests``: ``pytest -k cuda`` over the test files with CUDA tests (every CUDA-vs-CPU test); with CUDA
+  present a skipped one is a failure (it would mean the CUDA path silently did not run);
 - ``train``: forward + backward of GC-MVSNet, B = 1, N = 5, 512×640 (the DTU training size), and the same
   step of the reference network built from ``--reference`` on the same device;
 - ``gc``: the GC penalty of a training step (B = 1, M = 8, the three stages to 512×640) and its share of the
@@ -16,7 +16,7 @@ and its error in the JSON:
   autocast: seconds per view, peak memory, and how the bf16 result agrees with fp32 (percentiles of the
   final depth difference in units of the final depth interval, share of pixels with the same
   winner-take-all hypothesis per stage);
-- ``fusion``: normal and dynamic fusion of the 49-view 432×576 benchmark scan on the device.
+- ``fusion``: normal and dynamic fusion of a 49-view 512×640 scan (:func:`plane_scan`) on the device.
 
 ``--device cpu --quick`` runs the same code at tiny sizes (seconds): a dry run that a test keeps working.
 Without CUDA and without ``--device cpu`` it stops with a one-line message and writes nothing.
@@ -37,12 +37,14 @@ import traceback
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import numpy as np
 import torch
 import torchvision
 
-from benchmarks import bench_deform_conv, bench_fusion, bench_gc
+from benchmarks import bench_deform_conv, bench_gc
 from benchmarks.bench_model import _train_step, make_batch
-from gcmvs.data.io import atomic_write
+from gcmvs.data.io import Camera, atomic_write, write_cam, write_image, write_pair, write_pfm
+from gcmvs.geometry import scale_intrinsics
 from gcmvs.models import GCMVSNet
 from gcmvs.ops import deform_conv2d_gather
 
@@ -53,8 +55,7 @@ SIZES = {
     "inference": ({"views": 5, "height": 864, "width": 1152}, {"views": 2, "height": 32, "width": 64}),
     "gc": ({"batch": 1, "sources": 8}, {"batch": 1, "sources": 2}),
     "deform_conv": ({"shape": bench_deform_conv.SHAPE}, {"shape": (1, 32, 32, 40)}),
-    "fusion": ({"views": 49, "height": bench_fusion.HEIGHT, "width": bench_fusion.WIDTH},
-               {"views": 8, "height": 96, "width": 128}),
+    "fusion": ({"views": 49, "step": 1}, {"views": 8, "step": 4}),  # 512x640 / step
 }
 PERCENTILES = (50, 90, 99, 100)
 
@@ -94,12 +95,19 @@ def _reset_peak(device: torch.device) -> None:
 # sections: each takes (device, quick, args) and returns a JSON-able dict
 
 
+def cuda_test_files() -> list[str]:
+    """The test files with CUDA tests (they skip on ``torch.cuda.is_available()``), relative to the root."""
+    return [str(p.relative_to(ROOT)) for p in sorted((ROOT / "tests").glob("test_*.py"))
+            if "torch.cuda.is_available()" in p.read_text()]
+
+
 def check_tests(device: torch.device, quick: bool, args: argparse.Namespace) -> dict:
     """``pytest -k cuda`` in a subprocess; the outcome of every selected test from its JUnit XML."""
     with tempfile.TemporaryDirectory() as tmp:
         report = Path(tmp) / "junit.xml"
+        # a file that cannot be imported (a package missing on a GPU image) is an error; the others still run
         command = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", f"--junitxml={report}",
-                   *args.pytest_args]
+                   "--continue-on-collection-errors", *args.pytest_args]
         done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True)
         cases = ET.parse(report).getroot().iter("testcase") if report.is_file() else []
         outcomes = {}
@@ -109,7 +117,7 @@ def check_tests(device: torch.device, quick: bool, args: argparse.Namespace) -> 
             outcomes[name] = kinds[0] if kinds else "passed"
     counts = {kind: sum(v == kind for v in outcomes.values())
               for kind in ("passed", "failure", "error", "skipped")}
-    result = {"command": " ".join(["python", *command[1:3], *args.pytest_args]),
+    result = {"command": " ".join(["python -m pytest", *args.pytest_args]),
               "returncode": done.returncode,
               "counts": counts, "not_passed": {k: v for k, v in outcomes.items() if v != "passed"},
               "tail": done.stdout[-3000:]}
@@ -233,16 +241,45 @@ def check_inference(device: torch.device, quick: bool, args: argparse.Namespace)
     return result
 
 
+def plane_scan(folder: Path, views: int, step: int, seed: int = 0) -> Path:
+    """A fusion input folder (the layout of :mod:`gcmvs.fusion.scene`) without the synthetic renderer (whose
+    open3d a GPU image may lack): :func:`benchmarks.bench_gc.make_scene`'s DTU-like cameras around a slanted
+    plane at 512×640 / ``step``, the depths with 0.2 % relative noise and 3 % outliers, a confidence that is
+    low on the outliers, each view paired with its 10 nearest."""
+    scene = bench_gc.make_scene(1, views - 1, seed)
+    K = scale_intrinsics(scene["K"][0], 1 / step).numpy()
+    E, depth = scene["E"][0].numpy(), scene["depth"][0, :, ::step, ::step].numpy()
+    rng = np.random.default_rng(seed)
+    error = rng.normal(0, 0.002, depth.shape)
+    outlier = rng.random(depth.shape) < 0.03
+    est = np.where(outlier, rng.uniform(depth.min(), depth.max(), depth.shape), depth * (1 + error))
+    conf = np.clip(1 - np.abs(error) / 0.006, 0, 1) * np.where(outlier, 0.01, 1)
+    image = np.broadcast_to(np.linspace(0, 255, depth.shape[-1], dtype=np.uint8)[None, :, None],
+                            (*depth.shape[1:], 3))
+    centres = np.einsum("vji,vj->vi", E[:, :3, :3], -E[:, :3, 3])  # -R^T t
+    gaps = np.linalg.norm(centres[:, None] - centres[None], axis=-1)
+    for v in range(views):
+        write_pfm(folder / "depth_est" / f"{v:08d}.pfm", est[v].astype(np.float32))
+        write_pfm(folder / "confidence" / f"{v:08d}.pfm", conf[v].astype(np.float32))
+        cam = Camera(E[v], K[v], depth_min=425.0, depth_interval=2.5)  # the range: unused by the fusion
+        write_cam(folder / "cams" / f"{v:08d}_cam.txt", cam)
+        write_image(folder / "images" / f"{v:08d}.jpg", image)
+    nearest = np.argsort(gaps, axis=1)[:, 1:11]
+    write_pair(folder / "pair.txt", {v: [(int(u), 1.0) for u in nearest[v]] for v in range(views)})
+    return folder
+
+
 def check_fusion(device: torch.device, quick: bool, args: argparse.Namespace) -> dict:
+    """Normal and dynamic fusion (their DTU defaults) of :func:`plane_scan`, each writing its PLY."""
     from gcmvs.fusion import fuse_scene
 
     size = SIZES["fusion"][quick]
-    folder = bench_fusion.build_scan(size["views"], height=size["height"], width=size["width"])
     result, clouds = {"size": size}, []
     with tempfile.TemporaryDirectory() as tmp:
-        for method, params in bench_fusion.SETTINGS.items():
-            def fuse(method=method, params=params, clouds=clouds) -> None:
-                clouds.append(fuse_scene(folder, method, device, progress=False, **params))
+        folder = plane_scan(Path(tmp) / "scan", size["views"], size["step"])
+        for method in ("normal", "dynamic"):
+            def fuse(method=method, clouds=clouds) -> None:
+                clouds.append(fuse_scene(folder, method, device, progress=False))
                 clouds[-1].write(Path(tmp) / f"{method}.ply")  # on the host: also waits for the device
 
             # file-bound (PFM decode, PLY write): a few repeats suffice
@@ -311,8 +348,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="the JSON summary (default: %(default)s)")
     parser.add_argument("--repeats", type=int, help="timed runs per case (default 10; 1 with --quick)")
     parser.add_argument("--no-tests", action="store_true", help="skip the pytest section")
-    parser.add_argument("--pytest-args", type=shlex.split, default="tests -k cuda",
-                        help="what the tests section runs, one string (default: %(default)s)")
+    parser.add_argument("--pytest-args", type=shlex.split,
+                        help="what the tests section runs, one string (default: the test files that ask "
+                             "torch.cuda.is_available(), -k cuda)")
     args = parser.parse_args(argv)
     device = torch.device(args.device)
     if device.type == "cuda" and not torch.cuda.is_available():
@@ -322,6 +360,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.reference is not None and not (args.reference / "models").is_dir():
         parser.error(f"--reference {args.reference}: not a GC-MVSNet checkout (no models/ folder)")
     args.repeats = args.repeats or (1 if args.quick else 10)
+    args.pytest_args = args.pytest_args or [*cuda_test_files(), "-k", "cuda"]
     start = time.perf_counter()
     summary = run_sections(device, args.quick, args)
     record = {"device": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
