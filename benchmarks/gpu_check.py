@@ -225,7 +225,9 @@ def check_inference(device: torch.device, quick: bool, args: argparse.Namespace)
     torch.manual_seed(0)
     model = GCMVSNet(depth_interval_ratios=(1.6, 0.7, 0.3)).to(device).eval()
     batch = make_batch(size["views"], size["height"], size["width"], device)
-    result, outputs = {"size": size}, {}
+    # random weights give near-flat probability volumes, whose argmax flips at the smallest change: the WTA
+    # agreement measured here is a lower bound of a trained network's
+    result, outputs = {"size": size, "weights": "random"}, {}
     for dtype in (torch.float32, torch.bfloat16):
         name = str(dtype).removeprefix("torch.")
 
