@@ -136,8 +136,10 @@ CASES = [  # (seed, thresholds): disparity tests that pass and fail; normal test
 ]
 
 
+@pytest.mark.parametrize("tile", [64, 5])  # one tile; several, partial ones at the right and bottom
 @pytest.mark.parametrize("seed, params", CASES)
-def test_matches_naive_float64_transcription(seed, params):
+def test_matches_naive_float64_transcription(seed, params, tile, monkeypatch):
+    monkeypatch.setattr("gcmvs.fusion.fusibile.TILE", tile)
     D, conf, images, K, E = plane_scene(seed)
     want, margin = naive_fusibile(D, conf, images, K, E, **{**FUSIBILE_DEFAULTS["dtu"], **params})
     # Error model: float64 (eps 2.2e-16) through ~50 operations on values up to ~100 (pixel coordinates ×

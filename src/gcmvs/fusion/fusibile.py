@@ -38,11 +38,12 @@ What the protocol leaves open, as fusibile's source decides it (``fusibile.cu``,
   are exact (below 1/256 px of lookup position).
 - **Bounds.** ``tmp_pt.x >= 0 && tmp_pt.x < cols`` and the same for rows, on the unrounded projection. No test
   that the point lies in front of the source camera: behind it (``z < 0``) the disparities have opposite
-  signs and differ by ``f·B·(1/|z| + 1/d_s)``, above any threshold at scene scale. Here a point with
-  ``z <= 1e-6`` is not consistent (its lookup is put far off-image), which is the same outside that
-  impossible case and keeps every coordinate finite.
+  signs and differ by ``f·B·(1/|z| + 1/d_s)``, above any threshold at scene scale. Here ``z`` is clamped to
+  ``1e-6``: a point with ``z <= 1e-6`` is not consistent (``1/z = 10⁶`` is far from any ``1/d_s``), which is
+  the same outside that impossible case and keeps every coordinate finite.
 - **Rounding.** The source point is back-projected at ``(int) tmp_pt``: truncation, i.e. ``⌊u⌋, ⌊v⌋`` (both
-  are >= 0), with the interpolated depth; the reference point uses the exact integer pixel.
+  are >= 0), with the interpolated depth; the reference point uses the exact integer pixel. (Computed here
+  as ``⌊u + 1⌋ − 1``, the projection giving the texture pixel ``u + 1`` directly.)
 - **Disparity.** ``disparityDepthConversion_cu2(f, cam_ref, cam, d) = f·‖C_ref − C‖/d`` for both the
   projected depth ``z`` (``project_on_camera``: the third row of ``P_s X``) and ``d_s``; ``f`` is
   ``cameras[ref].f``, which ``cameraGeometryUtils.h::getCameraParameters`` sets to ``K(0, 0)`` of the first
@@ -71,11 +72,14 @@ What the protocol leaves open, as fusibile's source decides it (``fusibile.cu``,
   and Temples scores, and the averaging would double the cost of the fusion.
 
 Working precision is the scene's dtype (float32 by default, float64 on request): projections, lookups and
-the averaged points; per-view camera constants are composed in float64 and cast once. The source lookup,
-consistency test and point sums are batched over all views × a band of pixels (``band`` pixel-view pairs at
-a time, so memory stays bounded); views are fused independently. The bounds test is folded into the lookup
-(:func:`lookup_texture`): it is decided on the lookup coordinate, the same as fusibile's test up to a
-rounding error of the coordinate.
+the averaged points; per-view camera constants are composed in float64 and cast once. The projection, source
+lookup, consistency test and point sums are batched over all views × a band of pixels (``band`` pixel-view
+pairs at a time, in temporaries reused from band to band, so memory stays bounded), the pixels taken
+:data:`TILE` × :data:`TILE` tile by tile and the points put back in row-major order; views are fused
+independently. Per pair that is one small matrix product for the projection, one ``grid_sample``, a handful
+of in-place element-wise passes and one matrix product that sums the consistent views' points and counts
+them. The bounds test is folded into the lookup (:func:`lookup_texture`): it is decided on the lookup
+coordinate, the same as fusibile's test up to a rounding error of the coordinate.
 """
 
 from __future__ import annotations
@@ -100,6 +104,12 @@ FUSIBILE_DEFAULTS = {
     "tnt": {"prob_threshold": 0.01, "disp_thresh": 0.25, "num_consistent": 3, "normal_thresh": 360.0,
             "depth_min": 0.001, "depth_max": 100000.0},
 }
+
+
+#: Reference pixels are fused in ``TILE×TILE`` tiles (row-major within a tile and between tiles), not in
+#: rows: the lookups of a tile in a source view lie along a narrow bundle of epipolar lines, whose texels
+#: stay in the cache (~1.3x faster lookups on a DTU scan than bands of whole rows).
+TILE = 64
 
 
 class FusibileScene(NamedTuple):
@@ -173,18 +183,25 @@ class _ViewConstants(NamedTuple):
     """One reference view's constants for all views of the scene as sources (working dtype).
 
     Attributes:
-        project: ``[V·3 + 3, 4]``: ``[d·x, d·y, d, 1]`` of a reference pixel ↦ ``[z·gx, z·gy, z]`` for each
-            view, ``(gx, gy)`` the ``grid_sample`` coordinate of its projection ``(u, v)`` into the view's
-            texture; then its world point ``X``.
+        project: ``[V·3, 4]``: ``[d·x, d·y, d, 1]`` of a reference pixel ↦ ``z·(u + 1), z·(v + 1)`` of its
+            projection ``(u, v)`` into each view (texture pixels, :func:`lookup_texture`; rows ``2s, 2s + 1``),
+            then the depth ``z`` in each view (rows ``2V + s``).
+        own: ``[4, 4]``: the same ↦ its world point ``X = C_r + d·(K_r R_r)⁻¹ [x, y, 1]``, then 0.
         disp: ``[V, 1]`` ``disp_thresh / (f·B)``: consistent where ``|1/z − 1/d_s| < disp``; −1 for the
             reference itself (never consistent), inf where ``B = 0`` (fusibile: ``0 < disp_thresh``).
-        lift: ``[3, V·3]`` the ``(K_s R_s)⁻¹`` side by side; centres: ``[3, V]``.
+        lift: ``[4, V·4]``: the sum of the consistent views' points from ``d_s·⌊u + 1⌋, d_s·⌊v + 1⌋`` (rows as
+            in ``project``), ``d_s`` and the 0/1 consistency of each view: the columns of the
+            ``(K_s R_s)⁻¹`` (the third one less the first two: the ``+ 1``) and the centres ``C_s``; then
+            the number of consistent views (a row of 0 and 1).
+        to_grid: ``(2/(W + 2), 2/(H + 2))``, 0-dim: ``grid_sample`` coordinate ``(u + 1)·to_grid − 1``
+            (``align_corners=True``, texture ``W + 3`` wide).
     """
 
     project: Tensor
+    own: Tensor
     disp: Tensor
     lift: Tensor
-    centres: Tensor
+    to_grid: tuple[Tensor, Tensor]
 
 
 def _view_constants(scene: FusibileScene, ref: int, disp_thresh: float) -> _ViewConstants:
@@ -194,67 +211,75 @@ def _view_constants(scene: FusibileScene, ref: int, disp_thresh: float) -> _View
     cam_to_world = torch.linalg.inv(E)
     centres = cam_to_world[:, :3, 3]  # [V, 3]
     ref_to_src = E @ cam_to_world[ref]  # [V, 4, 4]
-    # texture pixel u + 1 at grid_sample coordinate (u + 1)·2/(W + 2) − 1 (align_corners=True, W + 3 wide)
-    to_grid = torch.eye(3, dtype=K.dtype, device=K.device)
-    to_grid[0, 0], to_grid[1, 1] = 2 / (w + 2), 2 / (h + 2)
-    to_grid[0, 2], to_grid[1, 2] = 2 / (w + 2) - 1, 2 / (h + 2) - 1
     lift_ref = torch.linalg.inv(K[ref])
-    to_texture = to_grid @ K
+    to_texture = torch.eye(3, dtype=K.dtype, device=K.device)
+    to_texture[:2, 2] = 1  # texture pixel u + 1
+    to_texture = to_texture @ K
     project = torch.cat((to_texture @ ref_to_src[:, :3, :3] @ lift_ref, to_texture @ ref_to_src[:, :3, 3:]),
-                        -1)
+                        -1)  # [V, 3, 4]
+    project = torch.cat((project[:, :2].reshape(2 * v, 4), project[:, 2]))
     own = torch.cat((cam_to_world[ref, :3, :3] @ lift_ref, centres[ref, :, None]), -1)  # X = C + d·(K R)⁻¹ p
-    project = torch.cat((project.reshape(3 * v, 4), own))
+    own = torch.cat((own, own.new_zeros(1, 4)))
     baseline = torch.linalg.vector_norm(centres - centres[ref], dim=1)
     disp = disp_thresh / (K[0, 0, 0] * baseline)
     disp[ref] = -1
     lift = cam_to_world[:, :3, :3] @ torch.linalg.inv(K)  # [V, 3, 3] = (K R)⁻¹
+    lift = torch.cat((lift[:, :, :2].permute(1, 0, 2).reshape(3, 2 * v), (lift[:, :, 2] - lift[:, :, :2].sum(2)).T,
+                      centres.T), 1)
+    lift = torch.cat((lift, torch.cat((lift.new_zeros(3 * v), lift.new_ones(v)))[None]))
     dtype = scene.textures.dtype
-    return _ViewConstants(project.to(dtype), disp[:, None].to(dtype),
-                          lift.permute(1, 0, 2).reshape(3, 3 * v).to(dtype), centres.T.to(dtype))
+    to_grid = tuple(torch.tensor(2 / (size + 2), dtype=dtype, device=K.device) for size in (w, h))
+    return _ViewConstants(project.to(dtype), own.to(dtype), disp[:, None].to(dtype), lift.to(dtype), to_grid)
 
 
-def _fuse_band(scene: FusibileScene, c: _ViewConstants, x: Tensor, y: Tensor, d: Tensor, *,
-               num_consistent: int) -> tuple[Tensor, Tensor, Tensor]:
-    """The pixels of a band of reference pixels that give a point, and their consistent views' points.
+def _fuse_band(scene: FusibileScene, c: _ViewConstants, x: Tensor, y: Tensor, d: Tensor, work: Tensor, *,
+               num_consistent: int) -> tuple[Tensor, Tensor]:
+    """The pixels of a band of reference pixels that give a point, and their points.
 
     Args:
         x, y, d: ``[n]`` pixel coordinates and depths (all in range), working dtype.
+        work: at least ``V·7·n`` values of the working dtype, overwritten: the band's temporaries, reused
+            from band to band (fresh ones of this size cost a page fault every few kilobytes).
 
     Returns:
         ``(keep [n] bool, points [3, n])``: the pixels that give a point and the points (the mean of ``X`` and
         the consistent views' points; meaningless where not kept).
     """
     v = len(c.disp)
-    h, w = scene.size
     n = len(d)
-    q = c.project @ torch.stack((x * d, y * d, d, torch.ones_like(d)))
-    points = q[3 * v :]
-    q = q[: 3 * v].reshape(v, 3, n)
-    # At or behind the source camera the lookup lands far off-image: never consistent, and (u, v) stay finite.
-    inv_z = q[:, 2].clamp_min(MIN_SRC_DEPTH).reciprocal_()
-    grid = q.new_empty((v, 1, n, 2))  # written in place: grid_sample would copy a strided one
-    gx, gy = grid[:, 0, :, 0], grid[:, 0, :, 1]
-    torch.mul(q[:, 0], inv_z, out=gx)
-    torch.mul(q[:, 1], inv_z, out=gy)
-    del q
+    pixels = torch.stack((x * d, y * d, d, torch.ones_like(d)))
+    # rays [V·4, n]: [z·u, z·v] per view, then z, then the consistency; afterwards the terms of the points
+    rays, grid, tmp = work[: 7 * v * n].split((4 * v * n, 2 * v * n, v * n))
+    rays, grid, tmp = rays.view(4 * v, n), grid.view(v, 1, n, 2), tmp.view(v, n)
+    torch.mm(c.project, pixels, out=rays[: 3 * v])
+    uv, inv_z, mask = rays[: 2 * v].view(v, 2, n), rays[2 * v : 3 * v], rays[3 * v :]
+    # At or behind the source camera 1/z = 10**6 is far from any 1/d_s: never consistent, and (u, v) finite.
+    inv_z.clamp_min_(MIN_SRC_DEPTH).reciprocal_()
+    uv.mul_(inv_z[:, None])
+    minus_one = uv.new_tensor(-1.0)
+    for k in range(2):  # each coordinate on its own: an interleaved output iterates its size-2 axis innermost
+        torch.addcmul(minus_one, uv[:, k], c.to_grid[k], out=grid[:, 0, :, k])
     sampled = F.grid_sample(scene.textures, grid, "bilinear", "zeros", align_corners=True)[:, :, 0]  # V, C, n
-    d_s = sampled[:, 0]
-    consistent = inv_z.sub_(d_s.reciprocal()).abs_() < c.disp  # NaN (off-image) compares false
+    d_s = sampled[:, 0].nan_to_num_(0.0)  # off-image (NaN): no depth, never consistent
+    torch.lt(torch.addcdiv(inv_z, inv_z.new_ones(()), d_s, value=-1, out=tmp).abs_(), c.disp, out=mask)
     if scene.normal_cos is not None:  # acos(w) < thresh ⇔ w > cos(thresh); acos of a dot above 1 counts as 0
-        consistent &= sampled[:, 1] > scene.normal_cos
-    del inv_z
-    count = consistent.sum(0)
-    # Consistent views' points C_s + d_s·(K_s R_s)⁻¹ [⌊u⌋, ⌊v⌋, 1], summed as one product with all views'
-    # (K_s R_s)⁻¹ side by side: rays [V, 3, n] = d_s·(⌊u⌋, ⌊v⌋, 1) where consistent, else 0.
-    rays = d.new_empty((v, 3, n))
-    torch.where(consistent, d_s, d_s.new_zeros(()), out=rays[:, 2])
-    del sampled, d_s
-    for k, (g, size) in enumerate(((gx, w), (gy, h))):  # texture → map pixel: u = (gx + 1)(W + 2)/2 − 1
-        half = (size + 2) / 2
-        torch.mul(torch.addcmul(g.new_tensor(half - 1), g, g.new_tensor(half)).floor_(), rays[:, 2],
-                  out=rays[:, k])
-    points = points.addmm_(c.lift, rays.reshape(3 * v, n)).addmm_(c.centres, consistent.to(d.dtype))
+        mask.mul_(sampled[:, 1] > scene.normal_cos)
+    # Consistent views' points C_s + d_s·(K_s R_s)⁻¹ [⌊u⌋, ⌊v⌋, 1], summed as one product: the rows hold
+    # d_s·⌊u + 1⌋, d_s·⌊v + 1⌋, d_s where consistent (else 0) and the consistency.
+    torch.mul(d_s, mask, out=inv_z)
+    uv.floor_().mul_(inv_z[:, None])
+    points = torch.addmm(c.own @ pixels, c.lift, rays)  # [4, n]: sums, number of consistent views
+    points, count = points[:3], points[3]
     return count >= num_consistent, points.div_(count + 1)
+
+
+def _tile_order(h: int, w: int, device: torch.device) -> Tensor:
+    """``[H·W]`` the row-major pixel indices of an ``H×W`` map, tile by tile (:data:`TILE`)."""
+    hb, wb = -(-h // TILE), -(-w // TILE)
+    ids = torch.full((hb * TILE, wb * TILE), -1, dtype=torch.long, device=device)
+    ids[:h, :w] = torch.arange(h * w, device=device).view(h, w)
+    ids = ids.view(hb, TILE, wb, TILE).transpose(1, 2).reshape(-1)
+    return ids[ids >= 0]
 
 
 def fusibile_view(scene: FusibileScene, ref: int, *, disp_thresh: float = 0.09, num_consistent: int = 2,
@@ -268,7 +293,7 @@ def fusibile_view(scene: FusibileScene, ref: int, *, disp_thresh: float = 0.09, 
         disp_thresh: disparity threshold in pixels (strict ``<``).
         num_consistent: consistent views needed.
         depth_min, depth_max: reference depths used (inclusive; 0 is never used).
-        band: pixel-view pairs per batch (bounds the memory: about 60 bytes each in float32).
+        band: pixel-view pairs per batch (bounds the memory: about 32 bytes each in float32).
 
     Returns:
         ``(pixels [P], points [P, 3], colours [P, 3])``: int64 row-major pixel indices in increasing order,
@@ -277,12 +302,14 @@ def fusibile_view(scene: FusibileScene, ref: int, *, disp_thresh: float = 0.09, 
     h, w = scene.size
     c = _view_constants(scene, ref, disp_thresh)
     depth = scene.depth(ref).reshape(-1)
-    index = torch.nonzero((depth > 0) & (depth >= depth_min) & (depth <= depth_max)).squeeze(1)
+    index = _tile_order(h, w, depth.device)
+    index = index[((depth > 0) & (depth >= depth_min) & (depth <= depth_max))[index]]
     row = index.double().div_(w).floor_()  # exact: integers below 2**53, and a remainder is >= 1/w
     xs, ys = (index - row * w).to(depth.dtype), row.to(depth.dtype)
     ds = depth.index_select(0, index)
-    step = max(1, band // len(c.disp))
-    keep, points = zip(*(_fuse_band(scene, c, x, y, d, num_consistent=num_consistent)
+    step = min(max(1, band // len(c.disp)), len(index))
+    work = depth.new_empty(7 * len(c.disp) * step)
+    keep, points = zip(*(_fuse_band(scene, c, x, y, d, work, num_consistent=num_consistent)
                          for x, y, d in zip(xs.split(step), ys.split(step), ds.split(step), strict=True)),
                        strict=True) if len(index) else ((), ())
     if not keep:
@@ -290,5 +317,9 @@ def fusibile_view(scene: FusibileScene, ref: int, *, disp_thresh: float = 0.09, 
     keep, points = torch.cat(keep), torch.cat(points, 1)
     keep &= (points != 0).all(0)  # fusibile's "no point" is a 0 coordinate
     sel = torch.nonzero(keep).squeeze(1)
-    kept = index.index_select(0, sel)
+    # back to row-major order: each kept pixel's position in sel, at its pixel index
+    slot = index.new_full((h * w,), -1)
+    slot[index.index_select(0, sel)] = torch.arange(len(sel), device=sel.device)
+    kept = torch.nonzero(slot >= 0).squeeze(1)
+    sel = sel.index_select(0, slot.index_select(0, kept))
     return kept, points.index_select(1, sel).T, scene.images[ref].reshape(-1, 3).index_select(0, kept)

@@ -41,8 +41,8 @@ METHODS = ("normal", "dynamic", "fusibile")
 PathLike = str | os.PathLike
 #: Pixel-source pairs per band on the CPU: cache-sized temporaries, ~2x faster than one pass.
 _CPU_BAND = 2**19
-#: Pixel-view pairs per band of fusibile (about 60 bytes each in float32): on the CPU about the fastest band
-#: of a 49-view 864×1152 scan (2**16: 1.5x slower), on CUDA large enough to fill the device.
+#: Pixel-view pairs per band of fusibile (about 32 bytes each in float32): on the CPU about the fastest band
+#: of a 49-view 864×1152 scan (2**18 to 2**21 within 10 %), on CUDA large enough to fill the device.
 _FUSIBILE_BAND = {"cpu": 2**19, "cuda": 2**23}
 
 
