@@ -65,9 +65,9 @@ def main() -> None:
         cuda = f", peak CUDA {result['cuda_gib']:.2f} GiB" if result["cuda_gib"] is not None else ""
         pairs = args.views * (args.views - 1) * HEIGHT * WIDTH
         print(f"run {i + 1}: {result['wall']:6.1f} s wall {result['cpu']:6.1f} s CPU "
-              f"({result['cpu'] / pairs * 1e9:.1f} ns per pixel-view pair), peak RSS {result['rss_gib']:.2f} GiB"
-              f"{cuda}, {result['points']} points; load average {load:.1f} before, {os.getloadavg()[0]:.1f} "
-              f"after", flush=True)
+              f"({result['cpu'] / pairs * 1e9:.1f} ns per pixel-view pair), peak RSS "
+              f"{result['rss_gib']:.2f} GiB{cuda}, {result['points']} points; load average {load:.1f} "
+              f"before, {os.getloadavg()[0]:.1f} after", flush=True)
 
 
 if __name__ == "__main__":

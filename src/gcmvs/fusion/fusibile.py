@@ -184,8 +184,8 @@ class _ViewConstants(NamedTuple):
 
     Attributes:
         project: ``[V·3, 4]``: ``[d·x, d·y, d, 1]`` of a reference pixel ↦ ``z·(u + 1), z·(v + 1)`` of its
-            projection ``(u, v)`` into each view (texture pixels, :func:`lookup_texture`; rows ``2s, 2s + 1``),
-            then the depth ``z`` in each view (rows ``2V + s``).
+            projection ``(u, v)`` into each view (texture pixels, :func:`lookup_texture`; rows ``2s`` and
+            ``2s + 1``), then the depth ``z`` in each view (rows ``2V + s``).
         own: ``[4, 4]``: the same ↦ its world point ``X = C_r + d·(K_r R_r)⁻¹ [x, y, 1]``, then 0.
         disp: ``[V, 1]`` ``disp_thresh / (f·B)``: consistent where ``|1/z − 1/d_s| < disp``; −1 for the
             reference itself (never consistent), inf where ``B = 0`` (fusibile: ``0 < disp_thresh``).
@@ -224,8 +224,9 @@ def _view_constants(scene: FusibileScene, ref: int, disp_thresh: float) -> _View
     disp = disp_thresh / (K[0, 0, 0] * baseline)
     disp[ref] = -1
     lift = cam_to_world[:, :3, :3] @ torch.linalg.inv(K)  # [V, 3, 3] = (K R)⁻¹
-    lift = torch.cat((lift[:, :, :2].permute(1, 0, 2).reshape(3, 2 * v), (lift[:, :, 2] - lift[:, :, :2].sum(2)).T,
-                      centres.T), 1)
+    # columns as the rows of _fuse_band's rays: ⌊u + 1⌋ and ⌊v + 1⌋ of each view, 1 of each view, consistency
+    lift = torch.cat((lift[:, :, :2].permute(1, 0, 2).reshape(3, 2 * v),
+                      (lift[:, :, 2] - lift[:, :, :2].sum(2)).T, centres.T), 1)
     lift = torch.cat((lift, torch.cat((lift.new_zeros(3 * v), lift.new_ones(v)))[None]))
     dtype = scene.textures.dtype
     to_grid = tuple(torch.tensor(2 / (size + 2), dtype=dtype, device=K.device) for size in (w, h))
@@ -248,7 +249,8 @@ def _fuse_band(scene: FusibileScene, c: _ViewConstants, x: Tensor, y: Tensor, d:
     v = len(c.disp)
     n = len(d)
     pixels = torch.stack((x * d, y * d, d, torch.ones_like(d)))
-    # rays [V·4, n]: [z·u, z·v] per view, then z, then the consistency; afterwards the terms of the points
+    # rays [V·4, n]: z·(u + 1), z·(v + 1) per view, then z, then the consistency; afterwards the terms of
+    # the points. The consistency is 0/1 in the working dtype (a float comparison output is the fast one).
     rays, grid, tmp = work[: 7 * v * n].split((4 * v * n, 2 * v * n, v * n))
     rays, grid, tmp = rays.view(4 * v, n), grid.view(v, 1, n, 2), tmp.view(v, n)
     torch.mm(c.project, pixels, out=rays[: 3 * v])
