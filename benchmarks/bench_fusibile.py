@@ -2,12 +2,23 @@
 every pixel with a depth as a network predicts them: 49 × 48 view pairs of ~1 M pixels each), fused with
 ``--method fusibile`` and the DTU settings (prob 0.0, disparity 0.09 px, 2 consistent views).
 
-Run ``python -m benchmarks.bench_fusibile [--views 49] [--device cpu|cuda] [--repeats R]``. The scan is built
-once into ``cache/bench/`` (:func:`benchmarks.bench_fusion.build_scan`: ray-cast depth with 0.01 % relative
-noise, 3 % outliers, random depths off the object). Each run is a fresh process that reads the files, fuses
-and writes the PLY; it prints its wall and CPU seconds, its peak resident memory (and peak CUDA memory) and
-the point count, with the load average before and after (the machine may be shared). Targets: <= 60 s on the
-CPU, <= 5 s on a GPU, <= 4 GB.
+Run ``python -m benchmarks.bench_fusibile [--views 49] [--device cpu|cuda] [--repeats R]``; ``--views 10``
+is the quick mode (10 × 9 view pairs, seconds; its own scan, and reading and writing weigh more per pair).
+The scan is built once into ``cache/bench/`` (:func:`benchmarks.bench_fusion.build_scan`: ray-cast depth with
+0.01 % relative noise, 3 % outliers, random depths off the object). Each run is a fresh process that reads
+the files, fuses and writes the PLY; it prints its wall and CPU seconds (user + system, all threads), the CPU
+nanoseconds per pixel-view pair (``V·(V − 1)·H·W`` of them), its peak resident memory (and peak CUDA memory)
+and the point count, with the load average before and after (the machine may be shared: compare CPU
+seconds). Targets: <= 60 s on the CPU, <= 5 s on a GPU, <= 4 GB.
+
+Measured on the 2-core CPU shared with other jobs (load average 8–10), ``python -m benchmarks.bench_fusibile
+--repeats 1``: 211 s wall, 98.6 s CPU (42 ns per pair, reading and writing included), 1.83 GiB peak,
+37,206,937 points. The previous version, run just after it (beside other jobs of ours): 388 s wall, 113.7 s
+CPU, 2.95 GiB, 37,206,910 points (the 27 more points are float32 decisions within rounding of a threshold).
+Fusing four reference views the same way (two threads, one view each), old and new interleaved: 38.8 against
+51.8 ns per pair; one view on one thread: 35 against 66 ns. Of the 35 ns the bilinear ``grid_sample``
+lookup is ~16; the rest is a projection product, a dozen in-place element-wise passes and the product that
+sums the points. The 60 s target needs an idle machine and still ~20 % less CPU than this: not reached.
 """
 
 from __future__ import annotations
