@@ -21,8 +21,11 @@ $(STAMP): pyproject.toml scripts/check_system_deps.sh
 demo: install  ## generate the synthetic demo datasets and a preview figure
 	$(PY) -m gcmvs.demo
 
-test: install  ## run the whole test suite
-	$(PY) -m pytest -q
+# two workers (one torch thread each, see tests/conftest.py), a test file per worker at a time: the
+# module-scoped fixtures (datasets, command runs) are built once
+TEST_WORKERS ?= 2
+test: install  ## run the whole test suite (TEST_WORKERS=2 processes)
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 ISA ?=
 test-isa: install  ## the float_sensitive tests under each CPU ISA here (default, avx2, avx512); or ISA="default"

@@ -19,7 +19,7 @@ from conftest import REPO
 KILL_HOOK = Path(__file__).resolve().parent / "killhook"
 
 
-def run_module(module: str, args: list[str], cwd: Path, timeout: float = 300, kill_at: str | None = None,
+def run_module(module: str, args: list[str], cwd: Path, timeout: float = 900, kill_at: str | None = None,
                watch: Path | None = None, log: Path | None = None) -> subprocess.CompletedProcess:
     """``python -m MODULE ARGS`` in ``cwd``, in its own session (process group).
 

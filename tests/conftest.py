@@ -13,6 +13,17 @@ import pytest
 CONF = Path(__file__).resolve().parents[1] / "conf"
 REPO = CONF.parent
 
+if os.environ.get("PYTEST_XDIST_WORKER"):  # `make test` runs one worker a core: one thread each, not a core
+    os.environ["OMP_NUM_THREADS"] = "1"  # each, and the same for the commands they start
+    os.environ["MKL_NUM_THREADS"] = "1"
+
+
+def pytest_configure(config) -> None:
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        import torch
+
+        torch.set_num_threads(1)
+
 
 @pytest.fixture(scope="session")
 def synthetic_roots(tmp_path_factory) -> dict[str, Path]:
@@ -44,6 +55,15 @@ def random_weights(tmp_path_factory) -> Path:
     torch.manual_seed(0)
     save_gcmvs_checkpoint(GCMVSNet(), path)
     return path
+
+
+@pytest.fixture(scope="session")
+def dtu_test_scan(tmp_path_factory) -> Path:
+    """Scan 1 in the DTU test layout (4 views), its evaluation ground truth and true depth maps; read-only:
+    the command-line tests of kills and bad input copy what they change (see ``cli_inputs.dtu_scan``)."""
+    from cli_inputs import dtu_scan
+
+    return dtu_scan(tmp_path_factory.mktemp("dtu_test_scan"), views=4)
 
 
 def look_at(centre, target):
@@ -87,7 +107,7 @@ def run_inprocess(overrides: list[str], run_dir: Path, cache: Path | None = None
     return run(compose_run(overrides, run_dir, cache))
 
 
-def run_cli(args: list[str], cwd: Path, timeout: float = 300, check: bool = True, env: dict | None = None,
+def run_cli(args: list[str], cwd: Path, timeout: float = 900, check: bool = True, env: dict | None = None,
             **popen) -> subprocess.CompletedProcess:
     """``python -m gcmvs.train ARGS`` in ``cwd`` (so that logs/ and cache/ land there); ``env`` adds to the
     environment."""

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import scipy.io
 
-from cli_inputs import blendedmvs_set, dtu_scan, perfect_recon, run_module, tnt_set, truncate
+from cli_inputs import blendedmvs_set, perfect_recon, run_module, tnt_set, truncate
 from gcmvs.data.io import read_pfm, write_pfm
 from gcmvs.fusion.ply import write_ply
 
@@ -171,16 +171,21 @@ def _collect(work: Path, inp: dict, fault: str):
 
 COMMANDS = {"test": _test, "fusion": _fusion, "evaluate-dtu": _dtu, "evaluate-blendedmvs": _blendedmvs,
             "evaluate-tnt": _tnt, "experiments-run": _run, "experiments-collect": _collect}
-CASES = [(command, fault) for command in COMMANDS for fault in FAULTS]
+# experiments run goes through gcmvs.test's readers (the cases above) in a job of its own (two more processes
+# per case): two of its faults, one in the checkpoint and one in the scenes, show that the job's error line
+# reaches the table's command
+RUN_FAULTS = ("missing", "nan")
+CASES = [(command, fault) for command in COMMANDS for fault in FAULTS
+         if command != "experiments-run" or fault in RUN_FAULTS]
 
 
 @pytest.fixture(scope="module")
-def results(tmp_path_factory, random_weights) -> dict:
+def results(tmp_path_factory, random_weights, dtu_test_scan) -> dict:
     """``{(command, fault): (completed process, the file it must name)}`` for every case."""
     from gcmvs.evaluation.dtu import read_points
 
     base = tmp_path_factory.mktemp("inputs")
-    inp = {"scan": dtu_scan(base / "dtu", views=3), "weights": random_weights}
+    inp = {"scan": dtu_test_scan, "weights": random_weights}
     inp["recon"] = perfect_recon(inp["scan"], base / "recon")
     np.savetxt(base / "stl.xyz", read_points(inp["scan"] / "Points" / "stl" / "stl001_total.ply"))
     inp["recon_xyz"] = base / "stl.xyz"

@@ -306,8 +306,9 @@ def test_collect_prints_the_peers_rows_as_the_papers(tmp_path):
 @pytest.mark.slow
 def test_tiny_table_runs_end_to_end_and_collects(tmp_path, synthetic_cache):
     run_dir, out = tmp_path / "table1", tmp_path / "tables"
-    proc = _cli(["run", "table1", "--tiny", "--dir", str(run_dir), "--out", str(out),
-                 f"paths.cache_dir={synthetic_cache}"], tmp_path)
+    # the machinery of a table: plain features (the deformable convolutions are most of a CPU step)
+    light = [f"paths.cache_dir={synthetic_cache}", "model.feature=plain"]
+    proc = _cli(["run", "table1", "--tiny", "--dir", str(run_dir), "--out", str(out), *light], tmp_path)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     record = json.loads((run_dir / "0" / "eval.json").read_text())
     assert record["status"] == "ok" and record["synthetic"] is True
@@ -344,8 +345,8 @@ def test_tiny_table_runs_end_to_end_and_collects(tmp_path, synthetic_cache):
     # validation scans (here the generated set's one scan), then only the chosen epoch on the test scans
     ckpt_times = {p.name: p.stat().st_mtime_ns for p in (run_dir / "0" / "checkpoints").iterdir()}
     (run_dir / "0" / "eval.json").unlink()
-    proc = _cli(["run", "table1", "--tiny", "--dir", str(run_dir), "--out", str(out),
-                 f"paths.cache_dir={synthetic_cache}", "evaluation.epoch_selection=val",
+    proc = _cli(["run", "table1", "--tiny", "--dir", str(run_dir), "--out", str(out), *light,
+                 "evaluation.epoch_selection=val",
                  "evaluation.val_scenes=[scan1]"], tmp_path)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert {p.name: p.stat().st_mtime_ns for p in (run_dir / "0" / "checkpoints").iterdir()} == ckpt_times

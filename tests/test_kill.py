@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from cli_inputs import dtu_scan, is_temporary, perfect_recon, run_module, written
+from cli_inputs import is_temporary, perfect_recon, run_module, written
 from gcmvs.data.io import read_cam, read_image, read_pair, read_pfm
 
 pytestmark = pytest.mark.slow
@@ -27,8 +27,9 @@ HYDRA_OWN = {"config.yaml", "hydra.yaml", "overrides.yaml", "multirun.yaml"}  # 
 
 
 @pytest.fixture(scope="module")
-def scan(tmp_path_factory) -> Path:
-    return dtu_scan(tmp_path_factory.mktemp("dtu_test"), VIEWS)
+def scan(dtu_test_scan) -> Path:
+    assert len(list((dtu_test_scan / "scan1" / "cams").glob("*_cam.txt"))) == VIEWS
+    return dtu_test_scan
 
 
 def _check_readable(path: Path) -> None:

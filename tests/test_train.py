@@ -344,9 +344,11 @@ def test_amp_and_several_loggers_with_the_depth_figure(tmp_path, synthetic_cache
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     run_dir = tmp_path / "run"
+    # the light smoke (N = 2, M = 2, 8 planes, plain features): the precision and loggers are what is tested
     run_inprocess(["+experiment=smoke", "trainer.precision=bf16-mixed", "trainer.gradient_clip_val=1.0",
                    "logger=many", "logger.wandb.mode=disabled", "trainer.limit_train_batches=2",
-                   "trainer.limit_val_batches=1"], run_dir, synthetic_cache)
+                   "trainer.limit_val_batches=1", "data.num_views_net=2", "gc.num_gc_views=2",
+                   "model.ndepths=[8,8,8]", "model.feature=plain"], run_dir, synthetic_cache)
     record = _metrics(run_dir)
     assert record["status"] == "finished" and math.isfinite(record["final"]["val/abs_err_mm"])
     assert (run_dir / "csv" / "metrics.csv").is_file() and (run_dir / "csv" / "hparams.yaml").is_file()

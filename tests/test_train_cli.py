@@ -21,8 +21,10 @@ from gcmvs.lit.checkpoint import load_model
 
 pytestmark = pytest.mark.slow
 
-# a faster smoke: N = 2, M = 2 (3 views in validation), 8 planes per stage
-LIGHT = ["+experiment=smoke", "data.num_views_net=2", "gc.num_gc_views=2", "model.ndepths=[8,8,8]"]
+# a faster smoke: N = 2, M = 2 (3 views in validation), 8 planes per stage, plain features (the deformable
+# convolutions are most of a CPU step; the tests using LIGHT are about the runs, not the feature network)
+LIGHT = ["+experiment=smoke", "data.num_views_net=2", "gc.num_gc_views=2", "model.ndepths=[8,8,8]",
+         "model.feature=plain"]
 
 
 def _record(run_dir: Path) -> dict:
