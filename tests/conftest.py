@@ -25,6 +25,13 @@ def pytest_configure(config) -> None:
         torch.set_num_threads(1)
 
 
+def pytest_collection_modifyitems(session, config, items) -> None:
+    """The files with slow tests first (each file kept whole, in its order): the workers take files in this
+    order, so that the long ones do not start last."""
+    slow = {item.path for item in items if item.get_closest_marker("slow")}
+    items.sort(key=lambda item: item.path not in slow)
+
+
 @pytest.fixture(scope="session")
 def synthetic_roots(tmp_path_factory) -> dict[str, Path]:
     """A DTU training root (3 scans x 16 views) and a BlendedMVS root (2 scenes x 16 views), 128 x 160."""

@@ -370,6 +370,7 @@ def _train(model_name: str, loss_name: str, gc: str, batch: dict) -> tuple[list[
     return losses, logs
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("pipeline", list(PIPELINES))
 def test_pipeline_trains_with_and_without_gc(pipeline, dtu_batch):
     model_name, loss_name = PIPELINES[pipeline]

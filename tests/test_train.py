@@ -28,6 +28,7 @@ def _metrics(run_dir: Path) -> dict:
     return json.loads((run_dir / "metrics.json").read_text())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("experiment", "data", "monitor"), [
     ("smoke", None, "val/abs_err_mm"),
     ("synthetic_demo", None, "val/abs_err_mm"),
@@ -340,6 +341,7 @@ def test_lightning_sets_the_sampler_epoch_and_seed_zero_is_honoured(tmp_path, sy
     assert os.environ.get("PL_GLOBAL_SEED") == "0"
 
 
+@pytest.mark.slow
 def test_amp_and_several_loggers_with_the_depth_figure(tmp_path, synthetic_cache):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
