@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from gcmvs.lit.metrics import DepthErrorMetric, IntervalErrorMetric
+from gcmvs.metrics import DepthErrorMetric, IntervalErrorMetric
 
 DTU_THRESHOLDS = (2.0, 4.0, 8.0, 14.0, 20.0)
 BLENDED_THRESHOLDS = (1.0, 3.0)

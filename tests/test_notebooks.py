@@ -117,7 +117,7 @@ def run_folder(tmp_path_factory, synthetic_cache):
     config, ``metrics.json``, a fused cloud under ``reconstruction/fused``; and a DTU ground-truth root."""
     from hydra.utils import instantiate
 
-    from gcmvs.lit.callbacks import write_json
+    from gcmvs.atomic import write_json
     from gcmvs.models.reference import save_gcmvs_checkpoint
     from gcmvs.train import prepare_run_dir
 

@@ -134,8 +134,9 @@ def test_infer_views_writes_what_the_command_writes(fitted, synthetic_cache, tmp
     from omegaconf import open_dict
 
     from gcmvs.data.testsets import MVSTestDataset
-    from gcmvs.lit.checkpoint import load_model
-    from gcmvs.test import infer_views, inference_model, run
+    from gcmvs.inference import infer_views, inference_model
+    from gcmvs.models.checkpoint import load_model
+    from gcmvs.test import run
 
     root, ckpt = _test_layout(synthetic_cache), fitted / "checkpoints" / "last.ckpt"
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):

@@ -17,7 +17,7 @@ import pytest
 import torch
 
 from conftest import run_cli
-from gcmvs.lit.checkpoint import load_model
+from gcmvs.models.checkpoint import load_model
 
 pytestmark = pytest.mark.slow
 

@@ -29,10 +29,10 @@ import open3d as o3d
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure  # a bare Figure renders with Agg: no pyplot, no global backend state
 
+from gcmvs.atomic import atomic_path
 from gcmvs.data.cache import prepare_synthetic
 from gcmvs.data.datasets import crop_raw_depth
 from gcmvs.data.io import read_cam, read_depth, read_image
-from gcmvs.data.synthetic.evalgt import atomic_path
 
 __all__ = ["DEMO_DATASETS", "main", "prepare_datasets", "train", "write_preview"]
 
@@ -117,7 +117,7 @@ def write_preview(datasets: dict[str, Path], path: Path, scan: int = 1) -> Path:
     fig.suptitle("gcmvs synthetic demo data", fontsize=10)
     fig.tight_layout()
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110)
+        fig.savefig(tmp, dpi=110, format="png")
     return path
 
 
@@ -166,7 +166,7 @@ def draw_clouds(clouds: dict[str, np.ndarray], colours: dict[str, np.ndarray], g
             ax.tick_params(labelsize=6)
     fig.tight_layout()
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=100)
+        fig.savefig(tmp, dpi=100, format="png")
     return path
 
 

@@ -95,7 +95,8 @@ def _parser() -> argparse.ArgumentParser:
 def _run_blendedmvs(args: argparse.Namespace) -> None:
     import json
 
-    from gcmvs.data.io import atomic_write, read_cam, read_depth
+    from gcmvs.atomic import atomic_write
+    from gcmvs.data.io import read_cam, read_depth
     from gcmvs.evaluation.blendedmvs import evaluate_depth_maps
 
     root, pred = Path(args.root), Path(args.pred)

@@ -29,8 +29,8 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
+from gcmvs.atomic import atomic_write
 from gcmvs.config import ConfigError, check_config, register_resolvers
-from gcmvs.data.io import atomic_write
 
 log = logging.getLogger("gcmvs.train")
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
@@ -245,7 +245,8 @@ def run(cfg: DictConfig) -> float | None:
     from lightning.fabric.utilities.rank_zero import rank_zero_only
 
     from gcmvs.lit.callbacks import RunRecord
-    from gcmvs.lit.checkpoint import AtomicCheckpointIO, load_weights
+    from gcmvs.lit.checkpoint import AtomicCheckpointIO
+    from gcmvs.models.checkpoint import load_weights
 
     _quiet_lightning_logging()
     check_config(cfg, ROOT_KEYS)

@@ -2,11 +2,11 @@
 
 :func:`ensure_synthetic` returns the folder of a complete dataset for given generator settings, generating it
 when needed. A dataset is complete when its marker file (written last) holds exactly those settings and the
-generator version. Generation runs in a hidden partial folder unique to the process, which is renamed into
-place once the marker is written, so a half-written dataset is never visible under the final name; an
-exclusive ``fcntl.flock`` on a lock file beside it serialises processes that start at once (the later ones
-wait and then reuse the result), and the kernel releases the lock of a killed process, whose leftover partial
-folder the next caller removes.
+generator version. Generation runs in a hidden partial folder unique to the process
+(:func:`gcmvs.atomic.atomic_folder`), which is renamed into place once the marker is written, so a
+half-written dataset is never visible under the final name; an exclusive ``fcntl.flock`` on a lock file
+beside it serialises processes that start at once (the later ones wait and then reuse the result), and the
+kernel releases the lock of a killed process, whose leftover partial folder the next caller removes.
 """
 
 from __future__ import annotations
@@ -17,11 +17,11 @@ import logging
 import os
 import shutil
 import time
-import uuid
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 
+from gcmvs.atomic import atomic_folder, atomic_write, partial_folders
 from gcmvs.data.synthetic import FORMATS, GENERATOR_VERSION, generate
 from gcmvs.data.synthetic.layouts import check_style
 
@@ -55,14 +55,6 @@ def _is_complete(folder: Path, settings: dict) -> bool:
         return json.loads((folder / MARKER).read_text()) == settings
     except (OSError, ValueError):
         return False
-
-
-def _partials(cache_dir: Path, name: str) -> list[Path]:
-    """Leftover partial folders of ``name``: ``.{name}.partial-*`` (and the older ``.{name}.partial``)."""
-    if not cache_dir.is_dir():
-        return []
-    prefix = f".{name}.partial"
-    return [p for p in cache_dir.iterdir() if p.name == prefix or p.name.startswith(prefix + "-")]
 
 
 @contextmanager
@@ -101,33 +93,23 @@ def ensure_synthetic(cache_dir: PathLike, fmt: str, scenes: int, views: int, hei
     name = name or synthetic_name(fmt, scenes, views, height, width, seed, style)
     folder = cache_dir / name
     # Fast path without the lock (works on read-only caches): complete, and nothing left to clean up.
-    if _is_complete(folder, settings) and not _partials(cache_dir, name):
+    if _is_complete(folder, settings) and not partial_folders(folder):
         say(f"{name}: reusing {folder}")
         return folder
     cache_dir.mkdir(parents=True, exist_ok=True)
     with _locked(cache_dir / f".{name}.lock"):
         # Holding the lock, no other process is generating this name: any partial folder is stale.
-        for stale in _partials(cache_dir, name):
+        for stale in partial_folders(folder):
             shutil.rmtree(stale, ignore_errors=True)
         if _is_complete(folder, settings):  # another process finished it while this one waited
             say(f"{name}: reusing {folder}")
             return folder
-        partial = cache_dir / f".{name}.partial-{os.getpid()}-{uuid.uuid4().hex[:8]}"
         start = time.perf_counter()
-        try:
+        # an existing folder here is incomplete, or holds other settings under an explicit name: replaced
+        with atomic_folder(folder) as partial:
             generate(fmt, partial, scenes=scenes, views=views, height=height, width=width, seed=seed,
                      progress=progress, style=style)
-            marker_tmp = partial / f".{MARKER}.tmp"
-            marker_tmp.write_text(json.dumps(settings, sort_keys=True))
-            os.replace(marker_tmp, partial / MARKER)  # last: the dataset is complete
-            if folder.exists():  # incomplete, or other settings under an explicit name: move aside, delete
-                trash = cache_dir / f".{name}.partial-old-{uuid.uuid4().hex[:8]}"
-                os.rename(folder, trash)
-                shutil.rmtree(trash, ignore_errors=True)
-            os.rename(partial, folder)
-        except BaseException:
-            shutil.rmtree(partial, ignore_errors=True)
-            raise
+            atomic_write(partial / MARKER, json.dumps(settings, sort_keys=True).encode())  # last: complete
         say(f"{name}: generated {folder} in {time.perf_counter() - start:.1f} s")
     return folder
 

@@ -3,7 +3,7 @@ points of PLY clouds.
 
 Readers validate what they read and raise :class:`MVSFormatError` naming the file, the line when known and
 what was expected; a missing file raises the usual :class:`FileNotFoundError`. Writers replace their target
-atomically (temporary file in the same folder, then :func:`os.replace`), create missing parent folders, and
+atomically (:func:`gcmvs.atomic.atomic_write`), create missing parent folders, and
 raise :class:`ValueError` naming the target for data they cannot write.
 """
 
@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 import os
 import re
-import uuid
 import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -22,6 +21,7 @@ from typing import Literal
 import cv2
 import numpy as np
 
+from gcmvs.atomic import atomic_write
 from gcmvs.data.errors import MVSFormatError
 
 __all__ = [
@@ -30,7 +30,6 @@ __all__ = [
     "MVSFormatError",
     "PlyElement",
     "PlyHeader",
-    "atomic_write",
     "check_pair_views",
     "read_cam",
     "read_depth",
@@ -58,21 +57,6 @@ _ROTATION_ATOL = 1e-3
 
 
 # --- helpers
-def atomic_write(path: PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` so that readers see either the old file or the complete new one."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    # Same folder: os.replace is atomic only within one file system; "xb" honours the umask (mkstemp: 0600).
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    try:
-        with open(tmp, "xb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
 def _read_bytes(path: PathLike) -> bytes:
     data = Path(path).read_bytes()
     if not data:

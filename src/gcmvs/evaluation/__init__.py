@@ -16,7 +16,7 @@ from gcmvs.evaluation.dtu import (
     write_scores_markdown,
 )
 
-# imported on first use: the BlendedMVS metrics pull in torch and Lightning, the DTU scoring needs neither
+# imported on first use: the BlendedMVS metrics pull in torch and torchmetrics, the DTU scoring needs neither
 _LAZY = {"BLENDEDMVS_SIZE": "blendedmvs", "evaluate_depth_maps": "blendedmvs"}
 
 

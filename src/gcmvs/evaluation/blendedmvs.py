@@ -4,7 +4,7 @@ Each predicted depth map is upsampled to the ground-truth size (576 × 768 for t
 ``F.interpolate(mode="bilinear", align_corners=False)``, as that protocol does; errors are in depth intervals
 (the cam file's ``DEPTH_INTERVAL`` = (max − min) / 128). Per image: EPE = mean error, e1 / e3 = percentage of
 pixels with error strictly above 1 / 3 intervals; then the mean over images. The arithmetic is
-:class:`gcmvs.lit.metrics.IntervalErrorMetric` with ``reduction="image"``, so the keys are its keys.
+:class:`gcmvs.metrics.IntervalErrorMetric` with ``reduction="image"``, so the keys are its keys.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from gcmvs.lit.metrics import IntervalErrorMetric
+from gcmvs.metrics import IntervalErrorMetric
 
 __all__ = ["BLENDEDMVS_SIZE", "evaluate_depth_maps", "upsample_depth"]
 

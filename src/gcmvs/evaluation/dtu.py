@@ -41,8 +41,9 @@ import numpy as np
 import scipy.io
 from scipy.spatial import cKDTree
 
+from gcmvs.atomic import atomic_write
 from gcmvs.data.errors import MVSFormatError
-from gcmvs.data.io import atomic_write, read_ply_points
+from gcmvs.data.io import read_ply_points
 
 __all__ = [
     "BLOCK_MM",

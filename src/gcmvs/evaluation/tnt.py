@@ -37,8 +37,9 @@ from pathlib import Path
 import numpy as np
 import open3d as o3d
 
+from gcmvs.atomic import atomic_write
 from gcmvs.data.errors import MVSFormatError
-from gcmvs.data.io import atomic_write, read_cam, read_pair
+from gcmvs.data.io import read_cam, read_pair
 from gcmvs.evaluation.dtu import read_points, require_file
 
 __all__ = ["ICP_CRITERIA", "TAU", "TNT_SCENES", "align_trajectory", "evaluate_tnt", "evaluate_tnt_scenes",

@@ -19,7 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-from gcmvs.data.io import atomic_write
+from gcmvs.atomic import atomic_write
 from gcmvs.experiments.collect import PLAN, read_jobs, write_outputs
 from gcmvs.experiments.tables import Table, TableError, load_tables
 

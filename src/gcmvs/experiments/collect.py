@@ -19,7 +19,7 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from gcmvs.data.io import atomic_write
+from gcmvs.atomic import atomic_write
 from gcmvs.experiments.tables import Row, Table, TableError
 
 __all__ = ["CSV_HEADER", "EVAL_RECORD", "PLAN", "JobResult", "collect", "read_jobs", "to_csv", "to_markdown",

@@ -43,8 +43,8 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import InterpolationResolutionError
 
+from gcmvs.atomic import write_json
 from gcmvs.config import ConfigError, register_resolvers
-from gcmvs.data.io import atomic_write
 from gcmvs.experiments.collect import EVAL_RECORD
 
 __all__ = ["EPOCH_SELECTIONS", "EVAL_RECORD", "best_epoch", "epoch_checkpoints", "main", "run_job",
@@ -78,7 +78,7 @@ def _read_json(path: Path) -> dict:
 
 
 def _write_record(job_dir: Path, record: dict) -> None:
-    atomic_write(job_dir / EVAL_RECORD, (json.dumps(record, indent=2, sort_keys=True) + "\n").encode())
+    write_json(job_dir / EVAL_RECORD, record)
 
 
 def _train(cfg: DictConfig, job_dir: Path) -> Path:
@@ -138,7 +138,7 @@ def score_epochs(ckpts: list[Path], folder: Path, score: Callable[[Path, Path], 
             except ValueError as err:
                 record.update(status="failed", metrics=None, error=str(err).strip().splitlines()[-1])
                 log.warning("epoch %d: %s", record["epoch"], record["error"])
-            atomic_write(path, (json.dumps(record, indent=2, sort_keys=True) + "\n").encode())
+            write_json(path, record)
         records.append(record)
         if after is not None:
             after(records)

@@ -43,7 +43,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from gcmvs.data.io import atomic_write
+from gcmvs.atomic import atomic_path, atomic_write
 from gcmvs.train import _newest_checkpoint
 
 Curve = list[tuple[int, float]]  # (optimiser steps taken, validation value), increasing steps
@@ -398,7 +398,7 @@ def _validation_errors(run_dir: Path, ckpt: Path, batches: int) -> tuple[np.ndar
     from hydra.utils import instantiate
     from omegaconf import OmegaConf
 
-    from gcmvs.lit.checkpoint import load_weights
+    from gcmvs.models.checkpoint import load_weights
 
     cfg = OmegaConf.load(run_dir / "run_config.yaml")
     OmegaConf.update(cfg, "paths.root_dir", os.getcwd())  # what ${hydra:runtime.cwd} was for the run
@@ -432,9 +432,8 @@ def run_warmstart(seeds: Sequence[int], out: Path, pretrain_steps: int, steps: i
         newest = _newest_checkpoint(pre_dir)
         if newest is None:
             raise StudyError(f"{pre_dir}: finished, but no step checkpoint to warm-start from")
-        tmp = warm.with_name(f".{warm.name}.{os.getpid()}.tmp")
-        shutil.copyfile(newest, tmp)
-        os.replace(tmp, warm)
+        with atomic_path(warm) as tmp:
+            shutil.copyfile(newest, tmp)
     pre_curves = with_consistent(read_curves(*run_logs(pre_dir)))
     curves: dict[tuple[str, int], dict[str, Curve]] = {}
     for seed in seeds:

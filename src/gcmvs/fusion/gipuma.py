@@ -27,8 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
+from gcmvs.atomic import atomic_write
 from gcmvs.data.errors import MVSFormatError
-from gcmvs.data.io import atomic_write, read_cam, read_depth, read_pfm
+from gcmvs.data.io import read_cam, read_depth, read_pfm
 from gcmvs.fusion.scene import SceneFiles, scene_files
 
 __all__ = ["FUSIBILE_ENV", "GIPUMA_DEFAULTS", "dmb_bytes", "export_gipuma", "fusibile_command", "gipuma_fuse",

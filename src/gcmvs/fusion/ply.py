@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import os
 import re
-import uuid
-from pathlib import Path
 
 import numpy as np
+
+from gcmvs.atomic import atomic_path
 
 __all__ = ["PLY_VERTEX", "ply_name", "write_ply"]
 
@@ -21,7 +21,7 @@ _CHUNK = 2**20  # vertices packed and written at a time
 
 
 def write_ply(path: str | os.PathLike, points: np.ndarray, colours: np.ndarray) -> None:
-    """Write a coloured point cloud, replacing ``path`` atomically (temporary file, then :func:`os.replace`).
+    """Write a coloured point cloud, replacing ``path`` atomically (:func:`gcmvs.atomic.atomic_path`).
 
     Args:
         path: target ``.ply`` (parent folders are created).
@@ -36,22 +36,14 @@ def write_ply(path: str | os.PathLike, points: np.ndarray, colours: np.ndarray) 
         raise ValueError(f"{os.fspath(path)}: colours must be uint8, got {colours.dtype}")
     properties = "".join(f"property {_PLY_TYPES[PLY_VERTEX[n].str]} {n}\n" for n in PLY_VERTEX.names)
     header = f"ply\nformat binary_little_endian 1.0\nelement vertex {len(points)}\n{properties}end_header\n"
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    try:
-        with open(tmp, "xb") as f:
-            f.write(header.encode("ascii"))
-            for start in range(0, len(points), _CHUNK):  # bounded memory: no copy of a whole large cloud
-                # the packed records as bytes: two block copies instead of one strided copy per field
-                vertices = np.empty((len(points[start : start + _CHUNK]), PLY_VERTEX.itemsize), np.uint8)
-                vertices[:, :12] = np.ascontiguousarray(points[start : start + _CHUNK], "<f4").view(np.uint8)
-                vertices[:, 12:] = colours[start : start + _CHUNK]
-                vertices.tofile(f)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp, open(tmp, "xb") as f:
+        f.write(header.encode("ascii"))
+        for start in range(0, len(points), _CHUNK):  # bounded memory: no copy of a whole large cloud
+            # the packed records as bytes: two block copies instead of one strided copy per field
+            vertices = np.empty((len(points[start : start + _CHUNK]), PLY_VERTEX.itemsize), np.uint8)
+            vertices[:, :12] = np.ascontiguousarray(points[start : start + _CHUNK], "<f4").view(np.uint8)
+            vertices[:, 12:] = colours[start : start + _CHUNK]
+            vertices.tofile(f)
 
 
 def ply_name(scene: str, dataset: str = "dtu") -> str:

@@ -12,10 +12,8 @@ It is rewritten atomically after every validation and at the end, so a killed ru
 
 from __future__ import annotations
 
-import json
 import math
 import os
-import uuid
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -26,15 +24,9 @@ from lightning.pytorch.callbacks import RichProgressBar
 from lightning.pytorch.loggers import TensorBoardLogger, WandbLogger
 from matplotlib.figure import Figure
 
-__all__ = ["DepthFigureCallback", "ProgressBar", "RunRecord", "depth_figure", "write_json"]
+from gcmvs.atomic import atomic_path, write_json
 
-
-def write_json(path: Path, payload: Mapping) -> None:
-    """Replace ``path`` atomically with ``payload`` as indented JSON."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    tmp.write_text(json.dumps(payload, indent=2, sort_keys=True, default=str) + "\n")
-    os.replace(tmp, path)
+__all__ = ["DepthFigureCallback", "ProgressBar", "RunRecord", "depth_figure"]
 
 
 def _number(value) -> float | None:
@@ -209,10 +201,8 @@ class DepthFigureCallback(L.Callback):
                  f"step {trainer.global_step}")
         fig = depth_figure(image.clip(0, 1), stages, max_penalty, title)
         path = self.folder / f"val_epoch{trainer.current_epoch:03d}_step{trainer.global_step:07d}.png"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.stem}.{uuid.uuid4().hex}.png")
-        fig.savefig(tmp, dpi=90)
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=90, format="png")
         self.last_path = path
         array = None
         for logger in trainer.loggers:

@@ -22,9 +22,9 @@ import torch
 from torch import Tensor, nn
 from torchmetrics import MeanMetric
 
-from gcmvs.lit.metrics import DepthErrorMetric, IntervalErrorMetric
 from gcmvs.lit.optim import warmup_multistep
 from gcmvs.losses import MultiStageLoss
+from gcmvs.metrics import DepthErrorMetric, IntervalErrorMetric
 
 __all__ = ["MVSModule", "NonFiniteLossError"]
 
@@ -155,7 +155,7 @@ class MVSModule(L.LightningModule):
 
     # --- checkpoints
     def on_save_checkpoint(self, checkpoint: dict) -> None:
-        # what gcmvs.lit.checkpoint.load_model needs to rebuild the bare network without the config
+        # what gcmvs.models.checkpoint.load_model needs to rebuild the bare network without the config
         cls = type(self.model)
         checkpoint["gcmvs"] = {"model_class": f"{cls.__module__}.{cls.__qualname__}",
                                "model_hparams": dict(getattr(self.model, "hparams", {}))}

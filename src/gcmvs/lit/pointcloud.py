@@ -2,7 +2,7 @@
 
 After the validation of every ``every_n_epochs``-th epoch, :class:`PointCloudMetrics` runs the evaluation
 pipeline in this process on the current weights — inference with the test-time cascade settings
-(:func:`gcmvs.test.infer_views`), fusion (:func:`gcmvs.fusion.fuse_scene`) and the DTU scorer
+(:func:`gcmvs.inference.infer_views`), fusion (:func:`gcmvs.fusion.fuse_scene`) and the DTU scorer
 (:func:`gcmvs.evaluation.evaluate_dtu` against :func:`gcmvs.evaluation.load_dtu_gt`) — and logs, through
 ``pl_module.log`` (hence every logger, ``trainer.callback_metrics`` and ``metrics.json``)::
 
@@ -43,9 +43,9 @@ import torch
 from lightning.pytorch.utilities import rank_zero_info
 from torch import nn
 
+from gcmvs.atomic import write_json
 from gcmvs.config import ConfigError
 from gcmvs.data.datasets import dtu_scan_name
-from gcmvs.lit.callbacks import write_json
 
 __all__ = ["PREFIX", "PointCloudMetrics", "pointcloud_metrics"]
 
@@ -106,7 +106,7 @@ class PointCloudMetrics(L.Callback):
                  fusion: Mapping | None = None, precision: str | int = 32, batch_size: int = 1,
                  num_workers: int = 0) -> None:
         from gcmvs.fusion import fusion_params
-        from gcmvs.test import autocast_dtype
+        from gcmvs.inference import autocast_dtype
 
         if isinstance(every_n_epochs, bool) or not isinstance(every_n_epochs, int) or every_n_epochs < 1:
             raise ConfigError(f"{KEY}.every_n_epochs must be an integer >= 1, got {every_n_epochs!r}")
@@ -209,7 +209,7 @@ class PointCloudMetrics(L.Callback):
         Returns:
             one row per scan: ``{"scan", "n_fused", **evaluate_dtu(...)}`` (NaN scores without points).
         """
-        from gcmvs.test import infer_views, inference_model
+        from gcmvs.inference import infer_views, inference_model
 
         if self.dataset is None:
             raise RuntimeError("PointCloudMetrics: setup() has not run (it is a Lightning callback)")

@@ -14,13 +14,13 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import torch
 from torch import Tensor
 
+from gcmvs.atomic import atomic_path
 from gcmvs.geometry import projection_matrix
 from gcmvs.models.gcmvsnet import STAGES, GCMVSNet
 
@@ -153,14 +153,8 @@ def save_gcmvs_checkpoint(model: GCMVSNet, path: str | os.PathLike, force: bool 
     if path.exists() and not force:
         raise FileExistsError(f"{path}: exists (pass force=True / --force to overwrite)")
     payload = {"state_dict": model.state_dict(), "hparams": dict(model.hparams), "format": GCMVS_FORMAT}
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(payload, f)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp:
+        torch.save(payload, tmp)
 
 
 def load_gcmvs_checkpoint(path: str | os.PathLike) -> GCMVSNet:

@@ -8,9 +8,6 @@ evaluator can be tested against geometry that is known exactly.
 from __future__ import annotations
 
 import os
-import uuid
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -18,27 +15,15 @@ import open3d as o3d
 import scipy.io
 from scipy import ndimage
 
+from gcmvs.atomic import atomic_path
 from gcmvs.data.synthetic.scene import Scene, sample_surface
 from gcmvs.data.synthetic.viewselect import visibility
 
-__all__ = ["OBS_MARGIN_MM", "OBS_RES_MM", "atomic_path", "observed_volume", "stl_points", "write_dtu_eval_gt"]
+__all__ = ["OBS_MARGIN_MM", "OBS_RES_MM", "observed_volume", "stl_points", "write_dtu_eval_gt"]
 
 # The "_10" of ObsMask{n}_10.mat: the observed volume is what lies within 10 mm of an observed surface point.
 OBS_MARGIN_MM = 10.0
 OBS_RES_MM = 2.0  # voxel size of the observation mask
-
-
-@contextmanager
-def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
-    """Yield a temporary path beside ``path`` (same suffix); move it onto ``path`` once the body succeeded."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{uuid.uuid4().hex}{path.suffix}")
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 def stl_points(scene: Scene, rng: np.random.Generator, spacing_mm: float, extrinsics: np.ndarray,
@@ -97,11 +82,12 @@ def write_dtu_eval_gt(root: str | os.PathLike, scan: int, points: np.ndarray, pl
     """
     root = Path(root)
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    with atomic_path(root / "Points" / "stl" / f"stl{scan:03d}_total.ply") as tmp:
+    with atomic_path(root / "Points" / "stl" / f"stl{scan:03d}_total.ply", suffix=".ply") as tmp:
         if not o3d.io.write_point_cloud(str(tmp), cloud, write_ascii=False):
             raise OSError(f"{tmp}: open3d could not write the point cloud")
     mask, bb = observed_volume(points, res, margin)
     with atomic_path(root / "ObsMask" / f"ObsMask{scan}_10.mat") as tmp:
-        scipy.io.savemat(tmp, {"ObsMask": mask, "BB": bb, "Res": np.float64(res)}, do_compression=True)
+        scipy.io.savemat(tmp, {"ObsMask": mask, "BB": bb, "Res": np.float64(res)}, appendmat=False,
+                         do_compression=True)
     with atomic_path(root / "ObsMask" / f"Plane{scan}.mat") as tmp:
-        scipy.io.savemat(tmp, {"P": np.asarray(plane, np.float64).reshape(4, 1)})
+        scipy.io.savemat(tmp, {"P": np.asarray(plane, np.float64).reshape(4, 1)}, appendmat=False)

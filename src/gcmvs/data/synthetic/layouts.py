@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from gcmvs.atomic import atomic_path
 from gcmvs.data.io import Camera, write_cam, write_image, write_pair, write_pfm
 from gcmvs.data.synthetic.cameras import (
     camera_centres,
@@ -34,7 +35,7 @@ from gcmvs.data.synthetic.cameras import (
     raw_from_crop,
     scale_intrinsics,
 )
-from gcmvs.data.synthetic.evalgt import atomic_path, stl_points, write_dtu_eval_gt
+from gcmvs.data.synthetic.evalgt import stl_points, write_dtu_eval_gt
 from gcmvs.data.synthetic.render import Hits, Renderer, shade
 from gcmvs.data.synthetic.scene import (
     EASY,

@@ -1,0 +1,202 @@
+"""Inference as a library: a checkpoint's network, test-time cascade settings, and the depth maps of every
+reference view of a test set — what ``python -m gcmvs.test``, the point-cloud callback
+(:mod:`gcmvs.lit.pointcloud`), the experiments job and the demo run.
+
+For every reference view of every scene :func:`infer_views` writes, under ``out/{scene}/`` (what fusion
+reads)::
+
+    depth_est/{v:08d}.pfm     stage-3 depth at network-input resolution (+ .png preview, one scale per scene)
+    confidence/{v:08d}.pfm    conf_3 · up(conf_1) · up(conf_2): the product of the stages' confidences,
+                              stages 1-2 upsampled bilinearly (as the reference) (+ .png preview)
+    cams/{v:08d}_cam.txt      K at that resolution, the extrinsic, the hypotheses' range
+    images/{v:08d}.jpg        the network-input image
+    pair.txt                  the scene's view selection
+
+Views already written are skipped unless ``overwrite``; every file is written atomically, the camera last.
+No Lightning here: a checkpoint is read by :mod:`gcmvs.models.checkpoint`.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from gcmvs.config import ConfigError
+
+if TYPE_CHECKING:
+    import torch
+    from torch import nn
+
+    from gcmvs.data.testsets import MVSTestDataset
+
+__all__ = ["OUTPUTS", "autocast_dtype", "confidence_product", "infer_checkpoint", "infer_views",
+           "inference_model", "resolve_device"]
+
+log = logging.getLogger("gcmvs.inference")
+OUTPUTS = ("depth_est/{v:08d}.pfm", "confidence/{v:08d}.pfm", "cams/{v:08d}_cam.txt", "images/{v:08d}.jpg")
+
+
+def _done(folder: Path, view: int) -> bool:
+    return all((folder / name.format(v=view)).is_file() for name in OUTPUTS)
+
+
+def _colour(values, lo: float, hi: float, cmap: str):
+    """uint8 RGB preview of ``values`` on the fixed scale [lo, hi]."""
+    import numpy as np
+    from matplotlib import colormaps
+
+    scaled = np.clip((values - lo) / max(hi - lo, 1e-12), 0, 1)
+    return (colormaps[cmap](scaled)[..., :3] * 255).astype(np.uint8)
+
+
+def confidence_product(outputs: dict) -> torch.Tensor:
+    """``[B, H, W]``: stage-3 confidence times the bilinearly upsampled stage-1 and stage-2 confidences."""
+    import torch.nn.functional as F
+
+    last = outputs["stage3"]["confidence"]
+    conf = last.float()
+    for stage in ("stage1", "stage2"):
+        c = outputs[stage]["confidence"].float()[:, None]
+        conf = conf * F.interpolate(c, size=last.shape[-2:], mode="bilinear", align_corners=False)[:, 0]
+    return conf
+
+
+def inference_model(model: nn.Module, ndepths: Sequence[int] | None = None,
+                    depth_interval_ratios: Sequence[float] | None = None) -> nn.Module:
+    """A new network of ``model``'s class with the test-time cascade settings and the same weights.
+
+    Args:
+        model: a gcmvs network (its ``hparams`` rebuild it).
+        ndepths, depth_interval_ratios: planes and interval ratios per stage; ``None`` keeps ``model``'s.
+
+    Returns:
+        the new network, on the CPU, in training mode (move it and call ``eval()``).
+    """
+    import torch
+
+    cascade = {k: list(v) for k, v in (("ndepths", ndepths), ("depth_interval_ratios", depth_interval_ratios))
+               if v is not None}
+    # ordinary parameters even when called under inference mode (a Lightning validation hook): inference
+    # tensors could not be updated in place outside it
+    with torch.inference_mode(False):
+        copy = type(model)(**{**model.hparams, **cascade})
+        copy.load_state_dict(model.state_dict())
+    return copy
+
+
+def autocast_dtype(precision: str | int) -> torch.dtype | None:
+    """The autocast dtype of ``precision`` ``32`` (none), ``bf16`` or ``16``."""
+    import torch
+
+    dtype = {"32": None, "bf16": torch.bfloat16, "16": torch.float16}.get(str(precision), "bad")
+    if dtype == "bad":
+        raise ConfigError(f"precision={precision}: expected 32, bf16 or 16")
+    return dtype
+
+
+def _depth_ranges(dataset: MVSTestDataset) -> dict[str, tuple[float, float]]:
+    """Per scene ``(lo, hi)``: one depth colour scale for the scene's previews."""
+    ranges = {}
+    for scene, cams in dataset.cameras.items():
+        lo = min(c.depth_min for c in cams.values())
+        hi = max(c.depth_max or c.depth_min + c.depth_interval * (c.depth_num or dataset.num_depth)
+                 for c in cams.values())
+        ranges[scene] = (lo, hi)
+    return ranges
+
+
+def infer_views(model: nn.Module, dataset: MVSTestDataset, out: str | os.PathLike, device: torch.device,
+                dtype: torch.dtype | None = None, batch_size: int = 1, num_workers: int = 0,
+                overwrite: bool = False, progress: bool = True) -> int:
+    """Infer every reference view of ``dataset`` and write the per-view outputs (module docstring).
+
+    Args:
+        model: the network, already on ``device`` and in eval mode (e.g. :func:`inference_model`).
+        dataset: the test scenes.
+        out: output folder; each scene goes to ``out / scene``.
+        device: where the network runs.
+        dtype: autocast dtype (:func:`autocast_dtype`); ``None``: float32.
+        batch_size, num_workers: of the DataLoader over the views to infer.
+        overwrite: infer views that are already written too.
+        progress: show a progress bar.
+
+    Returns:
+        the number of views inferred.
+    """
+    import numpy as np
+    import torch
+    from tqdm import tqdm
+
+    from gcmvs.atomic import atomic_write
+    from gcmvs.data.io import Camera, write_cam, write_image, write_pfm
+
+    out = Path(out)
+    todo = [i for i, (scene, ref, _) in enumerate(dataset.samples)
+            if overwrite or not _done(out / scene, ref)]
+    log.info("%d of %d views to infer (%d already written) into %s", len(todo), len(dataset.samples),
+             len(dataset.samples) - len(todo), out)
+    for scene in dataset.scenes:  # the scene's view selection (atomic: a kill never leaves half of it)
+        atomic_write(out / scene / "pair.txt", (dataset.root / scene / dataset.pair_file).read_bytes())
+    ranges = _depth_ranges(dataset)
+
+    # its own generator: iterating draws a seed, which must not come from (and shift) a training run's RNG
+    loader = torch.utils.data.DataLoader(torch.utils.data.Subset(dataset, todo), batch_size=batch_size,
+                                         num_workers=num_workers, shuffle=False, generator=torch.Generator())
+    with torch.no_grad(), tqdm(total=len(todo), desc="inference", unit="view", disable=not progress) as bar:
+        for batch in loader:
+            tensors = {k: v.to(device) for k, v in batch.items() if isinstance(v, torch.Tensor)}
+            with torch.autocast(device.type, dtype=dtype, enabled=dtype is not None):
+                outputs = model(tensors)
+            depth = outputs["stage3"]["depth"].float().cpu().numpy()
+            conf = confidence_product(outputs).cpu().numpy()
+            for b, (scene, ref) in enumerate(zip(batch["scan"], batch["ref_view"].tolist(), strict=True)):
+                folder = out / scene
+                image = (batch["imgs"][b, 0].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+                values = tensors["depth_values"][b].double().cpu().numpy()
+                file_cam = dataset.cameras[scene][ref]  # float64, as read: K scaled to the output size
+                (height, width), (h, w) = batch["original_size"][b].tolist(), depth[b].shape
+                k = file_cam.intrinsic * np.array([[w / width], [h / height], [1.0]])
+                cam = Camera(file_cam.extrinsic, k, depth_min=float(values[0]),
+                             depth_interval=float(values[1] - values[0]), depth_num=len(values),
+                             depth_max=float(values[-1]))
+                write_pfm(folder / "depth_est" / f"{ref:08d}.pfm", depth[b])
+                write_pfm(folder / "confidence" / f"{ref:08d}.pfm", conf[b])
+                preview = _colour(depth[b], *ranges[scene], "viridis")
+                write_image(folder / "depth_est" / f"{ref:08d}.png", preview)
+                write_image(folder / "confidence" / f"{ref:08d}.png", _colour(conf[b], 0, 1, "magma"))
+                write_image(folder / "images" / f"{ref:08d}.jpg", image)
+                write_cam(folder / "cams" / f"{ref:08d}_cam.txt", cam)  # last: marks the view as done
+                bar.update()
+    return len(todo)
+
+
+def resolve_device(name: str) -> torch.device:
+    """``auto`` (CUDA when available, else the CPU) or a torch device name (``cpu``, ``cuda:1``, ...)."""
+    import torch
+
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def infer_checkpoint(ckpt: str | os.PathLike, dataset: MVSTestDataset, out: str | os.PathLike,
+                     cascade: dict | None = None, device: str = "auto", precision: str | int = 32,
+                     batch_size: int = 1, num_workers: int = 0, overwrite: bool = False,
+                     progress: bool = True) -> int:
+    """The network of the checkpoint ``ckpt`` (any format :func:`gcmvs.models.checkpoint.load_model` reads)
+    with the test-time ``cascade`` settings (``ndepths``, ``depth_interval_ratios``; missing or None: the
+    checkpoint's), then :func:`infer_views` into ``out`` on ``device`` (:func:`resolve_device`) under the
+    autocast of ``precision`` (:func:`autocast_dtype`).
+
+    Returns:
+        the number of views inferred.
+    """
+    from gcmvs.models.checkpoint import load_model
+
+    dtype = autocast_dtype(precision)  # a bad precision fails before the checkpoint is read
+    target = resolve_device(device)
+    model = inference_model(load_model(ckpt), **(cascade or {})).to(target).eval()
+    return infer_views(model, dataset, out, target, dtype, batch_size, num_workers, overwrite, progress)
