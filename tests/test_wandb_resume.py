@@ -17,7 +17,8 @@ pytestmark = pytest.mark.slow
 
 
 def test_the_wandb_id_belongs_to_the_run_folder(tmp_path):
-    from gcmvs.train import WANDB_ID, _logger_run_id, wandb_run_id
+    from gcmvs.runs import WANDB_ID
+    from gcmvs.train import _logger_run_id, wandb_run_id
 
     a, b = tmp_path / "a", tmp_path / "b"
     assert wandb_run_id(a, rank_zero=False) is None and not (a / WANDB_ID).exists()  # other ranks only read

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import subprocess
 import sys
 import time
@@ -33,6 +32,7 @@ from gcmvs.atomic import atomic_path
 from gcmvs.data.cache import prepare_synthetic
 from gcmvs.data.datasets import crop_raw_depth
 from gcmvs.data.io import read_cam, read_depth, read_image
+from gcmvs.runs import BEST_CHECKPOINT, CSV_LOG, run_record
 
 __all__ = ["DEMO_DATASETS", "main", "prepare_datasets", "train", "write_preview"]
 
@@ -124,7 +124,7 @@ def write_preview(datasets: dict[str, Path], path: Path, scan: int = 1) -> Path:
 def _validation_curve(run_dir: Path) -> list[dict[str, float]]:
     """Every validation row of the run's CSV log (step, epoch and the val/* columns)."""
     rows = []
-    with open(run_dir / "csv" / "metrics.csv", newline="") as f:
+    with open(run_dir / CSV_LOG, newline="") as f:
         for row in csv.DictReader(f):
             if row.get("val/abs_err_mm"):
                 rows.append({k.removeprefix("val/"): float(v) for k, v in row.items()
@@ -143,7 +143,7 @@ def train(run_dir: Path, overrides: list[str] | None = None) -> dict:
     print(f"[demo] {' '.join(['python', *command[1:]])}")
     if subprocess.run(command).returncode != 0:
         raise RuntimeError(f"the demo training failed; see {run_dir}")
-    return json.loads((run_dir / "metrics.json").read_text())
+    return run_record(run_dir)
 
 
 def draw_clouds(clouds: dict[str, np.ndarray], colours: dict[str, np.ndarray], gt: dict[str, np.ndarray],
@@ -172,8 +172,8 @@ def draw_clouds(clouds: dict[str, np.ndarray], colours: dict[str, np.ndarray], g
 
 def reconstruct(checkpoint: Path, dtu_test: Path, out: Path, scans: list[int]) -> list[dict]:
     """Depth maps (``gcmvs.test``), fused clouds and DTU scores of ``scans`` of the DTU-test-layout folder."""
-    from gcmvs.evaluation import evaluate_dtu, load_dtu_gt, write_scores_csv, write_scores_markdown
-    from gcmvs.fusion import fuse_scene, ply_name
+    from gcmvs.evaluation import load_dtu_gt, write_scores_csv, write_scores_markdown
+    from gcmvs.reconstruct import reconstruct_dtu
 
     names = ",".join(f"scan{n}" for n in scans)
     command = [sys.executable, "-m", "gcmvs.test", f"scenes.root={dtu_test}", f"scenes.scenes=[{names}]",
@@ -182,23 +182,20 @@ def reconstruct(checkpoint: Path, dtu_test: Path, out: Path, scans: list[int]) -
     print(f"[demo] {' '.join(['python', *command[1:]])}")
     if subprocess.run(command).returncode != 0:
         raise RuntimeError(f"the demo inference failed; see {out / 'test_run'}")
-    rows, clouds, colours, gts = [], {}, {}, {}
+    clouds, colours = {}, {}
     print("[demo] fusion: normal (lenient, for the barely trained demo model); the paper's DTU tables fuse "
           "with fusibile (python -m gcmvs.fusion SCENE --method fusibile)")
-    for scan in scans:
-        cloud = fuse_scene(out / "depth" / f"scan{scan}", "normal")
-        cloud.write(out / "fused" / ply_name(f"scan{scan}"))
-        gt = load_dtu_gt(dtu_test, scan)
-        name = f"scan{scan}"
-        clouds[name], colours[name], gts[name] = cloud.points, cloud.colours, gt.stl
-        if len(cloud.points) == 0:
-            print(f"[demo] scan{scan}: no point passed the fusion checks (the demo model is barely trained)")
-            continue
-        rows.append({"scan": scan, **evaluate_dtu(cloud.points, gt)})
-    if rows:
-        write_scores_csv(rows, out / "dtu_scores.csv")
-        write_scores_markdown(rows, out / "dtu_scores.md")
+
+    def keep(scan: int, cloud) -> None:
+        clouds[f"scan{scan}"], colours[f"scan{scan}"] = cloud.points, cloud.colours
+
+    # a scan without fused points scores NaN (gcmvs.reconstruct), and so do the means
+    rows = reconstruct_dtu(out / "depth", scans, dtu_test, out / "fused", {"method": "normal"}, tag="[demo]",
+                           on_cloud=keep)
+    write_scores_csv(rows, out / "dtu_scores.csv")
+    write_scores_markdown(rows, out / "dtu_scores.md")
     if any(len(c) for c in clouds.values()):
+        gts = {f"scan{scan}": load_dtu_gt(dtu_test, scan).stl for scan in scans}
         draw_clouds(clouds, colours, gts, out / "clouds.png")
     return rows
 
@@ -244,7 +241,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"[demo] depth figure (image, GT, prediction, error, GC penalty per stage): {figures[-1]}")
 
     recon = run_dir / "reconstruction"
-    rows = reconstruct(run_dir / "checkpoints" / "best.ckpt", datasets["dtu_test"], recon,
+    rows = reconstruct(run_dir / BEST_CHECKPOINT, datasets["dtu_test"], recon,
                        sorted(int(p.name.removeprefix("scan")) for p in datasets["dtu_test"].glob("scan*")))
     for row in rows:
         print(f"[demo] scan{row['scan']}: {row['n_points']:,} fused points; DTU accuracy "

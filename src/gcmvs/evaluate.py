@@ -93,38 +93,12 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _run_blendedmvs(args: argparse.Namespace) -> None:
-    import json
+    from gcmvs.evaluation.blendedmvs import score_blendedmvs, write_blendedmvs_scores
 
-    from gcmvs.atomic import atomic_write
-    from gcmvs.data.io import read_cam, read_depth
-    from gcmvs.evaluation.blendedmvs import evaluate_depth_maps
-
-    root, pred = Path(args.root), Path(args.pred)
-    scenes = (root / args.scenes).read_text().split()
-
-    views = []
-    for scene in scenes:
-        found = sorted((pred / scene / "depth_est").glob("*.pfm"))
-        if not found:
-            raise FileNotFoundError(f"{pred / scene / 'depth_est'}: no predicted depth maps of {scene}")
-        views += [(scene, path) for path in found]
-
-    def pairs():
-        for scene, path in views:
-            cam = read_cam(root / scene / "cams" / f"{path.stem}_cam.txt", depth_line="min_max")
-            gt = read_depth(root / scene / "rendered_depth_maps" / path.name)
-            mask = (gt > cam.depth_min) & (gt < cam.depth_max)
-            yield read_depth(path), gt, mask, (cam.depth_max - cam.depth_min) / args.num_depth
-
-    # predictions are upsampled to the ground truth's size: 576x768 for the real low-res set
-    size = read_depth(root / views[0][0] / "rendered_depth_maps" / views[0][1].name).shape
-    scores = evaluate_depth_maps(pairs(), out_size=size)
-    out = Path(args.out)
-    record = json.dumps({"scenes": scenes, "num_depth": args.num_depth, **scores}, indent=2) + "\n"
-    atomic_write(out / "blendedmvs_scores.json", record.encode())
+    scores = score_blendedmvs(args.pred, args.root, args.scenes, args.num_depth)
+    path = write_blendedmvs_scores(scores, args.out)
     print(f"EPE {scores['epe_intervals']:.4f} intervals, e1 {scores['e1_pct_above_1_interval']:.2f} %, "
-          f"e3 {scores['e3_pct_above_3_intervals']:.2f} % over {scores['n_images']} images; "
-          f"{out / 'blendedmvs_scores.json'}")
+          f"e3 {scores['e3_pct_above_3_intervals']:.2f} % over {scores['n_images']} images; {path}")
 
 
 def _run_dtu(args: argparse.Namespace) -> None:

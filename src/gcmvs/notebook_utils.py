@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from gcmvs.runs import RUN_RECORD
+
 __all__ = ["CURVES_HEADER", "TABLE_HEADER", "input_path", "newest_run", "project_root", "read_curves",
            "read_table", "run_config", "seed_bands"]
 
@@ -52,9 +54,9 @@ def input_path(env: str, default: str | Path, what: str, hint: str) -> Path:
 def newest_run(runs: Path) -> Path:
     """The newest run folder under ``runs`` (``make demo``'s ``outputs/demo/runs/<time>``: names sort by time)
     that holds a ``metrics.json``; ``runs`` itself when it is a run folder."""
-    if (runs / "metrics.json").is_file():
+    if (runs / RUN_RECORD).is_file():
         return runs
-    found = sorted(p for p in runs.iterdir() if (p / "metrics.json").is_file()) if runs.is_dir() else []
+    found = sorted(p for p in runs.iterdir() if (p / RUN_RECORD).is_file()) if runs.is_dir() else []
     if not found:
         raise FileNotFoundError(f"{runs}: no run folder (with metrics.json) in it. Run `make demo` first.")
     return found[-1]

@@ -1,9 +1,8 @@
 """``python -m gcmvs.train [+experiment=NAME] [overrides]``: the training entry point (Hydra + Lightning).
 
 One run = one folder (``hydra.run.dir``; in a sweep, ``hydra.sweep.dir/N``) holding everything it writes:
-``checkpoints/`` (``last.ckpt``, per-epoch, every-N-steps and best), ``metrics.json`` (status, final and best
-metrics), ``metrics.csv`` (and TensorBoard / wandb files when those loggers are on), ``images/`` (depth
-figures), ``run_config.yaml`` and the Hydra ``.hydra/`` record.
+``checkpoints/``, ``metrics.json`` (status, final and best metrics), the CSV log, ``images/``,
+``run_config.yaml`` and the Hydra ``.hydra/`` record — the layout and the status of :mod:`gcmvs.runs`.
 
 Resuming: rerunning a command in the same run folder continues from its newest checkpoint (this is what a
 SLURM requeue does); ``ckpt_path=last`` continues the newest unfinished run of the same command (same
@@ -16,7 +15,6 @@ folders. With wandb, a run folder keeps its wandb run id (``wandb_id.txt``), so 
 
 from __future__ import annotations
 
-import json
 import logging
 import secrets
 import subprocess
@@ -29,6 +27,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
+from gcmvs import runs
 from gcmvs.atomic import atomic_write
 from gcmvs.config import ConfigError, check_config, register_resolvers
 
@@ -36,50 +35,14 @@ log = logging.getLogger("gcmvs.train")
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 ROOT_KEYS = {"data", "model", "loss", "gc", "module", "callbacks", "logger", "trainer", "paths", "task_name",
              "seed", "ckpt_path", "init_ckpt", "train", "monitor", "monitor_mode", "tags"}
-CONFIG_SNAPSHOT = "run_config.yaml"
-WANDB_ID = "wandb_id.txt"
 
 register_resolvers()
 
 
-# --- run folders and resuming
-def _comparable_overrides(overrides) -> list[str]:
-    """What makes two commands "the same": their overrides less the resume choice and where things go."""
-    skip = ("ckpt_path=", "hydra.", "hydra/", "paths.")
-    return sorted(o for o in overrides if not o.lstrip("+~").startswith(skip))
-
-
-def _read_status(run_dir: Path) -> dict:
-    try:
-        return json.loads((run_dir / "metrics.json").read_text())
-    except (OSError, ValueError):
-        return {}
-
-
-def _newest_checkpoint(run_dir: Path) -> Path | None:
-    """The checkpoint written last in the run folder: ``checkpoints/*.ckpt`` or a SLURM ``hpc_ckpt_*.ckpt``
-    (a kill between two saves can leave ``last.ckpt`` older than the step checkpoint)."""
-    found = [p for p in [*(run_dir / "checkpoints").glob("*.ckpt"), *run_dir.glob("hpc_ckpt_*.ckpt")]
-             if p.is_file()]
-    return max(found, key=lambda p: p.stat().st_mtime) if found else None
-
-
-def _same_command_runs(cfg: DictConfig, run_dir: Path) -> Path | None:
-    """Newest unfinished run under ``{log_dir}/{task_name}/runs`` with the same overrides as this one."""
-    mine = _comparable_overrides(HydraConfig.get().overrides.task)
-    runs = Path(cfg.paths.log_dir) / cfg.task_name / "runs"
-    best = None
-    for folder in runs.glob("*"):
-        if folder.resolve() == run_dir.resolve() or _read_status(folder).get("status") == "finished":
-            continue
-        try:
-            theirs = _comparable_overrides(OmegaConf.load(folder / ".hydra" / "overrides.yaml"))
-        except OSError:
-            continue
-        ckpt = _newest_checkpoint(folder)
-        if theirs == mine and ckpt and (best is None or ckpt.stat().st_mtime > best.stat().st_mtime):
-            best = ckpt
-    return best
+# --- run folders and resuming (the folder contract: gcmvs.runs)
+def _runs_root(cfg: DictConfig) -> Path:
+    """Where ``ckpt_path=last`` looks for runs of the same command."""
+    return Path(cfg.paths.log_dir) / cfg.task_name / "runs"
 
 
 def _config_text(cfg: DictConfig) -> str:
@@ -88,7 +51,7 @@ def _config_text(cfg: DictConfig) -> str:
 
 
 def _check_same_config(cfg: DictConfig, run_dir: Path) -> None:
-    snapshot = run_dir / CONFIG_SNAPSHOT
+    snapshot = run_dir / runs.CONFIG_SNAPSHOT
     if snapshot.is_file() and snapshot.read_text() != _config_text(cfg):
         raise ConfigError(f"{run_dir} holds a run with a different config ({snapshot}); not mixing them: "
                           f"choose another hydra.run.dir, or rerun with the same settings to resume")
@@ -100,8 +63,8 @@ def finished_sweep_job(cfg: DictConfig, run_dir: Path) -> dict | None:
     Rerunning an interrupted ``-m`` sweep with the same ``hydra.sweep.dir`` skips such jobs (their folder is
     left as it is) and resumes the others; outside a sweep a finished folder is refused instead.
     """
-    status = _read_status(run_dir)
-    if HydraConfig.get().mode != RunMode.MULTIRUN or not cfg.train or status.get("status") != "finished":
+    status = runs.run_record(run_dir)
+    if HydraConfig.get().mode != RunMode.MULTIRUN or not cfg.train or status.get("status") != runs.FINISHED:
         return None
     _check_same_config(cfg, run_dir)
     return status
@@ -113,20 +76,21 @@ def prepare_run_dir(cfg: DictConfig, run_dir: Path, rank_zero: bool) -> str | No
     Returns:
         the Lightning checkpoint to resume from, or None to start fresh.
     """
-    status = _read_status(run_dir)
+    status = runs.run_record(run_dir)
     if rank_zero and cfg.train:
-        if status.get("status") == "finished":
+        if status.get("status") == runs.FINISHED:
             raise ConfigError(f"{run_dir} holds a finished run (step {status.get('step')}); not overwriting "
                               f"it: choose another hydra.run.dir, or delete that folder to train again")
         _check_same_config(cfg, run_dir)
-        atomic_write(run_dir / CONFIG_SNAPSHOT, _config_text(cfg).encode())
+        atomic_write(run_dir / runs.CONFIG_SNAPSHOT, _config_text(cfg).encode())
     if cfg.ckpt_path is None:
-        ckpt = _newest_checkpoint(run_dir) if cfg.train else None  # validate-only: the weights as configured
+        ckpt = runs.newest_checkpoint(run_dir) if cfg.train else None  # validate-only: weights as configured
     elif cfg.ckpt_path == "last":
-        ckpt = _newest_checkpoint(run_dir) or _same_command_runs(cfg, run_dir)
+        ckpt = runs.newest_checkpoint(run_dir) or runs.resumable_checkpoint(
+            _runs_root(cfg), HydraConfig.get().overrides.task, exclude=run_dir)
         if ckpt is None:
             raise ConfigError("ckpt_path=last: no unfinished run of this command (same overrides) with a "
-                              f"checkpoint under {Path(cfg.paths.log_dir) / cfg.task_name / 'runs'}")
+                              f"checkpoint under {_runs_root(cfg)}")
     else:
         ckpt = Path(cfg.ckpt_path)
         if not ckpt.is_file():
@@ -142,7 +106,7 @@ def wandb_run_id(run_dir: Path, rank_zero: bool) -> str | None:
     A run resumed in its folder (a SLURM requeue, the same command again) logs into the same wandb run; every
     sweep job has its own folder, so its own run. Other ranks only read it (they log nothing to wandb).
     """
-    path = run_dir / WANDB_ID
+    path = run_dir / runs.WANDB_ID
     if path.is_file():
         return path.read_text().strip()
     if not rank_zero:
@@ -276,7 +240,7 @@ def run(cfg: DictConfig) -> float | None:
             "parameters": parameter_counts(model), "run_dir": str(run_dir),
             "experiment": HydraConfig.get().runtime.choices.get("experiment")}
     callbacks = [_build(c) for c in (cfg.callbacks or {}).values() if c is not None]
-    callbacks.append(RunRecord(run_dir / "metrics.json", cfg.monitor, cfg.monitor_mode, info))
+    callbacks.append(RunRecord(run_dir / runs.RUN_RECORD, cfg.monitor, cfg.monitor_mode, info))
     loggers = [_build(c, **_logger_run_id(c, run_dir, rank_zero_only.rank == 0))
                for c in (cfg.logger or {}).values() if c is not None]
     trainer = _build(cfg.trainer, callbacks=callbacks, logger=loggers or False,

@@ -9,17 +9,23 @@ pixels with error strictly above 1 / 3 intervals; then the mean over images. The
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterable
+from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
+from gcmvs.atomic import write_json
+from gcmvs.data.io import EVAL_NUM_DEPTH, read_cam, read_depth
 from gcmvs.metrics import IntervalErrorMetric
 
-__all__ = ["BLENDEDMVS_SIZE", "evaluate_depth_maps", "upsample_depth"]
+__all__ = ["BLENDEDMVS_SIZE", "SCORES_FILE", "evaluate_depth_maps", "score_blendedmvs", "upsample_depth",
+           "write_blendedmvs_scores"]
 
 BLENDEDMVS_SIZE = (576, 768)  # H, W of the low-res BlendedMVS ground truth
+SCORES_FILE = "blendedmvs_scores.json"
 
 ArrayLike = np.ndarray | torch.Tensor
 
@@ -67,3 +73,45 @@ def evaluate_depth_maps(pairs: Iterable[tuple[ArrayLike, ArrayLike, ArrayLike, f
     out = {k: float(v) for k, v in metric.compute().items()}
     out["n_images"] = int(metric.n_images)
     return out
+
+
+def score_blendedmvs(pred: str | os.PathLike, root: str | os.PathLike, scenes: str = "validation_list.txt",
+                     num_depth: int = EVAL_NUM_DEPTH) -> dict:
+    """Score the ``gcmvs.test`` depth maps ``pred/{scene}/depth_est/*.pfm`` of the scenes listed in
+    ``root/scenes`` against the ground truth ``root/{scene}/rendered_depth_maps`` (:func:`evaluate_depth_maps`
+    at the ground truth's size; mask ``depth_min < gt < depth_max``, interval ``(max - min) / num_depth``
+    of the scene's ``cams/{v:08d}_cam.txt``).
+
+    Returns:
+        ``{"scenes", "num_depth", **evaluate_depth_maps(...)}``.
+
+    Raises:
+        FileNotFoundError: a list, a scene without predicted depth maps, a missing ground-truth file.
+        MVSFormatError: a file that cannot be read, named.
+    """
+    root, pred = Path(root), Path(pred)
+    names = (root / scenes).read_text().split()
+    views = []
+    for scene in names:
+        found = sorted((pred / scene / "depth_est").glob("*.pfm"))
+        if not found:
+            raise FileNotFoundError(f"{pred / scene / 'depth_est'}: no predicted depth maps of {scene}")
+        views += [(scene, path) for path in found]
+
+    def pairs():
+        for scene, path in views:
+            cam = read_cam(root / scene / "cams" / f"{path.stem}_cam.txt", depth_line="min_max")
+            gt = read_depth(root / scene / "rendered_depth_maps" / path.name)
+            mask = (gt > cam.depth_min) & (gt < cam.depth_max)
+            yield read_depth(path), gt, mask, (cam.depth_max - cam.depth_min) / num_depth
+
+    # predictions are upsampled to the ground truth's size: 576x768 for the real low-res set
+    size = read_depth(root / views[0][0] / "rendered_depth_maps" / views[0][1].name).shape
+    return {"scenes": names, "num_depth": num_depth, **evaluate_depth_maps(pairs(), out_size=size)}
+
+
+def write_blendedmvs_scores(scores: dict, out: str | os.PathLike) -> Path:
+    """Write :func:`score_blendedmvs`'s record to ``out/blendedmvs_scores.json`` (atomically); returns it."""
+    path = Path(out) / SCORES_FILE
+    write_json(path, scores)
+    return path

@@ -569,7 +569,8 @@ def _table(rows: Sequence[Mapping], digits: int) -> list[list[str]]:
 
     mean = mean_scores(rows)
     lines = [["scan", *SCORE_KEYS]]
-    lines += [[str(r["scan"]), *(cell(k, r[k]) for k in SCORE_KEYS)] for r in rows]
+    # a scan without fused points has NaN scores and no counts (gcmvs.reconstruct): its counts stay empty
+    lines += [[str(r["scan"]), *(cell(k, r[k]) if k in r else "" for k in SCORE_KEYS)] for r in rows]
     lines.append(["mean", *(cell(k, mean[k]) if k in mean else "" for k in SCORE_KEYS)])
     return lines
 

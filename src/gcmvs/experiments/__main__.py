@@ -22,6 +22,7 @@ from pathlib import Path
 from gcmvs.atomic import atomic_write
 from gcmvs.experiments.collect import PLAN, read_jobs, write_outputs
 from gcmvs.experiments.tables import Table, TableError, load_tables
+from gcmvs.runs import BEST_CHECKPOINT, is_finished
 
 __all__ = ["job_command", "main"]
 
@@ -63,14 +64,13 @@ def job_command(table: Table, sweep_dir: Path, tiny: bool, overrides: list[str])
 def _tiny_checkpoint(table: Table, sweep_dir: Path) -> Path:
     """A test-time table's tiny variant tests a model trained first, once, by ``gcmvs.train``."""
     model = (sweep_dir / "model").resolve()
-    record = model / "metrics.json"
-    if not (record.is_file() and json.loads(record.read_text()).get("status") == "finished"):
+    if not is_finished(model):
         command = [sys.executable, "-m", "gcmvs.train", f"+size={table.tiny_size}", *table.checkpoint,
                    f"hydra.run.dir={model}"]
         print(f"[experiments] {' '.join(['python', *command[1:]])}", flush=True)
         if subprocess.run(command).returncode != 0:
             raise RuntimeError(f"the tiny model of {table.name} did not train; see {model}")
-    return model / "checkpoints" / "best.ckpt"
+    return model / BEST_CHECKPOINT
 
 
 def _run(table: Table, tiny: bool, sweep_dir: Path | None, out: Path | None, overrides: list[str]) -> int:

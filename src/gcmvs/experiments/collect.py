@@ -21,6 +21,7 @@ from omegaconf import OmegaConf
 
 from gcmvs.atomic import atomic_write
 from gcmvs.experiments.tables import Row, Table, TableError
+from gcmvs.runs import RUN_RECORD, RecordError, read_record
 
 __all__ = ["CSV_HEADER", "EVAL_RECORD", "PLAN", "JobResult", "collect", "read_jobs", "to_csv", "to_markdown",
            "write_outputs"]
@@ -54,13 +55,12 @@ class JobResult:
 
 
 def _json(path: Path) -> dict:
+    """The record at ``path``; an unreadable one is a failed job whose ``problem`` names the file."""
     try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        return {}
-    except (OSError, ValueError) as err:
-        return {"status": "failed", "error": f"{path.name} unreadable ({err})",
-                "problem": f"{path}: unreadable ({err})"}
+        return read_record(path, strict=True)
+    except RecordError as err:
+        return {"status": "failed", "error": f"{path.name} {str(err).removeprefix(f'{path}: ')}",
+                "problem": str(err)}
 
 
 def _check_overrides(folder: Path, row_override: tuple[str, ...], row: str) -> None:
@@ -78,7 +78,7 @@ def _check_overrides(folder: Path, row_override: tuple[str, ...], row: str) -> N
 def _job(folder: Path, job: int) -> JobResult:
     if not folder.is_dir():
         return JobResult(job, "missing", {}, f"no job folder {folder}", None)
-    record, train = _json(folder / EVAL_RECORD), _json(folder / "metrics.json")
+    record, train = _json(folder / EVAL_RECORD), _json(folder / RUN_RECORD)
     if record.get("status") == "ok":
         metrics = {k: (None if v is None or not math.isfinite(v) else float(v))
                    for k, v in (record.get("metrics") or {}).items()}

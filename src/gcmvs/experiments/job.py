@@ -27,7 +27,6 @@ training is not repeated, so a rerun or a requeue continues where it stopped. In
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import shutil
@@ -46,6 +45,7 @@ from omegaconf.errors import InterpolationResolutionError
 from gcmvs.atomic import write_json
 from gcmvs.config import ConfigError, register_resolvers
 from gcmvs.experiments.collect import EVAL_RECORD
+from gcmvs.runs import BEST_CHECKPOINT, CHECKPOINTS, is_finished, read_record
 
 __all__ = ["EPOCH_SELECTIONS", "EVAL_RECORD", "best_epoch", "epoch_checkpoints", "main", "run_job",
            "score_epochs"]
@@ -70,13 +70,6 @@ def _evaluation(cfg: DictConfig) -> dict:
         raise (cause if isinstance(cause, ConfigError) else ConfigError(f"evaluation: {err}")) from None
 
 
-def _read_json(path: Path) -> dict:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return {}
-
-
 def _write_record(job_dir: Path, record: dict) -> None:
     write_json(job_dir / EVAL_RECORD, record)
 
@@ -85,9 +78,9 @@ def _train(cfg: DictConfig, job_dir: Path) -> Path:
     """Train as ``gcmvs.train`` (unless this folder's training already finished); returns ``best.ckpt``."""
     from gcmvs.train import run
 
-    if _read_json(job_dir / "metrics.json").get("status") != "finished":
+    if not is_finished(job_dir):
         run(OmegaConf.masked_copy(cfg, [k for k in cfg if k != "evaluation"]))
-    best = job_dir / "checkpoints" / "best.ckpt"
+    best = job_dir / BEST_CHECKPOINT
     if not best.is_file():
         raise FileNotFoundError(f"{best}: the training left no best checkpoint (monitor {cfg.monitor})")
     return best
@@ -118,7 +111,8 @@ def score_epochs(ckpts: list[Path], folder: Path, score: Callable[[Path, Path], 
                  after: Callable[[list[dict]], None] | None = None) -> list[dict]:
     """``score(ckpt, work_dir)`` of each checkpoint, kept in ``folder/{ckpt stem}.json`` (written atomically);
     an epoch with that file is read, not scored again. ``score`` returns ``{"metrics": ..., "scenes": ...}``
-    or raises ``ValueError`` (e.g. no point fused: an early epoch), recorded as a failed epoch. ``after`` is
+    (NaN metrics when an early epoch fuses no point: :mod:`gcmvs.reconstruct`) or raises ``ValueError``
+    (e.g. a depth map it cannot read), recorded as a failed epoch. ``after`` is
     called with the records so far after each epoch.
 
     Returns:
@@ -130,7 +124,7 @@ def score_epochs(ckpts: list[Path], folder: Path, score: Callable[[Path, Path], 
     records = []
     for ckpt in tqdm(ckpts, desc="scoring epochs", unit="epoch", disable=len(ckpts) < 2):
         path = folder / f"{ckpt.stem}.json"
-        record = _read_json(path)
+        record = read_record(path)
         if record.get("status") not in ("ok", "failed"):
             record = {"epoch": int(ckpt.stem.removeprefix("epoch")) + 1, "checkpoint": str(ckpt)}
             try:
@@ -153,7 +147,8 @@ def best_epoch(records: list[dict], key: str = "overall") -> dict:
     """
     scored = [r for r in records if r["status"] == "ok" and math.isfinite(r["metrics"][key])]
     if not scored:
-        errors = "; ".join(f"epoch {r['epoch']}: {r.get('error')}" for r in records)
+        why = f"{key} not finite (a scan fused no point)"
+        errors = "; ".join(f"epoch {r['epoch']}: {r.get('error') or why}" for r in records)
         raise ValueError(f"no epoch could be scored ({errors})")
     return min(scored, key=lambda r: (r["metrics"][key], r["epoch"]))
 
@@ -176,18 +171,14 @@ def _depth_maps(ev: dict, root: Path, ckpt: Path, out: Path, scenes: list[str] |
 
 
 def _score_dtu(ev: dict, test_cfg: DictConfig, depth: Path, gt_root: Path, out: Path) -> tuple[dict, list]:
-    """Fuse every scan of ``depth`` into ``out/fused`` and score it; returns the means and per-scan rows."""
-    from gcmvs.evaluation import evaluate_dtu_scans, mean_scores, write_scores_csv, write_scores_markdown
-    from gcmvs.fusion import fuse_scene, ply_name
+    """Fuse every scan of ``depth`` into ``out/fused`` and score it
+    (:func:`gcmvs.reconstruct.reconstruct_dtu`: a scan without fused points scores NaN, and so do the means);
+    returns the means and per-scan rows."""
+    from gcmvs.evaluation import mean_scores, write_scores_csv, write_scores_markdown
+    from gcmvs.reconstruct import reconstruct_dtu
 
-    paths = {}
-    for scene in test_cfg.scenes.scenes:
-        cloud = fuse_scene(depth / scene, progress=False, **ev["fusion"])
-        if len(cloud.points) == 0:
-            raise ValueError(f"{depth / scene}: no point passed the fusion checks ({ev['fusion']})")
-        paths[int(scene.removeprefix("scan"))] = out / "fused" / ply_name(scene)
-        cloud.write(paths[int(scene.removeprefix("scan"))])
-    rows = evaluate_dtu_scans(paths, gt_root)
+    scans = [int(scene.removeprefix("scan")) for scene in test_cfg.scenes.scenes]
+    rows = reconstruct_dtu(depth, scans, gt_root, out / "fused", ev["fusion"])
     write_scores_csv(rows, out / "dtu_scores.csv")
     write_scores_markdown(rows, out / "dtu_scores.md")
     mean = mean_scores(rows)
@@ -220,7 +211,7 @@ def _select_dtu_epoch(ev: dict, root: Path, gt_root: Path, job_dir: Path) -> tup
     selection = ev["epoch_selection"]
     if selection not in EPOCH_SELECTIONS:
         raise ConfigError(f"evaluation.epoch_selection={selection}: expected test or val")
-    ckpts = epoch_checkpoints(job_dir / "checkpoints")
+    ckpts = epoch_checkpoints(job_dir / CHECKPOINTS)
     out = job_dir / "eval"
     if selection == "test":
         folder, val_root, scenes = out / "epochs", root, None
@@ -238,13 +229,11 @@ def _select_dtu_epoch(ev: dict, root: Path, gt_root: Path, job_dir: Path) -> tup
 
 
 def _score_blendedmvs(depth: Path, root: Path, out: Path) -> tuple[dict, list]:
-    from gcmvs.evaluate import main as evaluate
+    """The BlendedMVS scores of the depth maps of the validation scenes, also written to ``out``."""
+    from gcmvs.evaluation.blendedmvs import score_blendedmvs, write_blendedmvs_scores
 
-    try:
-        evaluate(["blendedmvs", "--pred", str(depth), "--root", str(root), "--out", str(out)])
-    except SystemExit as err:
-        raise ValueError("python -m gcmvs.evaluate blendedmvs failed (its error is printed above)") from err
-    scores = _read_json(out / "blendedmvs_scores.json")
+    scores = score_blendedmvs(depth, root)
+    write_blendedmvs_scores(scores, out)
     return ({"epe": scores["epe_intervals"], "e1": scores["e1_pct_above_1_interval"],
              "e3": scores["e3_pct_above_3_intervals"]}, [scores])
 
@@ -302,7 +291,7 @@ def run_job(cfg: DictConfig, job_dir: Path) -> dict:
     from gcmvs.data.cache import ensure_synthetic
 
     ev = _evaluation(cfg)
-    done = _read_json(job_dir / EVAL_RECORD)
+    done = read_record(job_dir / EVAL_RECORD)
     if done.get("status") == "ok":
         log.info("%s: already evaluated (%s); nothing to do", job_dir, EVAL_RECORD)
         return done

@@ -44,7 +44,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from gcmvs.atomic import atomic_path, atomic_write
-from gcmvs.train import _newest_checkpoint
+from gcmvs.runs import CSV_LOG, is_finished, newest_checkpoint
 
 Curve = list[tuple[int, float]]  # (optimiser steps taken, validation value), increasing steps
 CURVES_HEADER = ["study", "variant", "seed", "step", "metric", "value"]
@@ -161,19 +161,12 @@ def run_overrides(study: Study, variant: str, seed: int, steps: int) -> list[str
             f"module.warmup_iters={every}"]
 
 
-def _status(run_dir: Path) -> str | None:
-    try:
-        return json.loads((run_dir / "metrics.json").read_text()).get("status")
-    except (OSError, ValueError):
-        return None
-
-
 def run_logs(run_dir: Path) -> list[Path]:
     """The CSV logs of a run, oldest first: those kept from before each resume (see :func:`train`), then the
     current ``csv/metrics.csv``; only the files that exist."""
-    kept = sorted((run_dir / "csv").glob("metrics.before-resume-*.csv"),
+    current = run_dir / CSV_LOG
+    kept = sorted(current.parent.glob("metrics.before-resume-*.csv"),
                   key=lambda p: int(p.stem.rsplit("-", 1)[1]))
-    current = run_dir / "csv" / "metrics.csv"
     logs = [*kept, current] if current.is_file() else kept
     if not logs:
         raise StudyError(f"{current}: cannot read the training log (no such file)")
@@ -182,17 +175,17 @@ def run_logs(run_dir: Path) -> list[Path]:
 
 def train(run_dir: Path, overrides: list[str]) -> None:
     """Run (or resume) one training unless ``run_dir`` holds a finished one."""
-    if _status(run_dir) == "finished":
+    if is_finished(run_dir):
         print(f"reusing {run_dir}", flush=True)
         return
-    log = run_dir / "csv" / "metrics.csv"
+    log = run_dir / CSV_LOG
     if log.is_file():  # Lightning's CSVLogger deletes it when the run resumes: keep what was logged so far
         kept = len(list(log.parent.glob("metrics.before-resume-*.csv")))
         os.replace(log, log.with_name(f"metrics.before-resume-{kept}.csv"))
     print(f"training {run_dir}", flush=True)
     proc = subprocess.run([sys.executable, "-m", "gcmvs.train", *overrides, f"hydra.run.dir={run_dir}"],
                           capture_output=True, text=True)
-    if proc.returncode != 0 or _status(run_dir) != "finished":
+    if proc.returncode != 0 or not is_finished(run_dir):
         tail = "\n".join((proc.stdout + proc.stderr).strip().splitlines()[-15:])
         raise StudyError(f"training in {run_dir} failed (exit {proc.returncode}):\n{tail}")
 
@@ -429,7 +422,7 @@ def run_warmstart(seeds: Sequence[int], out: Path, pretrain_steps: int, steps: i
     train(pre_dir, pretrain_overrides(pretrain_steps))
     warm = out / "warmstart.ckpt"
     if not warm.is_file():  # the pretrain run is finished: its newest step checkpoint is its last step
-        newest = _newest_checkpoint(pre_dir)
+        newest = newest_checkpoint(pre_dir)
         if newest is None:
             raise StudyError(f"{pre_dir}: finished, but no step checkpoint to warm-start from")
         with atomic_path(warm) as tmp:
@@ -452,7 +445,7 @@ def run_warmstart(seeds: Sequence[int], out: Path, pretrain_steps: int, steps: i
     hists = {"warm_start": measured([(pre_dir, warm)])}
     for arm in ARMS:
         arm_dirs = [out / "runs" / f"{arm}_seed{s}" for s in seeds]
-        hists[arm] = measured([(d, _newest_checkpoint(d)) for d in arm_dirs])
+        hists[arm] = measured([(d, newest_checkpoint(d)) for d in arm_dirs])
     summary = summarise_warmstart(pre_curves, curves, hists, seeds, pretrain_steps, steps)
     summary["minutes"] = {d.name: log_minutes(d / "train.log")
                           for d in [pre_dir, *(out / "runs" / f"{a}_seed{s}" for s in seeds for a in ARMS)]}

@@ -2,15 +2,16 @@
 
 After the validation of every ``every_n_epochs``-th epoch, :class:`PointCloudMetrics` runs the evaluation
 pipeline in this process on the current weights — inference with the test-time cascade settings
-(:func:`gcmvs.inference.infer_views`), fusion (:func:`gcmvs.fusion.fuse_scene`) and the DTU scorer
-(:func:`gcmvs.evaluation.evaluate_dtu` against :func:`gcmvs.evaluation.load_dtu_gt`) — and logs, through
+(:func:`gcmvs.inference.infer_views`), then fusion and the DTU scorer
+(:func:`gcmvs.reconstruct.reconstruct_dtu`) — and logs, through
 ``pl_module.log`` (hence every logger, ``trainer.callback_metrics`` and ``metrics.json``)::
 
     val/pointcloud/acc_mm, val/pointcloud/comp_mm, val/pointcloud/overall_mm   over the scans (MATLAB summary)
     val/pointcloud/scan{n}/overall_mm                                           per scan
 
 A scan whose fusion keeps no point (an early, barely trained network) scores NaN, with a warning; the means
-are then NaN too (means over a changing subset of scans would not compare across epochs).
+are then NaN too (the policy of :mod:`gcmvs.reconstruct`: means over a changing subset of scans would not
+compare across epochs).
 
 Files under ``folder``: ``mvsnet{scan:03d}_l3.ply``, the clouds of the last evaluation (replaced atomically;
 ``python -m gcmvs.evaluate dtu --recon FOLDER --gt GT_ROOT`` rescores them), and ``scores.json`` (epoch, step,
@@ -210,6 +211,7 @@ class PointCloudMetrics(L.Callback):
             one row per scan: ``{"scan", "n_fused", **evaluate_dtu(...)}`` (NaN scores without points).
         """
         from gcmvs.inference import infer_views, inference_model
+        from gcmvs.reconstruct import reconstruct_dtu
 
         if self.dataset is None:
             raise RuntimeError("PointCloudMetrics: setup() has not run (it is a Lightning callback)")
@@ -220,7 +222,9 @@ class PointCloudMetrics(L.Callback):
             infer_views(net, self.dataset, work, device, self.dtype, self.batch_size, self.num_workers,
                         overwrite=True, progress=False)
             del net
-            rows = [self._score(work, scan, device, epoch) for scan in self.scans]
+            rows = reconstruct_dtu(work, self.scans, self.gt_root, self.folder,
+                                   {"method": self.method, **self.fusion}, device,
+                                   tag=f"point-cloud metrics, epoch {epoch}")
         finally:
             shutil.rmtree(work, ignore_errors=True)
         record = {"epoch": epoch, "step": step, "method": self.method, "fusion": self.fusion,
@@ -228,28 +232,3 @@ class PointCloudMetrics(L.Callback):
                   **{k: _json_number(v) for k, v in pointcloud_metrics(rows).items()}}
         write_json(self.folder / "scores.json", record)
         return rows
-
-    def _score(self, work: Path, scan: int, device: torch.device, epoch: int) -> dict:
-        from gcmvs.evaluation import evaluate_dtu, load_dtu_gt
-        from gcmvs.fusion import fuse_scene, ply_name
-
-        name = f"scan{scan}"
-        cloud = fuse_scene(work / name, self.method, device, progress=False, **self.fusion)
-        cloud.write(self.folder / ply_name(name))
-        n_fused = len(cloud.points)
-        if n_fused == 0:
-            log.warning("point-cloud metrics, epoch %d: %s: fusion kept 0 points (%s fusion, %d views): "
-                        "logging NaN", epoch, name, self.method, len(cloud.kept))
-            return {"scan": scan, "n_fused": 0, "acc": math.nan, "comp": math.nan, "overall": math.nan}
-        scores = evaluate_dtu(cloud.points, load_dtu_gt(self.gt_root, scan))
-        row = {"scan": scan, "n_fused": n_fused, **scores}
-        counts = (f"{n_fused:,} fused points, {row['n_points']:,} after the 0.2 mm reduction, "
-                  f"{row['n_points_in_mask']:,} in the observation mask, {row['n_gt_above_plane']:,} GT "
-                  f"points above the plane")
-        if math.isnan(row["overall"]):
-            log.warning("point-cloud metrics, epoch %d: %s: no distance below 20 mm (%s): NaN", epoch, name,
-                        counts)
-        else:
-            log.info("point-cloud metrics, epoch %d: %s: acc %.3f mm, comp %.3f mm, overall %.3f mm (%s)",
-                     epoch, name, row["acc"], row["comp"], row["overall"], counts)
-        return row
