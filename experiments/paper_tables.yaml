@@ -10,8 +10,8 @@
 #   checkpoint            test-time tables only: the training of the checkpoint they test (`gcmvs.train`
 #                         overrides; the tiny variant trains its model with them)
 #   sweep                 `+sweep=` (conf/sweep/): one Hydra multirun job per job row, in the same order; null: 1 job
-#   evaluation            `+evaluation=` of the real run (conf/evaluation/: test set, fusion, scoring, epoch choice)
-#   tiny                  the CPU-sized synthetic variant: `+size=` (training), `+evaluation=` and more
+#   protocol              `+protocol=` of the real run (conf/protocol/: test set, fusion, scoring, epoch choice)
+#   tiny                  the CPU-sized synthetic variant: `+size=` (training), `+protocol=` and more
 #                         job overrides (`overrides`, e.g. 2 epochs so that the epoch selection is exercised)
 #   metrics               name -> label, unit, better (lower | higher); the names are the keys of each job's
 #                         eval.json "metrics"
@@ -22,7 +22,7 @@
 #   notes                 printed under the table
 # "epoch" (Tables 4 and 6) is the paper's optimal epoch: every DTU training job scores each epoch's checkpoint
 # through the point-cloud pipeline and reports the best one (1-based), chosen on the scans that
-# evaluation.epoch_selection names (conf/evaluation/dtu.yaml).
+# protocol.epoch_selection names (conf/protocol/dtu.yaml).
 version: 1
 tables:
   table1:
@@ -31,8 +31,8 @@ tables:
     benchmark: dtu
     experiment: dtu_m8
     sweep: null
-    evaluation: dtu
-    tiny: {size: tiny, evaluation: dtu_tiny, overrides: &tiny_epochs ["trainer.max_epochs=2"]}
+    protocol: dtu
+    tiny: {size: tiny, protocol: dtu_tiny, overrides: &tiny_epochs ["trainer.max_epochs=2"]}
     metrics: &dtu_metrics
       acc: {label: accuracy, unit: mm, better: lower}
       comp: {label: completeness, unit: mm, better: lower}
@@ -67,10 +67,10 @@ tables:
         note: its per-scan fusion settings are not published, so it has no job
     notes:
       - "Test settings (paper §4.2, the scenes preset dtu_test): 864 x 1152 input, N = 5, DIR 1.6/0.7/0.3; fusion
-        and its settings from conf/evaluation/dtu.yaml (named in each job's eval.json)."
+        and its settings from conf/protocol/dtu.yaml (named in each job's eval.json)."
       - "To score a given checkpoint (e.g. the reference's released one) without training:
-        `python -m gcmvs.experiments run table1 evaluation.ckpt_path=CKPT evaluation.scenes_root=DTU_TEST
-        evaluation.gt_root=DTU_EVAL`. The released checkpoint is the dtu_m8 setting (M = 8, ξp in [1, 2],
+        `python -m gcmvs.experiments run table1 protocol.ckpt_path=CKPT protocol.scenes_root=DTU_TEST
+        protocol.gt_root=DTU_EVAL`. The released checkpoint is the dtu_m8 setting (M = 8, ξp in [1, 2],
         batch 3, DIR 2.0/0.8/0.4: its folder name def_8S_InConsAvg12_b3_DI284_G7)."
 
   table2:
@@ -79,8 +79,8 @@ tables:
     benchmark: blendedmvs
     experiment: bld_finetune
     sweep: null
-    evaluation: blendedmvs
-    tiny: {size: tiny_blendedmvs, evaluation: blendedmvs_tiny}
+    protocol: blendedmvs
+    tiny: {size: tiny_blendedmvs, protocol: blendedmvs_tiny}
     metrics:
       epe: {label: EPE, unit: depth intervals, better: lower}
       e1: {label: e1, unit: "%", better: lower}
@@ -106,8 +106,8 @@ tables:
     benchmark: tnt
     experiment: tnt_finetune
     sweep: null
-    evaluation: tnt
-    tiny: {size: tiny_blendedmvs, evaluation: tnt_tiny}
+    protocol: tnt
+    tiny: {size: tiny_blendedmvs, protocol: tnt_tiny}
     metrics:
       intermediate_mean: {label: intermediate mean, unit: "%", better: higher}
       Family: {label: Family, unit: "%", better: higher}
@@ -214,8 +214,8 @@ tables:
     benchmark: dtu
     experiment: dtu_ablation
     sweep: table3
-    evaluation: dtu
-    tiny: {size: tiny, evaluation: dtu_tiny, overrides: *tiny_epochs}
+    protocol: dtu
+    tiny: {size: tiny, protocol: dtu_tiny, overrides: *tiny_epochs}
     metrics: *dtu_metrics
     rows:
       - {name: "ξp in [1, 3]", override: [gc.max_penalty=3], paper: {acc: 0.331, comp: 0.270, overall: 0.3005}}
@@ -227,8 +227,8 @@ tables:
     benchmark: dtu
     experiment: dtu_ablation
     sweep: table4
-    evaluation: dtu
-    tiny: {size: tiny, evaluation: dtu_tiny, overrides: *tiny_epochs}
+    protocol: dtu
+    tiny: {size: tiny, protocol: dtu_tiny, overrides: *tiny_epochs}
     metrics: &dtu_epoch_metrics
       acc: {label: accuracy, unit: mm, better: lower}
       comp: {label: completeness, unit: mm, better: lower}
@@ -249,8 +249,8 @@ tables:
     benchmark: dtu
     experiment: dtu_ablation
     sweep: table5
-    evaluation: dtu
-    tiny: {size: tiny, evaluation: dtu_tiny, overrides: *tiny_epochs}
+    protocol: dtu
+    tiny: {size: tiny, protocol: dtu_tiny, overrides: *tiny_epochs}
     metrics: *dtu_metrics
     rows:
       - name: "D_pixel 4/3/2, D_depth 0.04/0.03/0.02"
@@ -283,8 +283,8 @@ tables:
     benchmark: dtu
     experiment: dtu_ablation
     sweep: table6
-    evaluation: dtu
-    tiny: {size: tiny, evaluation: dtu_tiny, overrides: *tiny_epochs}
+    protocol: dtu
+    tiny: {size: tiny, protocol: dtu_tiny, overrides: *tiny_epochs}
     metrics:
       overall: {label: overall, unit: mm, better: lower}
       epoch: {label: optimal epoch, unit: epochs, better: lower}
@@ -319,21 +319,21 @@ tables:
     experiment: null
     checkpoint: [gc.max_penalty=3]
     sweep: dir
-    evaluation: dtu
-    tiny: {size: tiny, evaluation: dtu_tiny}
+    protocol: dtu
+    tiny: {size: tiny, protocol: dtu_tiny}
     metrics: *dtu_metrics
     rows:
-      - {name: "ξp in [1, 3], DIR 2.0/0.8/0.40 (training)", override: ["evaluation.depth_interval_ratios=[2.0,0.8,0.4]"],
+      - {name: "ξp in [1, 3], DIR 2.0/0.8/0.40 (training)", override: ["protocol.depth_interval_ratios=[2.0,0.8,0.4]"],
          paper: {acc: 0.338, comp: 0.269, overall: 0.3035}}
-      - {name: "ξp in [1, 3], DIR 2.0/0.7/0.35", override: ["evaluation.depth_interval_ratios=[2.0,0.7,0.35]"],
+      - {name: "ξp in [1, 3], DIR 2.0/0.7/0.35", override: ["protocol.depth_interval_ratios=[2.0,0.7,0.35]"],
          paper: {acc: 0.343, comp: 0.264, overall: 0.3035}}
-      - {name: "ξp in [1, 3], DIR 2.0/0.7/0.30", override: ["evaluation.depth_interval_ratios=[2.0,0.7,0.3]"],
+      - {name: "ξp in [1, 3], DIR 2.0/0.7/0.30", override: ["protocol.depth_interval_ratios=[2.0,0.7,0.3]"],
          paper: {acc: 0.331, comp: 0.27, overall: 0.3005}}
-      - {name: "ξp in [1, 3], DIR 1.6/0.7/0.30 (the test setting)", override: ["evaluation.depth_interval_ratios=[1.6,0.7,0.3]"],
+      - {name: "ξp in [1, 3], DIR 1.6/0.7/0.30 (the test setting)", override: ["protocol.depth_interval_ratios=[1.6,0.7,0.3]"],
          paper: {acc: 0.329, comp: 0.271, overall: 0.300}}
     notes:
       - "No training: every job tests one given checkpoint, which must be a ξp in [1, 3] model as in the paper
         (trained with gc.max_penalty=3, e.g. the ξp in [1, 3] job of table3):
-        `python -m gcmvs.experiments run dir evaluation.ckpt_path=CKPT evaluation.scenes_root=...
-        evaluation.gt_root=...`. Stage 1 always spans the whole depth range (its ratio has no effect, as in
+        `python -m gcmvs.experiments run dir protocol.ckpt_path=CKPT protocol.scenes_root=...
+        protocol.gt_root=...`. Stage 1 always spans the whole depth range (its ratio has no effect, as in
         the reference)."

@@ -141,11 +141,11 @@ def _run(work: Path, inp: dict, fault: str):
         named = args["ckpt_path"] = str(work / "none.ckpt")
     tests = ",".join(f"'{a}'" for a in TEST_ARGS)
     return "gcmvs.experiments", ["run", "table1", "--dir", str(work / "runs"),
-                                 f"evaluation.scenes_root={args['scenes.root']}",
-                                 f"evaluation.gt_root={args['scenes.root']}",
-                                 f"evaluation.ckpt_path={args['ckpt_path']}",
-                                 f"evaluation.test_overrides=[{tests}]",
-                                 "++evaluation.fusion.thres_view=0", "++evaluation.fusion.conf=0.0"], named
+                                 f"protocol.scenes_root={args['scenes.root']}",
+                                 f"protocol.gt_root={args['scenes.root']}",
+                                 f"protocol.ckpt_path={args['ckpt_path']}",
+                                 f"protocol.test_overrides=[{tests}]",
+                                 "++protocol.fusion.thres_view=0", "++protocol.fusion.conf=0.0"], named
 
 
 def _collect(work: Path, inp: dict, fault: str):
@@ -153,7 +153,7 @@ def _collect(work: Path, inp: dict, fault: str):
     job = sweep / "0"
     (job / ".hydra").mkdir(parents=True)
     (sweep / "multirun.yaml").write_text("{}\n")
-    (job / ".hydra" / "overrides.yaml").write_text("- +evaluation=dtu\n")
+    (job / ".hydra" / "overrides.yaml").write_text("- +protocol=dtu\n")
     record = json.dumps({"status": "ok", "metrics": {"acc": 0.3, "comp": 0.3, "overall": 0.3},
                          "synthetic": False})
     named = job / "eval.json"

@@ -165,7 +165,7 @@ def test_paper_tables_equal_the_papers_latex():
             elif name == "dir":
                 assert cells[0] == "[1,3]" and table.checkpoint == ("gc.max_penalty=3",)
                 ratios = [float(c) for c in cells[1].split(",")]
-                assert row.override == (f"evaluation.depth_interval_ratios={ratios}".replace(" ", ""),)
+                assert row.override == (f"protocol.depth_interval_ratios={ratios}".replace(" ", ""),)
 
 
 def test_a_bad_table_file_names_the_file_and_the_key(tmp_path):
@@ -199,7 +199,7 @@ def test_collect_lists_missing_incomplete_and_failed_jobs(tmp_path):
                                               "epoch": 1}, "synthetic": False}
         if i == 4:
             record = {"status": "failed", "error": "ValueError: no point passed the fusion checks"}
-        _fake_job(sweep / str(i), [*row.override, "+evaluation=dtu"], None if i == 3 else record)
+        _fake_job(sweep / str(i), [*row.override, "+protocol=dtu"], None if i == 3 else record)
     (sweep / "3" / "metrics.json").write_text(json.dumps({"status": "running"}))
 
     csv_path, md_path, markdown = write_outputs(table, sweep, tmp_path / "out")
@@ -280,7 +280,7 @@ def test_collect_prints_the_peers_rows_as_the_papers(tmp_path):
     ours; the fusion and epoch selection of the jobs named under the table."""
     table = load_tables()["table2"]
     sweep = tmp_path / "sweep"
-    _fake_job(sweep / "0", ["+evaluation=blendedmvs"],
+    _fake_job(sweep / "0", ["+protocol=blendedmvs"],
               {"status": "ok", "metrics": {"epe": 0.5, "e1": 8.0, "e3": 3.0}, "synthetic": False,
                "fusion": None})
     csv_path, _, markdown = write_outputs(table, sweep, tmp_path / "out")
@@ -325,7 +325,7 @@ def test_tiny_table_runs_end_to_end_and_collects(tmp_path, synthetic_cache):
         assert scored["status"] == "ok" and scored["metrics"]["overall"] == e["overall"]
         fused = work / "fused" / "mvsnet001_l3.ply"
         assert fused.is_file() == (e is best)  # the other epochs' clouds are removed
-    assert record["fusion"] == {"method": "normal", "thres_view": 1, "conf": 0.0}  # conf/evaluation/dtu_tiny
+    assert record["fusion"] == {"method": "normal", "thres_view": 1, "conf": 0.0}  # conf/protocol/dtu_tiny
     rows = _rows(out / "table1.csv")
     assert list(rows[0]) == list(CSV_HEADER)
     rows = [r for r in rows if r["status"] != "paper"]
@@ -345,8 +345,8 @@ def test_tiny_table_runs_end_to_end_and_collects(tmp_path, synthetic_cache):
     ckpt_times = {p.name: p.stat().st_mtime_ns for p in (run_dir / "0" / "checkpoints").iterdir()}
     (run_dir / "0" / "eval.json").unlink()
     proc = _cli(["run", "table1", "--tiny", "--dir", str(run_dir), "--out", str(out),
-                 f"paths.cache_dir={synthetic_cache}", "evaluation.epoch_selection=val",
-                 "evaluation.val_scenes=[scan1]"], tmp_path)
+                 f"paths.cache_dir={synthetic_cache}", "protocol.epoch_selection=val",
+                 "protocol.val_scenes=[scan1]"], tmp_path)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert {p.name: p.stat().st_mtime_ns for p in (run_dir / "0" / "checkpoints").iterdir()} == ckpt_times
     clean = json.loads((run_dir / "0" / "eval.json").read_text())
@@ -372,7 +372,7 @@ def test_tiny_table_runs_end_to_end_and_collects(tmp_path, synthetic_cache):
 
 @pytest.mark.slow
 def test_table1_scores_a_released_checkpoint_without_training(tmp_path, synthetic_cache):
-    """`run table1 evaluation.ckpt_path=CKPT`: no training; the given checkpoint, here random weights in the
+    """`run table1 protocol.ckpt_path=CKPT`: no training; the given checkpoint, here random weights in the
     reference's released layout ({"model": state_dict}), scored once on the generated DTU test scan. The real
     variant's test settings are the paper's (864 x 1152, N = 5, DIR 1.6/0.7/0.3)."""
     import torch
@@ -382,8 +382,8 @@ def test_table1_scores_a_released_checkpoint_without_training(tmp_path, syntheti
     from gcmvs.models.reference import to_reference_state_dict
 
     with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
-        evaluation = compose("train", overrides=["+evaluation=dtu"]).evaluation
-        preset = compose("test", overrides=[f"scenes={evaluation.scenes}"])
+        protocol = compose("train", overrides=["+protocol=dtu"]).protocol
+        preset = compose("test", overrides=[f"scenes={protocol.scenes}"])
     assert (list(preset.scenes.max_size), preset.scenes.num_views) == ([864, 1152], 5)
     assert list(preset.cascade.depth_interval_ratios) == [1.6, 0.7, 0.3] and len(preset.scenes.scenes) == 22
 
@@ -392,7 +392,7 @@ def test_table1_scores_a_released_checkpoint_without_training(tmp_path, syntheti
     ckpt.parent.mkdir()
     torch.save({"epoch": 9, "model": to_reference_state_dict(GCMVSNet())}, ckpt)
     run_dir = tmp_path / "table1"
-    proc = _cli(["run", "table1", "--tiny", "--dir", str(run_dir), f"evaluation.ckpt_path={ckpt}",
+    proc = _cli(["run", "table1", "--tiny", "--dir", str(run_dir), f"protocol.ckpt_path={ckpt}",
                  f"paths.cache_dir={synthetic_cache}"], tmp_path)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     job = run_dir / "0"

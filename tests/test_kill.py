@@ -123,11 +123,11 @@ def test_killed_scoring_leaves_whole_tables_and_reruns(scan, tmp_path):
 def test_killed_table_job_is_incomplete_then_finishes(scan, random_weights, tmp_path):
     runs, log = tmp_path / "table1", tmp_path / "writes.txt"
     tests = ",".join(f"'{a}'" for a in TEST_ARGS)
-    args = ["run", "table1", "--dir", str(runs), f"evaluation.scenes_root={scan}",
-            f"evaluation.gt_root={scan}", f"evaluation.ckpt_path={random_weights}",
-            f"evaluation.test_overrides=[{tests}]",
-            "evaluation.fusion.method=normal", "++evaluation.fusion.thres_view=0",
-            "++evaluation.fusion.conf=0.0"]
+    args = ["run", "table1", "--dir", str(runs), f"protocol.scenes_root={scan}",
+            f"protocol.gt_root={scan}", f"protocol.ckpt_path={random_weights}",
+            f"protocol.test_overrides=[{tests}]",
+            "protocol.fusion.method=normal", "++protocol.fusion.thres_view=0",
+            "++protocol.fusion.conf=0.0"]
     # killed in the job's scoring step: depth maps and cloud written, the score tables half done
     proc = run_module("gcmvs.experiments", args, tmp_path, kill_at=r"/0/eval/\.dtu_scores\.md",
                       watch=runs, log=log)

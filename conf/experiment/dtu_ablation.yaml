@@ -4,7 +4,7 @@
 # after epochs 8 and 12 (the milestones of the reference train.sh within 16 epochs), so the first 9 epochs
 # are exactly the paper's 9-epoch training. gcmvs.experiments.job scores every epoch's checkpoint and reports
 # the best (the paper's "Opt. Epoch"); a +pipeline= (Table 6) sets its own network's schedule.
-#   python -m gcmvs.experiments run table4 data.root=... evaluation.scenes_root=... evaluation.gt_root=...
+#   python -m gcmvs.experiments run table4 data.root=... protocol.scenes_root=... protocol.gt_root=...
 defaults:
   - dtu_m8
   - _self_

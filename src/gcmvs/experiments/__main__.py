@@ -3,7 +3,7 @@
 ``run TABLE [--tiny] [--dir DIR] [--out OUT] [KEY=VALUE ...]`` launches every job of the table as one Hydra
 multirun of ``python -m gcmvs.experiments.job`` into ``DIR`` (train + test + fuse + score per job, so
 ``hydra/launcher=submitit_slurm`` sends whole jobs to SLURM), then collects into ``OUT`` (default ``DIR``).
-Extra arguments are overrides of the jobs, e.g. ``data.root=... evaluation.scenes_root=...``. ``--tiny`` runs
+Extra arguments are overrides of the jobs, e.g. ``data.root=... protocol.scenes_root=...``. ``--tiny`` runs
 the CPU-sized synthetic variant (``tiny`` in ``experiments/paper_tables.yaml``).
 
 ``collect TABLE MULTIRUN_DIR [--out OUT]`` writes ``OUT/TABLE.csv`` (long format, one line per row and
@@ -51,7 +51,7 @@ def _parser(names: list[str]) -> argparse.ArgumentParser:
 def job_command(table: Table, sweep_dir: Path, tiny: bool, overrides: list[str]) -> list[str]:
     """The ``python -m gcmvs.experiments.job -m ...`` command line of ``table``'s jobs."""
     command = [sys.executable, "-m", "gcmvs.experiments.job", "-m",
-               f"+evaluation={table.tiny_evaluation if tiny else table.evaluation}"]
+               f"+protocol={table.tiny_protocol if tiny else table.protocol}"]
     if tiny:
         command += [f"+size={table.tiny_size}", *table.tiny_overrides]
     elif table.experiment:
@@ -83,13 +83,13 @@ def _run(table: Table, tiny: bool, sweep_dir: Path | None, out: Path | None, ove
         if (plan.get("table"), plan.get("tiny")) != (table.name, tiny):
             raise TableError(f"{sweep_dir} holds a run of {plan.get('table')} (tiny={plan.get('tiny')}); "
                              "not mixing: choose another --dir")
-    if table.experiment is None and not tiny and not any(o.startswith("evaluation.ckpt_path=")
+    if table.experiment is None and not tiny and not any(o.startswith("protocol.ckpt_path=")
                                                          for o in overrides):
         trained = f" trained with {' '.join(table.checkpoint)}" if table.checkpoint else ""
-        raise TableError(f"{table.name} trains nothing: pass evaluation.ckpt_path=CKPT (the model to test"
+        raise TableError(f"{table.name} trains nothing: pass protocol.ckpt_path=CKPT (the model to test"
                          f"{trained})")
     if table.experiment is None and tiny:
-        overrides = [f"evaluation.ckpt_path={_tiny_checkpoint(table, sweep_dir)}", *overrides]
+        overrides = [f"protocol.ckpt_path={_tiny_checkpoint(table, sweep_dir)}", *overrides]
     command = job_command(table, sweep_dir, tiny, overrides)
     plan = {"table": table.name, "tiny": tiny, "command": ["python", *command[1:]]}
     atomic_write(plan_path, (json.dumps(plan, indent=2) + "\n").encode())

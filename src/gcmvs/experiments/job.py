@@ -1,8 +1,8 @@
-"""``python -m gcmvs.experiments.job [-m] +evaluation=NAME [train overrides]``: one job of a paper table.
+"""``python -m gcmvs.experiments.job [-m] +protocol=NAME [train overrides]``: one job of a paper table.
 
 A job trains exactly as ``python -m gcmvs.train`` does (same config, same run folder, ``metrics.json``), then
 in the same process — so inside the same SLURM job with ``hydra/launcher=submitit_slurm`` — evaluates as
-``evaluation`` says (``conf/evaluation/``): depth maps of the test scenes (``gcmvs.test``), fusion (the
+``protocol`` says (``conf/protocol/``): depth maps of the test scenes (``gcmvs.test``), fusion (the
 configured method and settings), and the benchmark's scores, written last into ``eval.json`` in the job
 folder::
 
@@ -12,14 +12,14 @@ folder::
 
 DTU (the paper's "Opt. Epoch"): every epoch's checkpoint (``checkpoints/epochNNN.ckpt``) is scored through
 the point-cloud pipeline and the best epoch by overall is reported, with its 1-based number as ``epoch``.
-``evaluation.epoch_selection`` says on which scans: ``test`` (what the paper did) scores every epoch on the
-test scans and reports the best; ``val`` scores every epoch on ``evaluation.val_scenes`` and then only the
+``protocol.epoch_selection`` says on which scans: ``test`` (what the paper did) scores every epoch on the
+test scans and reports the best; ``val`` scores every epoch on ``protocol.val_scenes`` and then only the
 chosen one on the test scans (a clean protocol). Each epoch's score goes to ``eval/epochs/epochNNN.json``
 (atomically), so a killed job re-scores only the epochs it has not scored; an epoch's depth maps are removed
 once it is scored, its fused clouds once a better epoch is known (the best epoch's stay in its folder).
 Other benchmarks test ``best.ckpt``.
 
-With ``evaluation.ckpt_path=CKPT`` nothing is trained: that checkpoint (a gcmvs one, a converted one or the
+With ``protocol.ckpt_path=CKPT`` nothing is trained: that checkpoint (a gcmvs one, a converted one or the
 reference's released one) is scored once. A job whose ``eval.json`` is ok is not redone, and a finished
 training is not repeated, so a rerun or a requeue continues where it stopped. Intermediate files go to
 ``eval/`` (``depth/``, ``fused/`` or ``submission/``, the score tables; ``epochs/``).
@@ -59,15 +59,15 @@ DTU_KEYS = ("acc", "comp", "overall")
 register_resolvers()
 
 
-def _evaluation(cfg: DictConfig) -> dict:
-    """The job's ``evaluation`` settings, resolved now, so that a missing test root fails before training."""
-    if "evaluation" not in cfg:
-        raise ConfigError("no evaluation settings: pass +evaluation=dtu|blendedmvs|tnt (conf/evaluation/)")
+def _protocol(cfg: DictConfig) -> dict:
+    """The job's ``protocol`` settings, resolved now, so that a missing test root fails before training."""
+    if "protocol" not in cfg:
+        raise ConfigError("no evaluation protocol: pass +protocol=dtu|blendedmvs|tnt (conf/protocol/)")
     try:
-        return OmegaConf.to_container(cfg.evaluation, resolve=True)
+        return OmegaConf.to_container(cfg.protocol, resolve=True)
     except InterpolationResolutionError as err:
         cause = err.__cause__ or err.__context__
-        raise (cause if isinstance(cause, ConfigError) else ConfigError(f"evaluation: {err}")) from None
+        raise (cause if isinstance(cause, ConfigError) else ConfigError(f"protocol: {err}")) from None
 
 
 def _write_record(job_dir: Path, record: dict) -> None:
@@ -79,7 +79,7 @@ def _train(cfg: DictConfig, job_dir: Path) -> Path:
     from gcmvs.train import run
 
     if not is_finished(job_dir):
-        run(OmegaConf.masked_copy(cfg, [k for k in cfg if k != "evaluation"]))
+        run(OmegaConf.masked_copy(cfg, [k for k in cfg if k != "protocol"]))
     best = job_dir / BEST_CHECKPOINT
     if not best.is_file():
         raise FileNotFoundError(f"{best}: the training left no best checkpoint (monitor {cfg.monitor})")
@@ -207,10 +207,10 @@ def _keep_best_clouds(folder: Path, records: list[dict]) -> None:
 
 def _select_dtu_epoch(ev: dict, root: Path, gt_root: Path, job_dir: Path) -> tuple[dict, list[dict]]:
     """Score the epochs of ``job_dir``'s training (:func:`score_epochs`) on the scans of
-    ``evaluation.epoch_selection``; returns the chosen epoch's test record and every epoch's record."""
+    ``protocol.epoch_selection``; returns the chosen epoch's test record and every epoch's record."""
     selection = ev["epoch_selection"]
     if selection not in EPOCH_SELECTIONS:
-        raise ConfigError(f"evaluation.epoch_selection={selection}: expected test or val")
+        raise ConfigError(f"protocol.epoch_selection={selection}: expected test or val")
     ckpts = epoch_checkpoints(job_dir / CHECKPOINTS)
     out = job_dir / "eval"
     if selection == "test":
@@ -285,12 +285,12 @@ def _score_tnt(ev: dict, test_cfg: DictConfig, depth: Path, out: Path) -> tuple[
 
 
 def run_job(cfg: DictConfig, job_dir: Path) -> dict:
-    """Train (unless ``evaluation.ckpt_path``), evaluate, write ``eval.json``; returns that record."""
+    """Train (unless ``protocol.ckpt_path``), evaluate, write ``eval.json``; returns that record."""
     from lightning.fabric.utilities.rank_zero import rank_zero_only
 
     from gcmvs.data.cache import ensure_synthetic
 
-    ev = _evaluation(cfg)
+    ev = _protocol(cfg)
     done = read_record(job_dir / EVAL_RECORD)
     if done.get("status") == "ok":
         log.info("%s: already evaluated (%s); nothing to do", job_dir, EVAL_RECORD)
@@ -300,7 +300,7 @@ def run_job(cfg: DictConfig, job_dir: Path) -> dict:
         root = gt_root = ensure_synthetic(cfg.paths.cache_dir, **ev["synthetic"])
     ckpt = Path(ev["ckpt_path"]) if ev["ckpt_path"] else _train(cfg, job_dir)
     if not ckpt.is_file():
-        raise FileNotFoundError(f"evaluation.ckpt_path={ckpt}: no such checkpoint file")
+        raise FileNotFoundError(f"protocol.ckpt_path={ckpt}: no such checkpoint file")
     if rank_zero_only.rank != 0:  # a multi-task (DDP) SLURM job: one task evaluates
         return {}
 
@@ -323,7 +323,7 @@ def run_job(cfg: DictConfig, job_dir: Path) -> dict:
         elif ev["benchmark"] == "tnt":
             metrics, scenes = _score_tnt(ev, test_cfg, out / "depth", out)
         else:
-            raise ConfigError(f"evaluation.benchmark={ev['benchmark']}: expected dtu, blendedmvs or tnt")
+            raise ConfigError(f"protocol.benchmark={ev['benchmark']}: expected dtu, blendedmvs or tnt")
     record = {"status": "ok", "benchmark": ev["benchmark"], "metrics": metrics, "scenes": scenes,
               "checkpoint": str(ckpt), "fusion": ev["fusion"], "synthetic": bool(ev["synthetic"]),
               "overrides": list(HydraConfig.get().overrides.task), **extra}

@@ -53,9 +53,9 @@ class Table:
     benchmark: str
     experiment: str | None
     sweep: str | None
-    evaluation: str
+    protocol: str
     tiny_size: str
-    tiny_evaluation: str
+    tiny_protocol: str
     metrics: dict[str, Metric]
     rows: tuple[Row, ...]
     notes: tuple[str, ...] = field(default=())
@@ -128,14 +128,14 @@ def _table(name: str, node, where: str) -> Table:
     tiny = _need(node, "tiny", where, dict)
     experiment, sweep = node.get("experiment"), node.get("sweep")
     for key, value, group in (("experiment", experiment, "experiment"), ("sweep", sweep, "sweep"),
-                              ("evaluation", node.get("evaluation"), "evaluation"),
+                              ("protocol", node.get("protocol"), "protocol"),
                               ("tiny.size", tiny.get("size"), "size"),
-                              ("tiny.evaluation", tiny.get("evaluation"), "evaluation")):
+                              ("tiny.protocol", tiny.get("protocol"), "protocol")):
         if value is not None and not (CONF_DIR / group / f"{value}.yaml").is_file():
             raise TableError(f"{where}.{key}: no config conf/{group}/{value}.yaml")
     return Table(name, _need(node, "title", where, str), _need(node, "numbering", where, str), benchmark,
-                 experiment, sweep, _need(node, "evaluation", where, str),
-                 _need(tiny, "size", f"{where}.tiny", str), _need(tiny, "evaluation", f"{where}.tiny", str),
+                 experiment, sweep, _need(node, "protocol", where, str),
+                 _need(tiny, "size", f"{where}.tiny", str), _need(tiny, "protocol", f"{where}.tiny", str),
                  metrics, parsed, tuple(node.get("notes") or ()),
                  _strings(tiny, "overrides", f"{where}.tiny") if "overrides" in tiny else (),
                  _strings(node, "checkpoint", where) if node.get("checkpoint") is not None else ())

@@ -1,4 +1,4 @@
-# Tiny synthetic variant of evaluation=tnt: generated Tanks-and-Temples-layout scenes with the real scene
+# Tiny synthetic variant of protocol=tnt: generated Tanks-and-Temples-layout scenes with the real scene
 # names (16 generated, the preset's 14 used), 3 views each, 32 x 64 depth maps from 2 views, tiny cascade,
 # lenient dynamic fusion; F-scores against points sampled on the generated surfaces at tau = 5 mm (scene
 # units: metres). Tests the machinery only.

@@ -1,4 +1,4 @@
-# Tiny synthetic variant of evaluation=blendedmvs: a generated BlendedMVS set of 2 scenes x 4 views (its
+# Tiny synthetic variant of protocol=blendedmvs: a generated BlendedMVS set of 2 scenes x 4 views (its
 # validation scene is scored), depth maps at 64 x 96 from 2 views, tiny cascade. Tests the machinery only.
 defaults:
   - blendedmvs

@@ -1,4 +1,4 @@
-# Tiny synthetic variant of evaluation=dtu: one generated DTU-test-layout scan (3 views) with its
+# Tiny synthetic variant of protocol=dtu: one generated DTU-test-layout scan (3 views) with its
 # evaluation ground truth (in paths.cache_dir), 64 x 64 depth maps from 2 views, tiny cascade, lenient
 # fusion. Tests the machinery only.
 defaults:

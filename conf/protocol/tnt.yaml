@@ -4,7 +4,7 @@
 benchmark: tnt
 ckpt_path: null
 scenes: tnt
-scenes_root: ${required:evaluation.scenes_root,the Tanks and Temples test set with intermediate/SCENE and advanced/SCENE}
+scenes_root: ${required:protocol.scenes_root,the Tanks and Temples test set with intermediate/SCENE and advanced/SCENE}
 gt_root: null
 depth_interval_ratios: null
 test_overrides: []

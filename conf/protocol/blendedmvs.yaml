@@ -3,7 +3,7 @@
 benchmark: blendedmvs
 ckpt_path: null
 scenes: blendedmvs
-scenes_root: ${required:evaluation.scenes_root,the BlendedMVS root with validation_list.txt and the scenes}
+scenes_root: ${required:protocol.scenes_root,the BlendedMVS root with validation_list.txt and the scenes}
 gt_root: null                  # the ground truth is under scenes_root
 depth_interval_ratios: null
 test_overrides: []
