@@ -22,9 +22,8 @@ import numpy as np
 import torch
 
 from benchmarks.compare_reference import dtu_like_cameras
-from gcmvs.geometry import projection_matrix, scale_intrinsics
+from gcmvs.geometry import STAGE_SCALES, projection_matrix, scale_intrinsics
 from gcmvs.models import GCMVSNet
-from gcmvs.models.gcmvsnet import STAGE_SCALES
 
 
 def make_batch(views: int, height: int, width: int, device: torch.device, seed: int = 0) -> dict:

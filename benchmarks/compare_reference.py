@@ -31,8 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from gcmvs.geometry import homography_warp, scale_intrinsics
-from gcmvs.models.gcmvsnet import STAGE_SCALES, STAGES
+from gcmvs.geometry import STAGE_SCALES, STAGES, homography_warp, scale_intrinsics
 from gcmvs.models.reference import forward_reference_format, load_reference_checkpoint, reference_key_map
 
 NDEPTHS = (48, 32, 8)

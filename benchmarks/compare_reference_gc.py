@@ -125,7 +125,7 @@ def make_stage(K_full: np.ndarray, E: np.ndarray, stage: int, rng: np.random.Gen
 
 
 def reference_p_mats(K_full: np.ndarray, E: np.ndarray, stage: int) -> torch.Tensor:
-    """``[B, M+1, 2, 4, 4]``: extrinsic at ``[..., 0]``, stage K at ``[..., 1, :3, :3]`` (spec §2.1)."""
+    """``[B, M+1, 2, 4, 4]``: extrinsic at ``[..., 0]``, stage K at ``[..., 1, :3, :3]`` (the reference)."""
     K = torch.from_numpy(K_full).float()
     K = scale_intrinsics(K, 2.0 ** (stage - len(STAGE_SIZES)))
     p = torch.zeros(*E.shape[:2], 2, 4, 4)

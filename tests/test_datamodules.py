@@ -428,7 +428,10 @@ def test_config_keys_are_constructor_arguments(name, tmp_path):
 
 def test_dtu_config_ships_the_reference_splits(dtu_root):
     cfg = OmegaConf.load(CONF / "dtu.yaml")
-    train, val, test = (list(cfg[k]) for k in ("train_scans", "val_scans", "test_scans"))
+    train, val = (list(cfg[k]) for k in ("train_scans", "val_scans"))
+    # the test split is the gcmvs.test preset's (the DTU test layout, not under data.root)
+    preset = OmegaConf.load(CONF.parent / "scenes" / "dtu_test.yaml")
+    test = [int(s.removeprefix("scan")) for s in preset.scenes.scenes]
     assert (len(train), len(val), len(test)) == (79, 18, 22)
     assert len(set(train) | set(val) | set(test)) == 119 and train[:3] == [2, 6, 7] and test[-1] == 118
     args = {**OmegaConf.to_container(cfg), "root": str(dtu_root), "num_gc_views": 8, **LOADER}
@@ -437,7 +440,7 @@ def test_dtu_config_ships_the_reference_splits(dtu_root):
         DTUDataModule(**args)  # the tiny root has scans 1-3: the reference list names scan6 first as missing
     assert "data.train_scans: scan6 is listed" in str(err.value) and "78 of 79" in str(err.value)
     dm = DTUDataModule(**{**args, "train_scans": [2], "val_scans": [3]})
-    assert dm.test_scans == [f"scan{i}" for i in test] and dm.val_views == "all" and dm.num_views_net == 5
+    assert dm.val_views == "all" and dm.num_views_net == 5
 
 
 # --- errors before training

@@ -10,8 +10,6 @@ train_scans: [2, 6, 7, 8, 14, 16, 18, 19, 20, 22, 30, 31, 36, 39, 41, 42, 44, 45
               93, 94, 95, 96, 97, 98, 99, 100, 101, 102, 103, 104, 105, 107, 108, 109, 111, 112, 113, 115,
               116, 119, 120, 121, 122, 123, 124, 125, 126, 127, 128]
 val_scans: [3, 5, 17, 21, 28, 35, 37, 38, 40, 43, 56, 59, 66, 67, 82, 86, 106, 117]
-# Kept as an attribute for evaluation (they are in the DTU test layout, not under root; not loaded here).
-test_scans: [1, 4, 9, 10, 11, 12, 13, 15, 23, 24, 29, 32, 33, 34, 48, 49, 62, 75, 77, 110, 114, 118]
 num_views_net: 5                    # N: views the network sees in training (reference + N-1 sources)
 num_gc_views: ${gc.num_gc_views}    # M: source views whose GT the GC penalty uses (one value with gc)
 val_views: all                      # all: validate with all 1 + max(N-1, M) views (reference); net: with N

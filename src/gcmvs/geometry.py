@@ -14,6 +14,8 @@ import torch.nn.functional as F
 from torch import Tensor
 
 __all__ = [
+    "STAGES",
+    "STAGE_SCALES",
     "pixel_grid",
     "backproject",
     "transform_points",
@@ -25,6 +27,10 @@ __all__ = [
     "sample_bilinear",
     "homography_warp",
 ]
+
+#: The cascade's stages, coarse to fine (the keys of every per-stage dict), and input size / stage size.
+STAGES = ("stage1", "stage2", "stage3")
+STAGE_SCALES = (4, 2, 1)
 
 #: Pixel coordinate given to points at or behind the camera by :func:`project`: outside any image.
 OUTSIDE = -1e6

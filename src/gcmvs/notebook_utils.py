@@ -9,7 +9,6 @@ and line of anything wrong.
 from __future__ import annotations
 
 import csv
-import math
 import os
 from collections import defaultdict
 from collections.abc import Sequence
@@ -17,15 +16,15 @@ from pathlib import Path
 
 import numpy as np
 
+# the formats are their writers': `gcmvs.experiments collect` (one line per (row, metric)) and
+# `gcmvs.experiments.studies` (validation metrics over training steps, per variant and seed)
+from gcmvs.experiments.collect import CSV_HEADER as TABLE_HEADER
+from gcmvs.experiments.studies import CURVES_HEADER, seed_band
 from gcmvs.runs import RUN_RECORD
 
 __all__ = ["CURVES_HEADER", "TABLE_HEADER", "input_path", "newest_run", "project_root", "read_curves",
            "read_table", "run_config", "seed_bands"]
 
-#: ``python -m gcmvs.experiments collect``: one line per (row, metric).
-TABLE_HEADER = ("table", "row", "job", "status", "metric", "value", "paper", "unit", "better", "synthetic")
-#: ``python -m gcmvs.experiments.studies``: validation metrics over training steps, per variant and seed.
-CURVES_HEADER = ("study", "variant", "seed", "step", "metric", "value")
 _CHOICES = {"status": ("ok", "failed", "missing", "incomplete"), "better": ("lower", "higher"),
             "synthetic": ("true", "false")}
 
@@ -136,24 +135,14 @@ def seed_bands(rows: Sequence[dict]) -> dict[tuple[str, str], dict[str, np.ndarr
             (a resumed run logs a step again).
 
     Returns:
-        ``{(variant, metric): {"step", "mean", "std", "n"}}``, arrays over the sorted steps; ``std`` is the
-        sample standard deviation over the seeds logged at that step (0 where only one is), non-finite
-        values left out (``n`` counts the finite ones; ``mean`` is NaN where none is).
+        ``{(variant, metric): {"step", "mean", "std", "low", "high", "n"}}``: the study's own band
+        (:func:`gcmvs.experiments.studies.seed_band`: mean, sample standard deviation, min, max and count of
+        the finite values at each step logged by any seed).
     """
-    values: dict[tuple[str, str], dict[int, dict[int, float]]] = defaultdict(lambda: defaultdict(dict))
+    curves: dict[tuple[str, str], dict[int, dict[int, float]]] = defaultdict(lambda: defaultdict(dict))
     for r in rows:
-        values[(r["variant"], r["metric"])][r["step"]][r["seed"]] = r["value"]
-    bands = {}
-    for key, by_step in values.items():
-        steps = sorted(by_step)
-        stats = []
-        for step in steps:
-            finite = np.array([v for v in by_step[step].values() if math.isfinite(v)])
-            n = len(finite)
-            stats.append((finite.mean() if n else math.nan, finite.std(ddof=1) if n > 1 else 0.0, n))
-        mean, std, n = (np.array(c) for c in zip(*stats, strict=True))
-        bands[key] = {"step": np.array(steps), "mean": mean, "std": std, "n": n.astype(int)}
-    return bands
+        curves[(r["variant"], r["metric"])][r["seed"]][r["step"]] = r["value"]
+    return {key: seed_band([sorted(c.items()) for c in by_seed.values()]) for key, by_seed in curves.items()}
 
 
 def run_config(run_dir: str | os.PathLike):

@@ -76,18 +76,18 @@ def _optional_bool(key: str, value: Any) -> bool | None:
     return value
 
 
-def _list(key: str, values: Any, allow_empty: bool = False) -> list:
+def _list(key: str, values: Any) -> list:
     if isinstance(values, str | bytes) or not isinstance(values, Iterable):
         raise ValueError(f"data.{key} must be a list, got {values!r}")
     values = list(values)
-    if not values and not allow_empty:
+    if not values:
         raise ValueError(f"data.{key} must not be empty")
     return values
 
 
-def _scans(key: str, scans: Any, allow_empty: bool = False) -> list[str]:
+def _scans(key: str, scans: Any) -> list[str]:
     names = []
-    for scan in _list(key, [] if scans is None and allow_empty else scans, allow_empty):
+    for scan in _list(key, scans):
         try:
             names.append(dtu_scan_name(scan))
         except (TypeError, ValueError):
@@ -257,8 +257,6 @@ class DTUDataModule(MVSDataModule):
         root: the ``dtu_training`` folder (``Cameras/``, ``Rectified/``, ``Depths_raw/``).
         train_scans, val_scans: scans as numbers (``1``) or names (``"scan1"``); each must have
             ``Rectified/scan{n}_train/`` and ``Depths_raw/scan{n}/``.
-        test_scans: the test split, kept as :attr:`test_scans` for evaluation (it lives in the DTU test
-            layout, not under ``root``: not loaded or checked here).
         num_views_net, num_gc_views, val_views: see :class:`MVSDataModule` (reference: M + 1 views in
             validation, ``val_views="all"``).
         lights, val_lights: light indices (each a separate sample) in training / validation.
@@ -271,7 +269,7 @@ class DTUDataModule(MVSDataModule):
     metrics = "dtu"
 
     def __init__(self, root: PathLike | None, train_scans: Sequence[int | str],
-                 val_scans: Sequence[int | str], test_scans: Sequence[int | str] | None = None,
+                 val_scans: Sequence[int | str],
                  num_views_net: int = 5, num_gc_views: int = 8, val_views: str = "all",
                  lights: Iterable[int] = tuple(range(7)), val_lights: Iterable[int] = tuple(range(7)),
                  interval_scale: float = 1.06, num_depth: int = 192, batch_size: int = 1,
@@ -282,7 +280,6 @@ class DTUDataModule(MVSDataModule):
                          pin_memory=pin_memory, persistent_workers=persistent_workers, seed=seed)
         self.train_scans = _scans("train_scans", train_scans)
         self.val_scans = _scans("val_scans", val_scans)
-        self.test_scans = _scans("test_scans", test_scans, allow_empty=True)
         self.lights = _lights("lights", lights)
         self.val_lights = _lights("val_lights", val_lights)
         self.interval_scale = _positive("interval_scale", interval_scale)

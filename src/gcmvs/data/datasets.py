@@ -52,12 +52,11 @@ from gcmvs.data.io import (
     read_image,
     read_pair,
 )
+from gcmvs.geometry import STAGE_SCALES, STAGES
 
-__all__ = ["EVAL_NUM_DEPTH", "STAGES", "BlendedMVSDataset", "DTUTrainDataset", "depth_hypotheses",
+__all__ = ["EVAL_NUM_DEPTH", "BlendedMVSDataset", "DTUTrainDataset", "depth_hypotheses",
            "dtu_scan_name", "stage_pyramid"]
 
-STAGES = ("stage1", "stage2", "stage3")
-_STAGE_STRIDES = {"stage1": 4, "stage2": 2, "stage3": 1}
 
 PathLike = str | os.PathLike
 
@@ -81,7 +80,7 @@ def stage_pyramid(full: np.ndarray) -> dict[str, np.ndarray]:
     Returns:
         ``{"stage1": [..., H/4, W/4], "stage2": [..., H/2, W/2], "stage3": [..., H, W]}``, contiguous copies.
     """
-    return {s: np.ascontiguousarray(full[..., ::k, ::k]) for s, k in _STAGE_STRIDES.items()}
+    return {s: np.ascontiguousarray(full[..., ::k, ::k]) for s, k in zip(STAGES, STAGE_SCALES, strict=True)}
 
 
 def crop_raw_depth(raw: np.ndarray, size: tuple[int, int], path: PathLike = "<array>") -> np.ndarray:

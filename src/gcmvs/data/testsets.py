@@ -112,7 +112,7 @@ class MVSTestDataset(Dataset):
             raise DatasetLayoutError(f"scenes.root={root}: not a folder; expected scenes with "
                                      f"{image_dirs[0]}/, {cam_dir}/ and {pair_file} (MVSNet test layout)")
         if num_views < 2:
-            raise ValueError(f"data.num_views must be >= 2, got {num_views}")
+            raise ValueError(f"scenes.num_views must be >= 2, got {num_views}")
         self.root = Path(root)
         self.num_views, self.num_depth, self.interval_scale = num_views, num_depth, interval_scale
         self.max_size = tuple(max_size) if max_size is not None else None

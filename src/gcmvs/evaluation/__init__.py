@@ -3,7 +3,6 @@ BlendedMVS depth maps (:mod:`~gcmvs.evaluation.blendedmvs`) and Tanks and Temple
 (:mod:`~gcmvs.evaluation.tnt`). ``python -m gcmvs.evaluate`` is the command line."""
 
 from gcmvs.evaluation.dtu import (
-    DTU_TEST_SCANS,
     DTUGroundTruth,
     evaluate_dtu,
     evaluate_dtu_scans,
@@ -28,6 +27,6 @@ def __getattr__(name: str):
     raise AttributeError(f"module 'gcmvs.evaluation' has no attribute {name!r}")
 
 
-__all__ = ["BLENDEDMVS_SIZE", "DTU_TEST_SCANS", "DTUGroundTruth", "evaluate_depth_maps", "evaluate_dtu",
+__all__ = ["BLENDEDMVS_SIZE", "DTUGroundTruth", "evaluate_depth_maps", "evaluate_dtu",
            "evaluate_dtu_scans", "find_reconstructions", "load_dtu_gt", "mean_scores", "reduce_points",
            "reduction_index", "write_scores_csv", "write_scores_markdown"]

@@ -47,7 +47,6 @@ from gcmvs.data.io import read_ply_points
 
 __all__ = [
     "BLOCK_MM",
-    "DTU_TEST_SCANS",
     "RECON_NAME",
     "SCORE_KEYS",
     "DTUGroundTruth",
@@ -69,7 +68,6 @@ __all__ = [
     "write_scores_markdown",
 ]
 
-DTU_TEST_SCANS = (1, 4, 9, 10, 11, 12, 13, 15, 23, 24, 29, 32, 33, 34, 48, 49, 62, 75, 77, 110, 114, 118)
 RECON_NAME = "mvsnet{scan:03d}_l3.ply"
 BLOCK_MM = 60.0  # MaxDistCP's block size (and the distance it gives unmatched points)
 SCORE_KEYS = ("acc", "comp", "overall", "n_points", "n_points_in_mask", "n_gt_above_plane", "n_nan_dropped")

@@ -121,18 +121,33 @@ def spread(values: Sequence[float | None]) -> dict:
             "min": float(kept.min()), "max": float(kept.max())}
 
 
-def seed_band(curves: Sequence[Curve]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Mean, min and max across seeds at the steps every curve has.
+def seed_band(curves: Sequence[Curve]) -> dict[str, np.ndarray]:
+    """The band of the seeds' curves of one variant: :func:`spread` across seeds at every step any curve has
+    (the one definition, for the study figures and the notebooks).
 
     Returns:
-        steps [S], mean [S], low [S], high [S].
+        ``{"step", "mean", "std", "low", "high", "n"}``, arrays [S] over the sorted steps: mean, sample
+        standard deviation (ddof 1; 0 for one value), min and max of the finite values logged at that step,
+        and how many there are (``n``; the steps every seed has: ``n == len(curves)``); NaN mean / low /
+        high and std 0 where none is finite.
     """
-    common = sorted(set.intersection(*(set(dict(c)) for c in curves))) if curves else []
-    if not common:
-        empty = np.zeros(0)
-        return np.zeros(0, dtype=np.int64), empty, empty, empty
-    values = np.asarray([[dict(c)[s] for s in common] for c in curves], dtype=np.float64)
-    return np.asarray(common), values.mean(0), values.min(0), values.max(0)
+    by_step: dict[int, list[float | None]] = {}
+    for curve in curves:
+        for step, value in curve:
+            by_step.setdefault(step, []).append(value if math.isfinite(value) else None)
+    steps = sorted(by_step)
+    stats = [spread(by_step[s]) for s in steps]
+    column = {k: np.array([math.nan if st[k] is None else st[k] for st in stats], dtype=np.float64)
+              for k in ("mean", "min", "max")}
+    return {"step": np.array(steps, dtype=np.int64), "mean": column["mean"],
+            "std": np.array([st["std"] or 0.0 for st in stats], dtype=np.float64),
+            "low": column["min"], "high": column["max"], "n": np.array([st["n"] for st in stats], dtype=int)}
+
+
+def _common(band: dict[str, np.ndarray], seeds: int) -> dict[str, np.ndarray]:
+    """The band at the steps where every one of the ``seeds`` curves has a finite value."""
+    keep = band["n"] == seeds
+    return {k: v[keep] for k, v in band.items()}
 
 
 def curve_spread(curves: Sequence[Curve]) -> dict:
@@ -142,11 +157,10 @@ def curve_spread(curves: Sequence[Curve]) -> dict:
     ``max_std``: its largest value; ``final``: :func:`spread` of the seeds' final values (its max - min is the
     final range).
     """
-    steps, _, _, _ = seed_band(curves)
-    by_step = [[dict(c)[s] for c in curves] for s in steps]
-    stds = [float(np.std(v, ddof=1)) if len(v) > 1 else 0.0 for v in by_step]
+    band = _common(seed_band(curves), len(curves))
+    stds = band["std"].tolist()
     final = spread([c[-1][1] for c in curves])
-    return {"steps": len(steps), "mean_std": float(np.mean(stds)) if stds else None,
+    return {"steps": len(stds), "mean_std": float(np.mean(stds)) if stds else None,
             "max_std": max(stds) if stds else None, "final": final,
             "final_range": None if final["n"] == 0 else final["max"] - final["min"]}
 
@@ -256,9 +270,10 @@ def _band_panel(ax, curves: Mapping[tuple[str, int], Mapping[str, Curve]], varia
                 seeds: Sequence[int], metric: str, xlabel: str) -> None:
     """Each variant's mean curve of ``metric`` over ``seeds`` with its min-max band, on ``ax``."""
     for variant in variants:
-        steps, mean, low, high = seed_band([curves[(variant, s)][metric] for s in seeds])
-        line, = ax.plot(steps, mean, marker=".", label=variant)
-        ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
+        band = _common(seed_band([curves[(variant, s)][metric] for s in seeds]), len(seeds))
+        line, = ax.plot(band["step"], band["mean"], marker=".", label=variant)
+        ax.fill_between(band["step"], band["low"], band["high"], color=line.get_color(), alpha=0.2,
+                        linewidth=0)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(metric)
     ax.grid(alpha=0.3)

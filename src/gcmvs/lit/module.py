@@ -36,7 +36,7 @@ class NonFiniteLossError(RuntimeError):
 
 
 class MVSModule(L.LightningModule):
-    """Train / validate ``model`` with ``loss`` (reference optimisation, spec §5.1).
+    """Train / validate ``model`` with ``loss`` (the reference's optimisation: Adam, warm-up, step decay).
 
     Args:
         model: a gcmvs network (``forward(batch) -> {stage: {"depth", "prob_volume", ...}}``).

@@ -26,7 +26,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from gcmvs.geometry import projection_matrix, scale_intrinsics
+from gcmvs.geometry import STAGE_SCALES, STAGES, projection_matrix, scale_intrinsics
 from gcmvs.models.cost_volume import (
     PixelwiseNet,
     aggregate_views,
@@ -44,16 +44,12 @@ __all__ = [
     "FEATURES",
     "HEADS",
     "NORMS",
-    "STAGES",
-    "STAGE_SCALES",
     "CascadeMVSNet",
     "regression_confidence",
     "soft_argmin",
     "winner_take_all",
 ]
 
-STAGES = ("stage1", "stage2", "stage3")
-STAGE_SCALES = (4, 2, 1)  # input size / stage size
 FEATURE_CHANNELS = (32, 16, 8)  # per stage, for base_channels = 8
 
 FEATURES = ("deformable", "arf", "plain")

@@ -18,6 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from gcmvs.geometry import STAGES
 from gcmvs.models.dcn import renamed_reference_keys
 
 __all__ = [
@@ -28,7 +29,6 @@ __all__ = [
     "linear_attention",
 ]
 
-STAGES = ("stage1", "stage2", "stage3")
 
 
 def linear_attention(query: Tensor, key: Tensor, value: Tensor, eps: float = 1e-6) -> Tensor:

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from gcmvs.models.cascade import STAGE_SCALES, STAGES, CascadeMVSNet, winner_take_all
+from gcmvs.models.cascade import CascadeMVSNet, winner_take_all
 
-__all__ = ["GCMVSNet", "STAGES", "STAGE_SCALES", "winner_take_all"]
+__all__ = ["GCMVSNet", "winner_take_all"]
 
 
 class GCMVSNet(CascadeMVSNet):

@@ -21,8 +21,8 @@ import torch
 from torch import Tensor
 
 from gcmvs.atomic import atomic_path
-from gcmvs.geometry import projection_matrix
-from gcmvs.models.gcmvsnet import STAGES, GCMVSNet
+from gcmvs.geometry import STAGES, projection_matrix
+from gcmvs.models.gcmvsnet import GCMVSNet
 
 __all__ = [
     "GCMVS_FORMAT",
