@@ -18,3 +18,25 @@ device: auto            # auto (cuda if available) | cpu | cuda | cuda:1 ...
 precision: 32           # 32 | bf16 | 16 (autocast)
 batch_size: 1           # reference views per forward pass
 num_workers: 2
+
+# `--help` lists this command's own groups (not the training groups that share conf/)
+hydra:
+  help:
+    app_name: gcmvs.test
+    header: "python -m gcmvs.test scenes=NAME ckpt_path=CKPT [overrides]: depth maps of test scenes (what fusion reads)"
+    footer: "--cfg job prints the composed config; --hydra-help lists Hydra's own options."
+    template: |-
+      ${hydra.help.header}
+
+      == Configuration groups ==
+      Compose your configuration from those groups (group=option)
+
+      scenes: ${gcmvs_group_options:scenes}
+      paths: ${gcmvs_group_options:paths}
+
+      == Config ==
+      Override anything in the config (foo.bar=value)
+
+      $CONFIG
+
+      ${hydra.help.footer}

@@ -170,7 +170,7 @@ def test_blendedmvs_scenes_through_inference_and_scoring(random_weights, tmp_pat
 
 def test_synthetic_preset_generates_the_same_scans_with_their_ground_truth(scan, random_weights, tmp_path):
     out = tmp_path / "out"
-    run_test(["scenes=synthetic", f"paths.cache_dir={tmp_path / 'cache'}", "scenes.scenes=1",
+    run_test(["scenes=synthetic", f"paths.cache_dir={tmp_path / 'cache'}", "scenes.num_scenes=1",
               "scenes.views=4", f"ckpt_path={random_weights}", "scenes.max_size=[96,128]"], out)
     generated = next((tmp_path / "cache").glob("dtu_test_*"))
     assert (generated / "Points" / "stl" / "stl001_total.ply").is_file()  # scorable with evaluate dtu

@@ -6,7 +6,8 @@
 scenes:
   _target_: gcmvs.data.testsets.synthetic_test_set
   cache_dir: ${paths.cache_dir}
-  scenes: 3
+  num_scenes: 3              # scans generated (data.scenes of data=synthetic)
+  scenes: null               # which of them, a list as in every preset (null: all)
   views: 16
   height: 128
   width: 160

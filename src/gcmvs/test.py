@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import hydra
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from gcmvs.config import ConfigError, check_config, register_resolvers
 
@@ -30,6 +30,17 @@ ROOT_KEYS = {"scenes", "cascade", "paths", "task_name", "ckpt_path", "out_dir", 
              "batch_size", "num_workers", "overwrite"}
 
 register_resolvers()
+
+
+def _group_options(group: str) -> str:
+    """The options of a config group as Hydra finds them (``--help`` lists this command's groups only)."""
+    from hydra.core.global_hydra import GlobalHydra
+
+    return ", ".join(GlobalHydra.instance().config_loader().get_group_options(group))
+
+
+if not OmegaConf.has_resolver("gcmvs_group_options"):
+    OmegaConf.register_new_resolver("gcmvs_group_options", _group_options)
 
 
 def _scenes(node: DictConfig) -> MVSTestDataset:

@@ -187,17 +187,20 @@ class MVSTestDataset(Dataset):
         }
 
 
-def synthetic_test_set(cache_dir: PathLike, scenes: int = 3, views: int = 16, height: int = 128,
+def synthetic_test_set(cache_dir: PathLike, num_scenes: int = 3, views: int = 16, height: int = 128,
                        width: int = 160, generator_seed: int = 0, **kwargs) -> MVSTestDataset:
-    """:class:`MVSTestDataset` on the synthetic DTU-test-layout scans ``scan1..scan{scenes}``, generated once
-    into ``cache_dir`` (with their evaluation ground truth, ``Points/`` and ``ObsMask/``, in the same folder).
-    The generator settings are those of ``data=synthetic``: the same values give the same scenes and rigs.
+    """:class:`MVSTestDataset` on the synthetic DTU-test-layout scans ``scan1..scan{num_scenes}``, generated
+    once into ``cache_dir`` (with their evaluation ground truth, ``Points/`` and ``ObsMask/``, in the same
+    folder). The generator settings are those of ``data=synthetic``: the same values give the same scenes and
+    rigs.
 
     Args:
-        cache_dir, scenes, views, height, width, generator_seed: as :class:`SyntheticDTUDataModule`.
-        **kwargs: the other :class:`MVSTestDataset` arguments (not ``root``).
+        cache_dir, views, height, width, generator_seed: as :class:`SyntheticDTUDataModule`.
+        num_scenes: how many scans are generated (``data.scenes`` of ``data=synthetic``).
+        **kwargs: the other :class:`MVSTestDataset` arguments (not ``root``; ``scenes``: a list of those
+            scans, as in every preset, None for all).
     """
     from gcmvs.data.cache import ensure_synthetic
 
-    root = ensure_synthetic(cache_dir, "dtu_test", scenes, views, height, width, generator_seed)
+    root = ensure_synthetic(cache_dir, "dtu_test", num_scenes, views, height, width, generator_seed)
     return MVSTestDataset(root, **kwargs)
