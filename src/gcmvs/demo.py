@@ -10,8 +10,9 @@ Steps (each a function):
 3. :func:`train` runs ``python -m gcmvs.train +experiment=synthetic_demo`` (GC-MVSNet with the paper's GC
    penalty, CPU-sized) into a new run folder and prints where its checkpoint, ``metrics.json``, CSV log and
    depth figures are, and how the validation metrics moved over the run.
-4. :func:`reconstruct` runs ``python -m gcmvs.test`` with that checkpoint on the DTU-test-layout scans, fuses
-   the depth maps ("normal" fusion), scores the clouds against the DTU evaluation ground truth and draws them.
+4. :func:`reconstruct` infers with that checkpoint on the DTU-test-layout scans (``gcmvs.test``'s config and
+   :mod:`gcmvs.inference`), fuses the depth maps ("normal" fusion), scores the clouds against the DTU
+   evaluation ground truth (:mod:`gcmvs.reconstruct`) and draws them.
 """
 
 from __future__ import annotations
@@ -171,17 +172,21 @@ def draw_clouds(clouds: dict[str, np.ndarray], colours: dict[str, np.ndarray], g
 
 
 def reconstruct(checkpoint: Path, dtu_test: Path, out: Path, scans: list[int]) -> list[dict]:
-    """Depth maps (``gcmvs.test``), fused clouds and DTU scores of ``scans`` of the DTU-test-layout folder."""
+    """Depth maps (``gcmvs.test``'s config and library, in this process), fused clouds and DTU scores
+    (:func:`gcmvs.reconstruct.reconstruct_dtu`) of ``scans`` of the DTU-test-layout folder."""
+    from hydra import compose, initialize_config_dir
+
     from gcmvs.evaluation import load_dtu_gt, write_scores_csv, write_scores_markdown
     from gcmvs.reconstruct import reconstruct_dtu
+    from gcmvs.test import CONF_DIR
+    from gcmvs.test import run as infer
 
     names = ",".join(f"scan{n}" for n in scans)
-    command = [sys.executable, "-m", "gcmvs.test", f"scenes.root={dtu_test}", f"scenes.scenes=[{names}]",
-               f"ckpt_path={checkpoint}", f"out_dir={out / 'depth'}", "scenes.max_size=[128,160]",
-               "cascade.ndepths=[32,16,8]", f"hydra.run.dir={out / 'test_run'}"]
-    print(f"[demo] {' '.join(['python', *command[1:]])}")
-    if subprocess.run(command).returncode != 0:
-        raise RuntimeError(f"the demo inference failed; see {out / 'test_run'}")
+    overrides = [f"scenes.root={dtu_test}", f"scenes.scenes=[{names}]", f"ckpt_path={checkpoint}",
+                 f"out_dir={out / 'depth'}", "scenes.max_size=[128,160]", "cascade.ndepths=[32,16,8]"]
+    print(f"[demo] python -m gcmvs.test {' '.join(overrides)} (run in this process)")
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        infer(compose("test", overrides=overrides))
     clouds, colours = {}, {}
     print("[demo] fusion: normal (lenient, for the barely trained demo model); the paper's DTU tables fuse "
           "with fusibile (python -m gcmvs.fusion SCENE --method fusibile)")

@@ -1,6 +1,7 @@
 """Callbacks of the training platform: the run record (``metrics.json``) and the depth figures.
 
-``metrics.json`` is what sweeps, ``experiments/`` and notebooks read from a run folder::
+``metrics.json`` is what sweeps, ``experiments/`` and notebooks read from a run folder (through
+:mod:`gcmvs.runs`, which holds the folder's layout and the meaning of each status)::
 
     {"status": "running" | "finished" | "failed" | "interrupted" | "validated",
      "monitor": "val/abs_err_mm", "mode": "min", "best": {"value", "step", "epoch"},
