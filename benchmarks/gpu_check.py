@@ -43,7 +43,8 @@ import torchvision
 
 from benchmarks import bench_deform_conv, bench_gc
 from benchmarks.bench_model import _train_step, make_batch
-from gcmvs.data.io import Camera, atomic_write, write_cam, write_image, write_pair, write_pfm
+from gcmvs.atomic import atomic_write
+from gcmvs.data.io import Camera, write_cam, write_image, write_pair, write_pfm
 from gcmvs.geometry import scale_intrinsics
 from gcmvs.models import GCMVSNet
 from gcmvs.ops import deform_conv2d_gather

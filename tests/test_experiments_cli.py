@@ -34,17 +34,17 @@ def test_needed_overrides_are_what_the_composed_configs_leave_open():
     register_resolvers()
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         for name, table in TABLES.items():
-            overrides = [f"+evaluation={table.evaluation}"]
+            overrides = [f"+protocol={table.protocol}"]
             overrides += [f"+experiment={table.experiment}"] if table.experiment else []
             cfg = OmegaConf.to_container(compose("train", overrides=overrides), resolve=False)
             expect = _required(cfg)
             if table.experiment is None:
-                expect.add("evaluation.ckpt_path")
+                expect.add("protocol.ckpt_path")
             elif cfg["data"].get("root", "") is None:
                 expect.add("data.root")
             assert set(needed_overrides(table)) == expect, name
-    assert set(needed_overrides(TABLES["table3"])) == {"data.root", "evaluation.scenes_root",
-                                                        "evaluation.gt_root"}
+    assert set(needed_overrides(TABLES["table3"])) == {"data.root", "protocol.scenes_root",
+                                                        "protocol.gt_root"}
 
 
 def test_run_help_names_each_tables_overrides(capsys):
@@ -88,10 +88,10 @@ def test_dry_run_job_composes_to_that_job(tmp_path, capsys):
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         cfg = compose("train", overrides=words)
     assert cfg.gc.num_gc_views == 8 and cfg.data.root == "/d"  # the paper's M = 8 row of Table 4
-    assert "[experiments] not given: evaluation.scenes_root=..." in out
+    assert "[experiments] not given: protocol.scenes_root=..." in out
 
 
 def test_dry_run_of_a_test_time_table_without_checkpoint_fails(tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_info:
         main(["run", "dir", "--dry-run", "--dir", str(tmp_path / "d")])
-    assert exit_info.value.code == 1 and "pass evaluation.ckpt_path=CKPT" in capsys.readouterr().err
+    assert exit_info.value.code == 1 and "pass protocol.ckpt_path=CKPT" in capsys.readouterr().err

@@ -10,15 +10,15 @@ Steps (each a function):
 3. :func:`train` runs ``python -m gcmvs.train +experiment=synthetic_demo`` (GC-MVSNet with the paper's GC
    penalty, CPU-sized) into a new run folder and prints where its checkpoint, ``metrics.json``, CSV log and
    depth figures are, and how the validation metrics moved over the run.
-4. :func:`reconstruct` runs ``python -m gcmvs.test`` with that checkpoint on the DTU-test-layout scans, fuses
-   the depth maps ("normal" fusion), scores the clouds against the DTU evaluation ground truth and draws them.
+4. :func:`reconstruct` infers with that checkpoint on the DTU-test-layout scans (``gcmvs.test``'s config and
+   :mod:`gcmvs.inference`), fuses the depth maps ("normal" fusion), scores the clouds against the DTU
+   evaluation ground truth (:mod:`gcmvs.reconstruct`) and draws them.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
-import json
 import subprocess
 import sys
 import time
@@ -29,10 +29,11 @@ import open3d as o3d
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure  # a bare Figure renders with Agg: no pyplot, no global backend state
 
+from gcmvs.atomic import atomic_path
 from gcmvs.data.cache import prepare_synthetic
 from gcmvs.data.datasets import crop_raw_depth
 from gcmvs.data.io import read_cam, read_depth, read_image
-from gcmvs.data.synthetic.evalgt import atomic_path
+from gcmvs.runs import BEST_CHECKPOINT, CSV_LOG, run_record
 
 __all__ = ["DEMO_DATASETS", "main", "prepare_datasets", "train", "write_preview"]
 
@@ -117,14 +118,14 @@ def write_preview(datasets: dict[str, Path], path: Path, scan: int = 1) -> Path:
     fig.suptitle("gcmvs synthetic demo data", fontsize=10)
     fig.tight_layout()
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110)
+        fig.savefig(tmp, dpi=110, format="png")
     return path
 
 
 def _validation_curve(run_dir: Path) -> list[dict[str, float]]:
     """Every validation row of the run's CSV log (step, epoch and the val/* columns)."""
     rows = []
-    with open(run_dir / "csv" / "metrics.csv", newline="") as f:
+    with open(run_dir / CSV_LOG, newline="") as f:
         for row in csv.DictReader(f):
             if row.get("val/abs_err_mm"):
                 rows.append({k.removeprefix("val/"): float(v) for k, v in row.items()
@@ -143,7 +144,7 @@ def train(run_dir: Path, overrides: list[str] | None = None) -> dict:
     print(f"[demo] {' '.join(['python', *command[1:]])}")
     if subprocess.run(command).returncode != 0:
         raise RuntimeError(f"the demo training failed; see {run_dir}")
-    return json.loads((run_dir / "metrics.json").read_text())
+    return run_record(run_dir)
 
 
 def draw_clouds(clouds: dict[str, np.ndarray], colours: dict[str, np.ndarray], gt: dict[str, np.ndarray],
@@ -166,39 +167,40 @@ def draw_clouds(clouds: dict[str, np.ndarray], colours: dict[str, np.ndarray], g
             ax.tick_params(labelsize=6)
     fig.tight_layout()
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=100)
+        fig.savefig(tmp, dpi=100, format="png")
     return path
 
 
 def reconstruct(checkpoint: Path, dtu_test: Path, out: Path, scans: list[int]) -> list[dict]:
-    """Depth maps (``gcmvs.test``), fused clouds and DTU scores of ``scans`` of the DTU-test-layout folder."""
-    from gcmvs.evaluation import evaluate_dtu, load_dtu_gt, write_scores_csv, write_scores_markdown
-    from gcmvs.fusion import fuse_scene, ply_name
+    """Depth maps (``gcmvs.test``'s config and library, in this process), fused clouds and DTU scores
+    (:func:`gcmvs.reconstruct.reconstruct_dtu`) of ``scans`` of the DTU-test-layout folder."""
+    from hydra import compose, initialize_config_dir
+
+    from gcmvs.config import CONF_DIR
+    from gcmvs.evaluation import load_dtu_gt, write_scores_csv, write_scores_markdown
+    from gcmvs.reconstruct import reconstruct_dtu
+    from gcmvs.test import run as infer
 
     names = ",".join(f"scan{n}" for n in scans)
-    command = [sys.executable, "-m", "gcmvs.test", f"scenes.root={dtu_test}", f"scenes.scenes=[{names}]",
-               f"ckpt_path={checkpoint}", f"out_dir={out / 'depth'}", "scenes.max_size=[128,160]",
-               "cascade.ndepths=[32,16,8]", f"hydra.run.dir={out / 'test_run'}"]
-    print(f"[demo] {' '.join(['python', *command[1:]])}")
-    if subprocess.run(command).returncode != 0:
-        raise RuntimeError(f"the demo inference failed; see {out / 'test_run'}")
-    rows, clouds, colours, gts = [], {}, {}, {}
+    overrides = [f"scenes.root={dtu_test}", f"scenes.scenes=[{names}]", f"ckpt_path={checkpoint}",
+                 f"out_dir={out / 'depth'}", "scenes.max_size=[128,160]", "cascade.ndepths=[32,16,8]"]
+    print(f"[demo] python -m gcmvs.test {' '.join(overrides)} (run in this process)")
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        infer(compose("test", overrides=overrides))
+    clouds, colours = {}, {}
     print("[demo] fusion: normal (lenient, for the barely trained demo model); the paper's DTU tables fuse "
           "with fusibile (python -m gcmvs.fusion SCENE --method fusibile)")
-    for scan in scans:
-        cloud = fuse_scene(out / "depth" / f"scan{scan}", "normal")
-        cloud.write(out / "fused" / ply_name(f"scan{scan}"))
-        gt = load_dtu_gt(dtu_test, scan)
-        name = f"scan{scan}"
-        clouds[name], colours[name], gts[name] = cloud.points, cloud.colours, gt.stl
-        if len(cloud.points) == 0:
-            print(f"[demo] scan{scan}: no point passed the fusion checks (the demo model is barely trained)")
-            continue
-        rows.append({"scan": scan, **evaluate_dtu(cloud.points, gt)})
-    if rows:
-        write_scores_csv(rows, out / "dtu_scores.csv")
-        write_scores_markdown(rows, out / "dtu_scores.md")
+
+    def keep(scan: int, cloud) -> None:
+        clouds[f"scan{scan}"], colours[f"scan{scan}"] = cloud.points, cloud.colours
+
+    # a scan without fused points scores NaN (gcmvs.reconstruct), and so do the means
+    rows = reconstruct_dtu(out / "depth", scans, dtu_test, out / "fused", {"method": "normal"}, tag="[demo]",
+                           on_cloud=keep)
+    write_scores_csv(rows, out / "dtu_scores.csv")
+    write_scores_markdown(rows, out / "dtu_scores.md")
     if any(len(c) for c in clouds.values()):
+        gts = {f"scan{scan}": load_dtu_gt(dtu_test, scan).stl for scan in scans}
         draw_clouds(clouds, colours, gts, out / "clouds.png")
     return rows
 
@@ -244,7 +246,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"[demo] depth figure (image, GT, prediction, error, GC penalty per stage): {figures[-1]}")
 
     recon = run_dir / "reconstruction"
-    rows = reconstruct(run_dir / "checkpoints" / "best.ckpt", datasets["dtu_test"], recon,
+    rows = reconstruct(run_dir / BEST_CHECKPOINT, datasets["dtu_test"], recon,
                        sorted(int(p.name.removeprefix("scan")) for p in datasets["dtu_test"].glob("scan*")))
     for row in rows:
         print(f"[demo] scan{row['scan']}: {row['n_points']:,} fused points; DTU accuracy "

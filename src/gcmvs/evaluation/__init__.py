@@ -3,7 +3,6 @@ BlendedMVS depth maps (:mod:`~gcmvs.evaluation.blendedmvs`) and Tanks and Temple
 (:mod:`~gcmvs.evaluation.tnt`). ``python -m gcmvs.evaluate`` is the command line."""
 
 from gcmvs.evaluation.dtu import (
-    DTU_TEST_SCANS,
     DTUGroundTruth,
     evaluate_dtu,
     evaluate_dtu_scans,
@@ -16,7 +15,7 @@ from gcmvs.evaluation.dtu import (
     write_scores_markdown,
 )
 
-# imported on first use: the BlendedMVS metrics pull in torch and Lightning, the DTU scoring needs neither
+# imported on first use: the BlendedMVS metrics pull in torch and torchmetrics, the DTU scoring needs neither
 _LAZY = {"BLENDEDMVS_SIZE": "blendedmvs", "evaluate_depth_maps": "blendedmvs"}
 
 
@@ -28,6 +27,6 @@ def __getattr__(name: str):
     raise AttributeError(f"module 'gcmvs.evaluation' has no attribute {name!r}")
 
 
-__all__ = ["BLENDEDMVS_SIZE", "DTU_TEST_SCANS", "DTUGroundTruth", "evaluate_depth_maps", "evaluate_dtu",
+__all__ = ["BLENDEDMVS_SIZE", "DTUGroundTruth", "evaluate_depth_maps", "evaluate_dtu",
            "evaluate_dtu_scans", "find_reconstructions", "load_dtu_gt", "mean_scores", "reduce_points",
            "reduction_index", "write_scores_csv", "write_scores_markdown"]

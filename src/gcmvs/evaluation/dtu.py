@@ -41,12 +41,12 @@ import numpy as np
 import scipy.io
 from scipy.spatial import cKDTree
 
+from gcmvs.atomic import atomic_write
 from gcmvs.data.errors import MVSFormatError
-from gcmvs.data.io import atomic_write, read_ply_points
+from gcmvs.data.io import read_ply_points
 
 __all__ = [
     "BLOCK_MM",
-    "DTU_TEST_SCANS",
     "RECON_NAME",
     "SCORE_KEYS",
     "DTUGroundTruth",
@@ -68,7 +68,6 @@ __all__ = [
     "write_scores_markdown",
 ]
 
-DTU_TEST_SCANS = (1, 4, 9, 10, 11, 12, 13, 15, 23, 24, 29, 32, 33, 34, 48, 49, 62, 75, 77, 110, 114, 118)
 RECON_NAME = "mvsnet{scan:03d}_l3.ply"
 BLOCK_MM = 60.0  # MaxDistCP's block size (and the distance it gives unmatched points)
 SCORE_KEYS = ("acc", "comp", "overall", "n_points", "n_points_in_mask", "n_gt_above_plane", "n_nan_dropped")
@@ -568,7 +567,8 @@ def _table(rows: Sequence[Mapping], digits: int) -> list[list[str]]:
 
     mean = mean_scores(rows)
     lines = [["scan", *SCORE_KEYS]]
-    lines += [[str(r["scan"]), *(cell(k, r[k]) for k in SCORE_KEYS)] for r in rows]
+    # a scan without fused points has NaN scores and no counts (gcmvs.reconstruct): its counts stay empty
+    lines += [[str(r["scan"]), *(cell(k, r[k]) if k in r else "" for k in SCORE_KEYS)] for r in rows]
     lines.append(["mean", *(cell(k, mean[k]) if k in mean else "" for k in SCORE_KEYS)])
     return lines
 

@@ -4,7 +4,7 @@
 as one Hydra multirun of ``python -m gcmvs.experiments.job`` into ``DIR`` (train + test + fuse + score per
 job, so ``hydra/launcher=submitit_slurm`` sends whole jobs to SLURM), then collects into ``OUT`` (default
 ``DIR``).
-Extra arguments are overrides of the jobs, e.g. ``data.root=... evaluation.scenes_root=...``; ``run --help``
+Extra arguments are overrides of the jobs, e.g. ``data.root=... protocol.scenes_root=...``; ``run --help``
 lists what each table needs (:func:`~gcmvs.experiments.tables.needed_overrides`). ``--tiny`` runs the
 CPU-sized synthetic variant (``tiny`` in ``experiments/paper_tables.yaml``). ``--dry-run`` starts nothing and
 writes nothing: it prints the multirun's command and each job's command as a single run into its folder
@@ -24,10 +24,11 @@ import sys
 import time
 from pathlib import Path
 
+from gcmvs.atomic import atomic_write
 from gcmvs.cli import HelpFormatter, plain
-from gcmvs.data.io import atomic_write
 from gcmvs.experiments.collect import PLAN, read_jobs, write_outputs
 from gcmvs.experiments.tables import Table, TableError, load_tables, needed_overrides, sweep_overrides
+from gcmvs.runs import BEST_CHECKPOINT, is_finished
 
 __all__ = ["job_command", "job_commands", "main"]
 
@@ -37,7 +38,7 @@ def _needs(tables: dict[str, Table]) -> str:
     lines = []
     for name, table in tables.items():
         lines += [f"  {name}:", *(f"    {key}=...  {what}" for key, what in needed_overrides(table).items())]
-    return ("What a run without --tiny must be given, per table (with evaluation.ckpt_path=CKPT nothing is "
+    return ("What a run without --tiny must be given, per table (with protocol.ckpt_path=CKPT nothing is "
             "trained: no data.root, no init_ckpt):\n\n" + "\n".join(lines))
 
 
@@ -70,7 +71,7 @@ def _parser(tables: dict[str, Table]) -> argparse.ArgumentParser:
 
 def _shared(table: Table, tiny: bool) -> list[str]:
     """The job overrides every job of ``table`` starts with."""
-    shared = [f"+evaluation={table.tiny_evaluation if tiny else table.evaluation}"]
+    shared = [f"+protocol={table.tiny_protocol if tiny else table.protocol}"]
     if tiny:
         shared += [f"+size={table.tiny_size}", *table.tiny_overrides]
     elif table.experiment:
@@ -102,8 +103,7 @@ def _tiny_model(table: Table, sweep_dir: Path) -> tuple[Path, list[str] | None]:
     """A test-time table's tiny variant tests a model trained first, once, by ``gcmvs.train``: its folder,
     and the command that trains it (None once it is trained)."""
     model = (sweep_dir / "model").resolve()
-    record = model / "metrics.json"
-    if record.is_file() and json.loads(record.read_text()).get("status") == "finished":
+    if is_finished(model):
         return model, None
     return model, [sys.executable, "-m", "gcmvs.train", f"+size={table.tiny_size}", *table.checkpoint,
                    f"hydra.run.dir={model}"]
@@ -117,7 +117,7 @@ def _dry_run(table: Table, tiny: bool, sweep_dir: Path, overrides: list[str], tr
     for i, command in enumerate(job_commands(table, sweep_dir, tiny, overrides)):
         print(f"[experiments] job {i}: {_shown(command)}")
     given = {o.split("=", 1)[0].lstrip("+") for o in overrides}
-    skip = {"data.root", "init_ckpt"} if "evaluation.ckpt_path" in given else set()
+    skip = {"data.root", "init_ckpt"} if "protocol.ckpt_path" in given else set()
     for key, what in ({} if tiny else needed_overrides(table)).items():
         if key not in given | skip:
             print(f"[experiments] not given: {key}=... ({what})")
@@ -135,15 +135,15 @@ def _run(table: Table, tiny: bool, sweep_dir: Path | None, out: Path | None, ove
         if (plan.get("table"), plan.get("tiny")) != (table.name, tiny):
             raise TableError(f"{sweep_dir} holds a run of {plan.get('table')} (tiny={plan.get('tiny')}); "
                              "not mixing: choose another --dir")
-    if table.experiment is None and not tiny and not any(o.startswith("evaluation.ckpt_path=")
+    if table.experiment is None and not tiny and not any(o.startswith("protocol.ckpt_path=")
                                                          for o in overrides):
         trained = f" trained with {' '.join(table.checkpoint)}" if table.checkpoint else ""
-        raise TableError(f"{table.name} trains nothing: pass evaluation.ckpt_path=CKPT (the model to test"
+        raise TableError(f"{table.name} trains nothing: pass protocol.ckpt_path=CKPT (the model to test"
                          f"{trained})")
     train = None
     if table.experiment is None and tiny:
         model, train = _tiny_model(table, sweep_dir)
-        overrides = [f"evaluation.ckpt_path={model / 'checkpoints' / 'best.ckpt'}", *overrides]
+        overrides = [f"protocol.ckpt_path={model / BEST_CHECKPOINT}", *overrides]
     if dry_run:
         return _dry_run(table, tiny, sweep_dir, overrides, train)
     if train:

@@ -1,8 +1,8 @@
-"""``python -m gcmvs.experiments.job [-m] +evaluation=NAME [train overrides]``: one job of a paper table.
+"""``python -m gcmvs.experiments.job [-m] +protocol=NAME [train overrides]``: one job of a paper table.
 
 A job trains exactly as ``python -m gcmvs.train`` does (same config, same run folder, ``metrics.json``), then
 in the same process — so inside the same SLURM job with ``hydra/launcher=submitit_slurm`` — evaluates as
-``evaluation`` says (``conf/evaluation/``): depth maps of the test scenes (``gcmvs.test``), fusion (the
+``protocol`` says (``conf/protocol/``): depth maps of the test scenes (``gcmvs.test``), fusion (the
 configured method and settings), and the benchmark's scores, written last into ``eval.json`` in the job
 folder::
 
@@ -12,14 +12,14 @@ folder::
 
 DTU (the paper's "Opt. Epoch"): every epoch's checkpoint (``checkpoints/epochNNN.ckpt``) is scored through
 the point-cloud pipeline and the best epoch by overall is reported, with its 1-based number as ``epoch``.
-``evaluation.epoch_selection`` says on which scans: ``test`` (what the paper did) scores every epoch on the
-test scans and reports the best; ``val`` scores every epoch on ``evaluation.val_scenes`` and then only the
+``protocol.epoch_selection`` says on which scans: ``test`` (what the paper did) scores every epoch on the
+test scans and reports the best; ``val`` scores every epoch on ``protocol.val_scenes`` and then only the
 chosen one on the test scans (a clean protocol). Each epoch's score goes to ``eval/epochs/epochNNN.json``
 (atomically), so a killed job re-scores only the epochs it has not scored; an epoch's depth maps are removed
 once it is scored, its fused clouds once a better epoch is known (the best epoch's stay in its folder).
 Other benchmarks test ``best.ckpt``.
 
-With ``evaluation.ckpt_path=CKPT`` nothing is trained: that checkpoint (a gcmvs one, a converted one or the
+With ``protocol.ckpt_path=CKPT`` nothing is trained: that checkpoint (a gcmvs one, a converted one or the
 reference's released one) is scored once. A job whose ``eval.json`` is ok is not redone, and a finished
 training is not repeated, so a rerun or a requeue continues where it stopped. Intermediate files go to
 ``eval/`` (``depth/``, ``fused/`` or ``submission/``, the score tables; ``epochs/``).
@@ -27,7 +27,6 @@ training is not repeated, so a rerun or a requeue continues where it stopped. In
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import shutil
@@ -43,9 +42,10 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import InterpolationResolutionError
 
+from gcmvs.atomic import write_json
 from gcmvs.config import CONF_DIR, ConfigError, register_resolvers
-from gcmvs.data.io import atomic_write
 from gcmvs.experiments.collect import EVAL_RECORD
+from gcmvs.runs import BEST_CHECKPOINT, CHECKPOINTS, is_finished, read_record
 
 __all__ = ["EPOCH_SELECTIONS", "EVAL_RECORD", "best_epoch", "epoch_checkpoints", "main", "run_job",
            "score_epochs"]
@@ -58,35 +58,28 @@ DTU_KEYS = ("acc", "comp", "overall")
 register_resolvers()
 
 
-def _evaluation(cfg: DictConfig) -> dict:
-    """The job's ``evaluation`` settings, resolved now, so that a missing test root fails before training."""
-    if "evaluation" not in cfg:
-        raise ConfigError("no evaluation settings: pass +evaluation=dtu|blendedmvs|tnt (conf/evaluation/)")
+def _protocol(cfg: DictConfig) -> dict:
+    """The job's ``protocol`` settings, resolved now, so that a missing test root fails before training."""
+    if "protocol" not in cfg:
+        raise ConfigError("no evaluation protocol: pass +protocol=dtu|blendedmvs|tnt (conf/protocol/)")
     try:
-        return OmegaConf.to_container(cfg.evaluation, resolve=True)
+        return OmegaConf.to_container(cfg.protocol, resolve=True)
     except InterpolationResolutionError as err:
         cause = err.__cause__ or err.__context__
-        raise (cause if isinstance(cause, ConfigError) else ConfigError(f"evaluation: {err}")) from None
-
-
-def _read_json(path: Path) -> dict:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return {}
+        raise (cause if isinstance(cause, ConfigError) else ConfigError(f"protocol: {err}")) from None
 
 
 def _write_record(job_dir: Path, record: dict) -> None:
-    atomic_write(job_dir / EVAL_RECORD, (json.dumps(record, indent=2, sort_keys=True) + "\n").encode())
+    write_json(job_dir / EVAL_RECORD, record)
 
 
 def _train(cfg: DictConfig, job_dir: Path) -> Path:
     """Train as ``gcmvs.train`` (unless this folder's training already finished); returns ``best.ckpt``."""
     from gcmvs.train import run
 
-    if _read_json(job_dir / "metrics.json").get("status") != "finished":
-        run(OmegaConf.masked_copy(cfg, [k for k in cfg if k != "evaluation"]))
-    best = job_dir / "checkpoints" / "best.ckpt"
+    if not is_finished(job_dir):
+        run(OmegaConf.masked_copy(cfg, [k for k in cfg if k != "protocol"]))
+    best = job_dir / BEST_CHECKPOINT
     if not best.is_file():
         raise FileNotFoundError(f"{best}: the training left no best checkpoint (monitor {cfg.monitor})")
     return best
@@ -117,7 +110,8 @@ def score_epochs(ckpts: list[Path], folder: Path, score: Callable[[Path, Path], 
                  after: Callable[[list[dict]], None] | None = None) -> list[dict]:
     """``score(ckpt, work_dir)`` of each checkpoint, kept in ``folder/{ckpt stem}.json`` (written atomically);
     an epoch with that file is read, not scored again. ``score`` returns ``{"metrics": ..., "scenes": ...}``
-    or raises ``ValueError`` (e.g. no point fused: an early epoch), recorded as a failed epoch. ``after`` is
+    (NaN metrics when an early epoch fuses no point: :mod:`gcmvs.reconstruct`) or raises ``ValueError``
+    (e.g. a depth map it cannot read), recorded as a failed epoch. ``after`` is
     called with the records so far after each epoch.
 
     Returns:
@@ -129,7 +123,7 @@ def score_epochs(ckpts: list[Path], folder: Path, score: Callable[[Path, Path], 
     records = []
     for ckpt in tqdm(ckpts, desc="scoring epochs", unit="epoch", disable=len(ckpts) < 2):
         path = folder / f"{ckpt.stem}.json"
-        record = _read_json(path)
+        record = read_record(path)
         if record.get("status") not in ("ok", "failed"):
             record = {"epoch": int(ckpt.stem.removeprefix("epoch")) + 1, "checkpoint": str(ckpt)}
             try:
@@ -137,7 +131,7 @@ def score_epochs(ckpts: list[Path], folder: Path, score: Callable[[Path, Path], 
             except ValueError as err:
                 record.update(status="failed", metrics=None, error=str(err).strip().splitlines()[-1])
                 log.warning("epoch %d: %s", record["epoch"], record["error"])
-            atomic_write(path, (json.dumps(record, indent=2, sort_keys=True) + "\n").encode())
+            write_json(path, record)
         records.append(record)
         if after is not None:
             after(records)
@@ -152,7 +146,8 @@ def best_epoch(records: list[dict], key: str = "overall") -> dict:
     """
     scored = [r for r in records if r["status"] == "ok" and math.isfinite(r["metrics"][key])]
     if not scored:
-        errors = "; ".join(f"epoch {r['epoch']}: {r.get('error')}" for r in records)
+        why = f"{key} not finite (a scan fused no point)"
+        errors = "; ".join(f"epoch {r['epoch']}: {r.get('error') or why}" for r in records)
         raise ValueError(f"no epoch could be scored ({errors})")
     return min(scored, key=lambda r: (r["metrics"][key], r["epoch"]))
 
@@ -175,18 +170,14 @@ def _depth_maps(ev: dict, root: Path, ckpt: Path, out: Path, scenes: list[str] |
 
 
 def _score_dtu(ev: dict, test_cfg: DictConfig, depth: Path, gt_root: Path, out: Path) -> tuple[dict, list]:
-    """Fuse every scan of ``depth`` into ``out/fused`` and score it; returns the means and per-scan rows."""
-    from gcmvs.evaluation import evaluate_dtu_scans, mean_scores, write_scores_csv, write_scores_markdown
-    from gcmvs.fusion import fuse_scene, ply_name
+    """Fuse every scan of ``depth`` into ``out/fused`` and score it
+    (:func:`gcmvs.reconstruct.reconstruct_dtu`: a scan without fused points scores NaN, and so do the means);
+    returns the means and per-scan rows."""
+    from gcmvs.evaluation import mean_scores, write_scores_csv, write_scores_markdown
+    from gcmvs.reconstruct import reconstruct_dtu
 
-    paths = {}
-    for scene in test_cfg.scenes.scenes:
-        cloud = fuse_scene(depth / scene, progress=False, **ev["fusion"])
-        if len(cloud.points) == 0:
-            raise ValueError(f"{depth / scene}: no point passed the fusion checks ({ev['fusion']})")
-        paths[int(scene.removeprefix("scan"))] = out / "fused" / ply_name(scene)
-        cloud.write(paths[int(scene.removeprefix("scan"))])
-    rows = evaluate_dtu_scans(paths, gt_root)
+    scans = [int(scene.removeprefix("scan")) for scene in test_cfg.scenes.scenes]
+    rows = reconstruct_dtu(depth, scans, gt_root, out / "fused", ev["fusion"])
     write_scores_csv(rows, out / "dtu_scores.csv")
     write_scores_markdown(rows, out / "dtu_scores.md")
     mean = mean_scores(rows)
@@ -215,11 +206,11 @@ def _keep_best_clouds(folder: Path, records: list[dict]) -> None:
 
 def _select_dtu_epoch(ev: dict, root: Path, gt_root: Path, job_dir: Path) -> tuple[dict, list[dict]]:
     """Score the epochs of ``job_dir``'s training (:func:`score_epochs`) on the scans of
-    ``evaluation.epoch_selection``; returns the chosen epoch's test record and every epoch's record."""
+    ``protocol.epoch_selection``; returns the chosen epoch's test record and every epoch's record."""
     selection = ev["epoch_selection"]
     if selection not in EPOCH_SELECTIONS:
-        raise ConfigError(f"evaluation.epoch_selection={selection}: expected test or val")
-    ckpts = epoch_checkpoints(job_dir / "checkpoints")
+        raise ConfigError(f"protocol.epoch_selection={selection}: expected test or val")
+    ckpts = epoch_checkpoints(job_dir / CHECKPOINTS)
     out = job_dir / "eval"
     if selection == "test":
         folder, val_root, scenes = out / "epochs", root, None
@@ -237,13 +228,11 @@ def _select_dtu_epoch(ev: dict, root: Path, gt_root: Path, job_dir: Path) -> tup
 
 
 def _score_blendedmvs(depth: Path, root: Path, out: Path) -> tuple[dict, list]:
-    from gcmvs.evaluate import main as evaluate
+    """The BlendedMVS scores of the depth maps of the validation scenes, also written to ``out``."""
+    from gcmvs.evaluation.blendedmvs import score_blendedmvs, write_blendedmvs_scores
 
-    try:
-        evaluate(["blendedmvs", "--pred", str(depth), "--root", str(root), "--out", str(out)])
-    except SystemExit as err:
-        raise ValueError("python -m gcmvs.evaluate blendedmvs failed (its error is printed above)") from err
-    scores = _read_json(out / "blendedmvs_scores.json")
+    scores = score_blendedmvs(depth, root)
+    write_blendedmvs_scores(scores, out)
     return ({"epe": scores["epe_intervals"], "e1": scores["e1_pct_above_1_interval"],
              "e3": scores["e3_pct_above_3_intervals"]}, [scores])
 
@@ -295,13 +284,13 @@ def _score_tnt(ev: dict, test_cfg: DictConfig, depth: Path, out: Path) -> tuple[
 
 
 def run_job(cfg: DictConfig, job_dir: Path) -> dict:
-    """Train (unless ``evaluation.ckpt_path``), evaluate, write ``eval.json``; returns that record."""
+    """Train (unless ``protocol.ckpt_path``), evaluate, write ``eval.json``; returns that record."""
     from lightning.fabric.utilities.rank_zero import rank_zero_only
 
     from gcmvs.data.cache import ensure_synthetic
 
-    ev = _evaluation(cfg)
-    done = _read_json(job_dir / EVAL_RECORD)
+    ev = _protocol(cfg)
+    done = read_record(job_dir / EVAL_RECORD)
     if done.get("status") == "ok":
         log.info("%s: already evaluated (%s); nothing to do", job_dir, EVAL_RECORD)
         return done
@@ -310,7 +299,7 @@ def run_job(cfg: DictConfig, job_dir: Path) -> dict:
         root = gt_root = ensure_synthetic(cfg.paths.cache_dir, **ev["synthetic"])
     ckpt = Path(ev["ckpt_path"]) if ev["ckpt_path"] else _train(cfg, job_dir)
     if not ckpt.is_file():
-        raise FileNotFoundError(f"evaluation.ckpt_path={ckpt}: no such checkpoint file")
+        raise FileNotFoundError(f"protocol.ckpt_path={ckpt}: no such checkpoint file")
     if rank_zero_only.rank != 0:  # a multi-task (DDP) SLURM job: one task evaluates
         return {}
 
@@ -333,7 +322,7 @@ def run_job(cfg: DictConfig, job_dir: Path) -> dict:
         elif ev["benchmark"] == "tnt":
             metrics, scenes = _score_tnt(ev, test_cfg, out / "depth", out)
         else:
-            raise ConfigError(f"evaluation.benchmark={ev['benchmark']}: expected dtu, blendedmvs or tnt")
+            raise ConfigError(f"protocol.benchmark={ev['benchmark']}: expected dtu, blendedmvs or tnt")
     record = {"status": "ok", "benchmark": ev["benchmark"], "metrics": metrics, "scenes": scenes,
               "checkpoint": str(ckpt), "fusion": ev["fusion"], "synthetic": bool(ev["synthetic"]),
               "overrides": list(HydraConfig.get().overrides.task), **extra}

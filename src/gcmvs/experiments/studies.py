@@ -43,9 +43,9 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
+from gcmvs.atomic import atomic_path, atomic_write
 from gcmvs.cli import HelpFormatter, plain
-from gcmvs.data.io import atomic_write
-from gcmvs.train import _newest_checkpoint
+from gcmvs.runs import CSV_LOG, is_finished, newest_checkpoint
 
 Curve = list[tuple[int, float]]  # (optimiser steps taken, validation value), increasing steps
 CURVES_HEADER = ["study", "variant", "seed", "step", "metric", "value"]
@@ -122,18 +122,33 @@ def spread(values: Sequence[float | None]) -> dict:
             "min": float(kept.min()), "max": float(kept.max())}
 
 
-def seed_band(curves: Sequence[Curve]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Mean, min and max across seeds at the steps every curve has.
+def seed_band(curves: Sequence[Curve]) -> dict[str, np.ndarray]:
+    """The band of the seeds' curves of one variant: :func:`spread` across seeds at every step any curve has
+    (the one definition, for the study figures and the notebooks).
 
     Returns:
-        steps [S], mean [S], low [S], high [S].
+        ``{"step", "mean", "std", "low", "high", "n"}``, arrays [S] over the sorted steps: mean, sample
+        standard deviation (ddof 1; 0 for one value), min and max of the finite values logged at that step,
+        and how many there are (``n``; the steps every seed has: ``n == len(curves)``); NaN mean / low /
+        high and std 0 where none is finite.
     """
-    common = sorted(set.intersection(*(set(dict(c)) for c in curves))) if curves else []
-    if not common:
-        empty = np.zeros(0)
-        return np.zeros(0, dtype=np.int64), empty, empty, empty
-    values = np.asarray([[dict(c)[s] for s in common] for c in curves], dtype=np.float64)
-    return np.asarray(common), values.mean(0), values.min(0), values.max(0)
+    by_step: dict[int, list[float | None]] = {}
+    for curve in curves:
+        for step, value in curve:
+            by_step.setdefault(step, []).append(value if math.isfinite(value) else None)
+    steps = sorted(by_step)
+    stats = [spread(by_step[s]) for s in steps]
+    column = {k: np.array([math.nan if st[k] is None else st[k] for st in stats], dtype=np.float64)
+              for k in ("mean", "min", "max")}
+    return {"step": np.array(steps, dtype=np.int64), "mean": column["mean"],
+            "std": np.array([st["std"] or 0.0 for st in stats], dtype=np.float64),
+            "low": column["min"], "high": column["max"], "n": np.array([st["n"] for st in stats], dtype=int)}
+
+
+def _common(band: dict[str, np.ndarray], seeds: int) -> dict[str, np.ndarray]:
+    """The band at the steps where every one of the ``seeds`` curves has a finite value."""
+    keep = band["n"] == seeds
+    return {k: v[keep] for k, v in band.items()}
 
 
 def curve_spread(curves: Sequence[Curve]) -> dict:
@@ -143,11 +158,10 @@ def curve_spread(curves: Sequence[Curve]) -> dict:
     ``max_std``: its largest value; ``final``: :func:`spread` of the seeds' final values (its max - min is the
     final range).
     """
-    steps, _, _, _ = seed_band(curves)
-    by_step = [[dict(c)[s] for c in curves] for s in steps]
-    stds = [float(np.std(v, ddof=1)) if len(v) > 1 else 0.0 for v in by_step]
+    band = _common(seed_band(curves), len(curves))
+    stds = band["std"].tolist()
     final = spread([c[-1][1] for c in curves])
-    return {"steps": len(steps), "mean_std": float(np.mean(stds)) if stds else None,
+    return {"steps": len(stds), "mean_std": float(np.mean(stds)) if stds else None,
             "max_std": max(stds) if stds else None, "final": final,
             "final_range": None if final["n"] == 0 else final["max"] - final["min"]}
 
@@ -162,19 +176,12 @@ def run_overrides(study: Study, variant: str, seed: int, steps: int) -> list[str
             f"module.warmup_iters={every}"]
 
 
-def _status(run_dir: Path) -> str | None:
-    try:
-        return json.loads((run_dir / "metrics.json").read_text()).get("status")
-    except (OSError, ValueError):
-        return None
-
-
 def run_logs(run_dir: Path) -> list[Path]:
     """The CSV logs of a run, oldest first: those kept from before each resume (see :func:`train`), then the
     current ``csv/metrics.csv``; only the files that exist."""
-    kept = sorted((run_dir / "csv").glob("metrics.before-resume-*.csv"),
+    current = run_dir / CSV_LOG
+    kept = sorted(current.parent.glob("metrics.before-resume-*.csv"),
                   key=lambda p: int(p.stem.rsplit("-", 1)[1]))
-    current = run_dir / "csv" / "metrics.csv"
     logs = [*kept, current] if current.is_file() else kept
     if not logs:
         raise StudyError(f"{current}: cannot read the training log (no such file)")
@@ -183,17 +190,17 @@ def run_logs(run_dir: Path) -> list[Path]:
 
 def train(run_dir: Path, overrides: list[str]) -> None:
     """Run (or resume) one training unless ``run_dir`` holds a finished one."""
-    if _status(run_dir) == "finished":
+    if is_finished(run_dir):
         print(f"reusing {run_dir}", flush=True)
         return
-    log = run_dir / "csv" / "metrics.csv"
+    log = run_dir / CSV_LOG
     if log.is_file():  # Lightning's CSVLogger deletes it when the run resumes: keep what was logged so far
         kept = len(list(log.parent.glob("metrics.before-resume-*.csv")))
         os.replace(log, log.with_name(f"metrics.before-resume-{kept}.csv"))
     print(f"training {run_dir}", flush=True)
     proc = subprocess.run([sys.executable, "-m", "gcmvs.train", *overrides, f"hydra.run.dir={run_dir}"],
                           capture_output=True, text=True)
-    if proc.returncode != 0 or _status(run_dir) != "finished":
+    if proc.returncode != 0 or not is_finished(run_dir):
         tail = "\n".join((proc.stdout + proc.stderr).strip().splitlines()[-15:])
         raise StudyError(f"training in {run_dir} failed (exit {proc.returncode}):\n{tail}")
 
@@ -264,9 +271,10 @@ def _band_panel(ax, curves: Mapping[tuple[str, int], Mapping[str, Curve]], varia
                 seeds: Sequence[int], metric: str, xlabel: str) -> None:
     """Each variant's mean curve of ``metric`` over ``seeds`` with its min-max band, on ``ax``."""
     for variant in variants:
-        steps, mean, low, high = seed_band([curves[(variant, s)][metric] for s in seeds])
-        line, = ax.plot(steps, mean, marker=".", label=variant)
-        ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
+        band = _common(seed_band([curves[(variant, s)][metric] for s in seeds]), len(seeds))
+        line, = ax.plot(band["step"], band["mean"], marker=".", label=variant)
+        ax.fill_between(band["step"], band["low"], band["high"], color=line.get_color(), alpha=0.2,
+                        linewidth=0)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(metric)
     ax.grid(alpha=0.3)
@@ -399,7 +407,7 @@ def _validation_errors(run_dir: Path, ckpt: Path, batches: int) -> tuple[np.ndar
     from hydra.utils import instantiate
     from omegaconf import OmegaConf
 
-    from gcmvs.lit.checkpoint import load_weights
+    from gcmvs.models.checkpoint import load_weights
 
     cfg = OmegaConf.load(run_dir / "run_config.yaml")
     OmegaConf.update(cfg, "paths.root_dir", os.getcwd())  # what ${hydra:runtime.cwd} was for the run
@@ -430,12 +438,11 @@ def run_warmstart(seeds: Sequence[int], out: Path, pretrain_steps: int, steps: i
     train(pre_dir, pretrain_overrides(pretrain_steps))
     warm = out / "warmstart.ckpt"
     if not warm.is_file():  # the pretrain run is finished: its newest step checkpoint is its last step
-        newest = _newest_checkpoint(pre_dir)
+        newest = newest_checkpoint(pre_dir)
         if newest is None:
             raise StudyError(f"{pre_dir}: finished, but no step checkpoint to warm-start from")
-        tmp = warm.with_name(f".{warm.name}.{os.getpid()}.tmp")
-        shutil.copyfile(newest, tmp)
-        os.replace(tmp, warm)
+        with atomic_path(warm) as tmp:
+            shutil.copyfile(newest, tmp)
     pre_curves = with_consistent(read_curves(*run_logs(pre_dir)))
     curves: dict[tuple[str, int], dict[str, Curve]] = {}
     for seed in seeds:
@@ -454,7 +461,7 @@ def run_warmstart(seeds: Sequence[int], out: Path, pretrain_steps: int, steps: i
     hists = {"warm_start": measured([(pre_dir, warm)])}
     for arm in ARMS:
         arm_dirs = [out / "runs" / f"{arm}_seed{s}" for s in seeds]
-        hists[arm] = measured([(d, _newest_checkpoint(d)) for d in arm_dirs])
+        hists[arm] = measured([(d, newest_checkpoint(d)) for d in arm_dirs])
     summary = summarise_warmstart(pre_curves, curves, hists, seeds, pretrain_steps, steps)
     summary["minutes"] = {d.name: log_minutes(d / "train.log")
                           for d in [pre_dir, *(out / "runs" / f"{a}_seed{s}" for s in seeds for a in ARMS)]}

@@ -54,9 +54,9 @@ class Table:
     benchmark: str
     experiment: str | None
     sweep: str | None
-    evaluation: str
+    protocol: str
     tiny_size: str
-    tiny_evaluation: str
+    tiny_protocol: str
     metrics: dict[str, Metric]
     rows: tuple[Row, ...]
     notes: tuple[str, ...] = field(default=())
@@ -129,14 +129,14 @@ def _table(name: str, node, where: str) -> Table:
     tiny = _need(node, "tiny", where, dict)
     experiment, sweep = node.get("experiment"), node.get("sweep")
     for key, value, group in (("experiment", experiment, "experiment"), ("sweep", sweep, "sweep"),
-                              ("evaluation", node.get("evaluation"), "evaluation"),
+                              ("protocol", node.get("protocol"), "protocol"),
                               ("tiny.size", tiny.get("size"), "size"),
-                              ("tiny.evaluation", tiny.get("evaluation"), "evaluation")):
+                              ("tiny.protocol", tiny.get("protocol"), "protocol")):
         if value is not None and not (CONF_DIR / group / f"{value}.yaml").is_file():
             raise TableError(f"{where}.{key}: no config conf/{group}/{value}.yaml")
     return Table(name, _need(node, "title", where, str), _need(node, "numbering", where, str), benchmark,
-                 experiment, sweep, _need(node, "evaluation", where, str),
-                 _need(tiny, "size", f"{where}.tiny", str), _need(tiny, "evaluation", f"{where}.tiny", str),
+                 experiment, sweep, _need(node, "protocol", where, str),
+                 _need(tiny, "size", f"{where}.tiny", str), _need(tiny, "protocol", f"{where}.tiny", str),
                  metrics, parsed, tuple(node.get("notes") or ()),
                  _strings(tiny, "overrides", f"{where}.tiny") if "overrides" in tiny else (),
                  _strings(node, "checkpoint", where) if node.get("checkpoint") is not None else ())
@@ -205,12 +205,12 @@ def needed_overrides(table: Table) -> dict[str, str]:
     """What a real (not ``--tiny``) run of ``table`` must be given on the command line: ``KEY -> WHAT``.
 
     A training table: its experiment's data root (``root: null`` in ``conf/data/``) and its ``${required:}``
-    keys, unless ``evaluation.ckpt_path`` is given (then nothing is trained); a test-time table:
-    ``evaluation.ckpt_path``; both: the ``${required:}`` keys of the table's ``conf/evaluation/`` file."""
+    keys, unless ``protocol.ckpt_path`` is given (then nothing is trained); a test-time table:
+    ``protocol.ckpt_path``; both: the ``${required:}`` keys of the table's ``conf/protocol/`` file."""
     needed = {}
     if table.experiment is None:
         trained = f" (trained with {' '.join(table.checkpoint)})" if table.checkpoint else ""
-        needed["evaluation.ckpt_path"] = f"the checkpoint to test{trained}"
+        needed["protocol.ckpt_path"] = f"the checkpoint to test{trained}"
     else:
         data = None
         for path in _experiment_files(table.experiment):
@@ -219,4 +219,4 @@ def needed_overrides(table: Table) -> dict[str, str]:
             needed.update(_required(path))
         if data is not None and OmegaConf.load(CONF_DIR / "data" / f"{data}.yaml").get("root", "") is None:
             needed = {"data.root": f"the training set of conf/data/{data}.yaml", **needed}
-    return {**needed, **_required(CONF_DIR / "evaluation" / f"{table.evaluation}.yaml")}
+    return {**needed, **_required(CONF_DIR / "protocol" / f"{table.protocol}.yaml")}

@@ -22,9 +22,9 @@ import torch
 from torch import Tensor, nn
 from torchmetrics import MeanMetric
 
-from gcmvs.lit.metrics import DepthErrorMetric, IntervalErrorMetric
 from gcmvs.lit.optim import warmup_multistep
 from gcmvs.losses import MultiStageLoss
+from gcmvs.metrics import DepthErrorMetric, IntervalErrorMetric
 
 __all__ = ["MVSModule", "NonFiniteLossError"]
 
@@ -36,7 +36,7 @@ class NonFiniteLossError(RuntimeError):
 
 
 class MVSModule(L.LightningModule):
-    """Train / validate ``model`` with ``loss`` (reference optimisation, spec §5.1).
+    """Train / validate ``model`` with ``loss`` (the reference's optimisation: Adam, warm-up, step decay).
 
     Args:
         model: a gcmvs network (``forward(batch) -> {stage: {"depth", "prob_volume", ...}}``).
@@ -155,7 +155,7 @@ class MVSModule(L.LightningModule):
 
     # --- checkpoints
     def on_save_checkpoint(self, checkpoint: dict) -> None:
-        # what gcmvs.lit.checkpoint.load_model needs to rebuild the bare network without the config
+        # what gcmvs.models.checkpoint.load_model needs to rebuild the bare network without the config
         cls = type(self.model)
         checkpoint["gcmvs"] = {"model_class": f"{cls.__module__}.{cls.__qualname__}",
                                "model_hparams": dict(getattr(self.model, "hparams", {}))}
