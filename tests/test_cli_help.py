@@ -9,6 +9,7 @@ import pytest
 
 from gcmvs.cli import plain
 from gcmvs.data.synthetic.__main__ import _parser as synthetic_parser
+from gcmvs.demo import _parser as demo_parser
 from gcmvs.evaluate import _parser as evaluate_parser
 from gcmvs.experiments.__main__ import _parser as experiments_parser
 from gcmvs.experiments.studies import _parser as studies_parser
@@ -19,7 +20,7 @@ from gcmvs.models.reference import _parser as reference_parser
 PARSERS = {"gcmvs.fusion": fusion_parser, "gcmvs.evaluate": evaluate_parser,
            "gcmvs.experiments": lambda: experiments_parser(load_tables()),
            "gcmvs.data.synthetic": synthetic_parser, "gcmvs.models.reference": reference_parser,
-           "gcmvs.experiments.studies": studies_parser}
+           "gcmvs.experiments.studies": studies_parser, "gcmvs.demo": demo_parser}
 
 
 def _parsers(parser: argparse.ArgumentParser):

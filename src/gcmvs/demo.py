@@ -30,6 +30,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure  # a bare Figure renders with Agg: no pyplot, no global backend state
 
 from gcmvs.atomic import atomic_path
+from gcmvs.cli import HelpFormatter, plain
 from gcmvs.data.cache import prepare_synthetic
 from gcmvs.data.datasets import crop_raw_depth
 from gcmvs.data.io import read_cam, read_depth, read_image
@@ -205,15 +206,20 @@ def reconstruct(checkpoint: Path, dtu_test: Path, out: Path, scans: list[int]) -
     return rows
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m gcmvs.demo", description=__doc__.splitlines()[0])
-    parser.add_argument("--cache", type=Path, default=Path("cache/demo"),
-                        help="dataset folder (default: %(default)s)")
-    parser.add_argument("--outputs", type=Path, default=Path("outputs/demo"),
-                        help="figure and run folder (default: %(default)s)")
-    parser.add_argument("--seed", type=int, default=0, help="dataset seed (default: %(default)s)")
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m gcmvs.demo", description=plain(__doc__.splitlines()[0]),
+                                     formatter_class=HelpFormatter)
+    parser.add_argument("--cache", type=Path, default=Path("cache/demo"), help="dataset folder")
+    parser.add_argument("--outputs", type=Path, default=Path("outputs/demo"), help="figure and run folder")
+    parser.add_argument("--seed", type=int, default=0, help="dataset seed")
     parser.add_argument("--no-train", action="store_true", help="only the datasets and the preview")
-    parser.add_argument("overrides", nargs="*", help="extra gcmvs.train overrides, e.g. trainer.max_epochs=2")
+    parser.add_argument("overrides", nargs="*", default=[],
+                        help="extra gcmvs.train overrides, e.g. trainer.max_epochs=2")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = _parser()
     args = parser.parse_args(argv)
 
     start = time.perf_counter()
