@@ -1,8 +1,13 @@
-"""GC penalty timing: B=3, M=8, the three DTU training stages (128×160, 256×320, 512×640).
+"""GC penalty timing: B=3, M=8, the three DTU training stages (128×160, 256×320, 512×640), side by side with
+the reference implementation (vkvats/GC-MVSNet).
 
-Run ``python -m benchmarks.bench_gc [--repeats N]``. Prints the median (and minimum) wall time per stage
-and their sum, on the CPU with torch's thread count as set by the environment, and on CUDA (synchronised)
-when a GPU is present.
+Run ``python -m benchmarks.bench_gc [--reference-repo PATH] [--repeats N]``. Prints the median (and minimum)
+wall time per stage and their sum, on the CPU with torch's thread count as set by the environment, and on
+CUDA (synchronised) when a GPU is present. With ``--reference-repo`` (a checkout whose ``models.geo_weights``
+imports) the reference's ``GeometricWeights`` (paper mode, range [1, 2], run on the CPU as
+:mod:`benchmarks.compare_reference_gc` runs it) and :func:`gcmvs.consistency.gc_penalty` get the same
+inputs and run in turns (:mod:`benchmarks.timing`); per stage and in total it prints the best wall and CPU
+seconds of each, the ratio reference / gcmvs, and the share of pixels where the two penalties agree.
 """
 
 from __future__ import annotations
@@ -11,9 +16,12 @@ import argparse
 import math
 import statistics
 import time
+from pathlib import Path
 
 import torch
 
+from benchmarks import compare_reference_gc as ref_gc
+from benchmarks.timing import interleaved_best, load_average, print_side_by_side
 from gcmvs.consistency import gc_penalty
 from gcmvs.geometry import pixel_grid, scale_intrinsics
 
@@ -89,11 +97,50 @@ def time_stages(scene: dict, device: torch.device, repeats: int) -> dict[str, li
     return timings
 
 
+def _reference_p_mats(scene: dict, stage: str) -> torch.Tensor:
+    """``[B, M+1, 2, 4, 4]`` the reference's projection input: extrinsic at ``[..., 0]``, stage K at
+    ``[..., 1, :3, :3]``."""
+    step = scene["depth"].shape[-1] // STAGES[stage][0][1]
+    p = torch.zeros(*scene["E"].shape[:2], 2, 4, 4)
+    p[:, :, 0] = scene["E"]
+    p[:, :, 1, :3, :3] = scale_intrinsics(scene["K"], 1 / step)
+    return p
+
+
+def side_by_side(scene: dict, repo: Path, repeats: int) -> None:
+    """gcmvs and the reference on the same inputs, in turns, on the CPU (module docstring)."""
+    b, m = scene["depth"].shape[0], scene["depth"].shape[1] - 1
+    ref, module = ref_gc.build_reference(repo, "0.1", m)  # avg_weight_gap "0.1": range [1, 2]
+    print(f"gc_penalty B={b} M={m} side by side, CPU, {torch.get_num_threads()} threads; {load_average()}")
+    totals = {"gcmvs": [0.0, 0.0], "reference": [0.0, 0.0]}
+    for k, stage in enumerate(STAGES):
+        args, kwargs = _stage_inputs(scene, stage, torch.device("cpu"))
+        est, src = args[0], args[3]
+        p_mats, src_gt, conf = _reference_p_mats(scene, stage), list(src.unbind(1)), torch.ones_like(est)
+
+        def reference(k=k, est=est, p_mats=p_mats, src_gt=src_gt, conf=conf):
+            with ref_gc._reference_on_cpu(module):
+                return ref.generate_geometric_weights(conf, est, p_mats, src_gt, k)[0]
+
+        best = interleaved_best({"gcmvs": lambda a=args, kw=kwargs: gc_penalty(*a, **kw),
+                                 "reference": reference}, repeats)
+        equal = ((gc_penalty(*args, **kwargs) - reference()).abs() <= ref_gc.EQUAL_TOL).double().mean()
+        print_side_by_side(f"  {stage} {tuple(est.shape[1:])}, {equal.item():.3%} of the pixels equal", best)
+        for name, (wall, cpu) in best.items():
+            totals[name][0] += wall
+            totals[name][1] += cpu
+    print_side_by_side("  total of the three stages", {k: tuple(v) for k, v in totals.items()})
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--reference-repo", type=Path, default=None,
+                        help="checkout of vkvats/GC-MVSNet to time side by side")
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
     scene = make_scene(3, 8)
+    if args.reference_repo is not None:
+        side_by_side(scene, args.reference_repo, args.repeats)
     devices = [torch.device("cpu")] + ([torch.device("cuda")] if torch.cuda.is_available() else [])
     for device in devices:
         timings = time_stages(scene, device, args.repeats)

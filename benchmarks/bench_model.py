@@ -1,33 +1,43 @@
-"""GC-MVSNet network timing on the CPU (and on CUDA when present).
+"""GC-MVSNet network timing, side by side with the reference implementation (vkvats/GC-MVSNet).
 
-Run ``python -m benchmarks.bench_model [--repeats N] [--profile]``. Cases:
+Run ``python -m benchmarks.bench_model [--reference-repo PATH] [--repeats N] [--profile]``. Cases:
 
 - train: forward + backward of the full network, B=1, N=5 views, 128×160 (a stand-in loss: a random linear
   function of the three probability volumes, so the backward covers every parameter);
 - infer: ``no_grad`` forward in eval mode, B=1, N=3, 64×96.
 
-Prints median wall times, the split between features (FPN + FMT) and the cost-volume stages, the peak resident
-memory of the process (``resource`` maxrss; a process-wide peak, so it only grows from case to case), and with
-``--profile`` a ``torch.profiler`` table of the operators that take the most time in one training step.
+With ``--reference-repo`` (a checkout whose ``models`` package imports, with ``einops`` on the Python path)
+the reference network is built with random weights, gcmvs gets the same weights, both get the same inputs
+(:func:`benchmarks.compare_reference.dtu_like_inputs`) and the same loss, and the two run in turns
+(:mod:`benchmarks.timing`): per case, the best wall and CPU seconds of each and the ratio reference / gcmvs.
+Also prints the split of gcmvs's inference between features (FPN + FMT) and the cost-volume stages, the
+peak resident memory of the process (a process-wide peak, so it only grows from case to case), and with
+``--profile`` a ``torch.profiler`` table of the operators that take the most time in one gcmvs training step.
 """
 
 from __future__ import annotations
 
 import argparse
 import resource
-import statistics
-import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
-from benchmarks.compare_reference import dtu_like_cameras
+from benchmarks.compare_reference import build_reference, dtu_like_cameras, dtu_like_inputs
+from benchmarks.timing import interleaved_best, load_average, print_side_by_side
 from gcmvs.geometry import projection_matrix, scale_intrinsics
 from gcmvs.models import GCMVSNet
-from gcmvs.models.gcmvsnet import STAGE_SCALES
+from gcmvs.models.gcmvsnet import STAGE_SCALES, STAGES
+from gcmvs.models.reference import reference_key_map
+
+TRAIN = (5, 128, 160)  # N, H, W
+INFER = (3, 64, 96)
+RATIOS = (2.0, 0.8, 0.4)
 
 
 def make_batch(views: int, height: int, width: int, device: torch.device, seed: int = 0) -> dict:
+    """A gcmvs training batch (B = 1): random images, :func:`dtu_like_cameras`, DTU's 192 hypotheses."""
     gen = torch.Generator().manual_seed(seed)
     k, e = dtu_like_cameras(1, views, height, width)
     dv = np.arange(425.0, 425.0 + 2.65 * 192, 2.65, dtype=np.float32)[None, :192]
@@ -36,98 +46,132 @@ def make_batch(views: int, height: int, width: int, device: torch.device, seed: 
     return {key: v.to(device) for key, v in batch.items()}
 
 
-def _sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
+def reference_inputs(views: int, height: int, width: int, device: torch.device, seed: int = 0) -> dict:
+    """The reference's inputs for the batch of :func:`make_batch` (same images, cameras and hypotheses)."""
+    inputs = dtu_like_inputs(1, views, height, width, seed, mixed_ranges=False)
+    return {"imgs": inputs["imgs"].to(device), "depth_values": inputs["depth_values"].to(device),
+            "proj_matrices": {k: v.to(device) for k, v in inputs["proj_matrices"].items()}}
 
 
-def _median_time(fn, repeats: int, device: torch.device) -> float:
-    fn()  # warm-up: allocator, thread pools, cuDNN autotuning
-    times = []
-    for _ in range(repeats):
-        _sync(device)
-        t0 = time.perf_counter()
-        fn()
-        _sync(device)
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+class _Reference(torch.nn.Module):
+    """The reference network called with one dict, as gcmvs's: ``forward(reference_inputs(...))``."""
+
+    def __init__(self, net: torch.nn.Module):
+        super().__init__()
+        self.net = net
+
+    def forward(self, inputs: dict) -> dict:
+        return self.net(**inputs)
 
 
-def _train_step(model: GCMVSNet, batch: dict, coeffs: dict) -> None:
+def _train_step(model: torch.nn.Module, batch: dict, coeffs: dict) -> None:
     model.zero_grad(set_to_none=True)
     out = model(batch)
-    sum((out[s]["prob_volume"] * coeffs[s]).sum() for s in out).backward()
+    sum((out[s]["prob_volume"] * coeffs[s]).sum() for s in STAGES).backward()
 
 
 def _maxrss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
 
 
-def run(device: torch.device, repeats: int) -> None:
+def _memory(device: torch.device) -> str:
+    if device.type == "cuda":
+        return f"peak CUDA memory {torch.cuda.max_memory_allocated(device) / 2**20:.0f} MiB"
+    return f"peak RSS {_maxrss_mib():.0f} MiB"
+
+
+def _networks(reference_repo: Path | None, device: torch.device) -> dict[str, tuple[torch.nn.Module, object]]:
+    """``{name: (model, inputs(views, height, width, seed))}``: gcmvs and, given a checkout, the reference
+    with the same weights."""
     torch.manual_seed(0)
-    model = GCMVSNet().to(device)
+    ours = GCMVSNet(depth_interval_ratios=RATIOS)
+    nets = {"gcmvs": (ours, make_batch)}
+    if reference_repo is not None:
+        ref = build_reference(reference_repo, RATIOS, float64=False)
+        to_ours = {v: k for k, v in reference_key_map(ours).items()}
+        ours.load_state_dict({to_ours[k]: v for k, v in ref.state_dict().items()})
+        nets["reference"] = (_Reference(ref), reference_inputs)
+    for model, _ in nets.values():
+        model.to(device)
+    return nets
+
+
+def _coefficients(model: torch.nn.Module, batch: dict, seed: int = 1) -> dict[str, torch.Tensor]:
+    """Random coefficients of the stand-in loss, one per probability-volume element."""
+    with torch.no_grad():
+        out = model(batch)
+    gen = torch.Generator().manual_seed(seed)
+    return {s: torch.rand(out[s]["prob_volume"].shape, generator=gen).to(out[s]["prob_volume"])
+            for s in STAGES}
+
+
+def run(device: torch.device, repeats: int, reference_repo: Path | None = None) -> None:
+    nets = _networks(reference_repo, device)
     label = "cpu" if device.type == "cpu" else torch.cuda.get_device_name(device)
     threads = f", {torch.get_num_threads()} threads" if device.type == "cpu" else ""
-    print(f"device: {label}{threads}")
+    print(f"device: {label}{threads}; {load_average()} at the start", flush=True)
 
     # Inference first: the process-wide RSS peak printed after it is its own (maxrss only grows).
-    infer = make_batch(3, 64, 96, device, seed=1)
-    model.eval()
+    n, h, w = INFER
+    infer = {name: (model.eval(), inputs(n, h, w, device, 1)) for name, (model, inputs) in nets.items()}
     with torch.no_grad():
-        t_infer = _median_time(lambda: model(infer), repeats, device)
-        projs = [projection_matrix(scale_intrinsics(infer["intrinsics"], 1.0 / s), infer["extrinsics"])
+        best = interleaved_best({name: (lambda m=m, x=x: m(x)) for name, (m, x) in infer.items()}, repeats)
+        print_side_by_side(f"infer  B=1 N={n} {h}x{w} no_grad", best)
+        ours, batch = infer["gcmvs"]
+        projs = [projection_matrix(scale_intrinsics(batch["intrinsics"], 1.0 / s), batch["extrinsics"])
                  for s in STAGE_SCALES]
-        views = model.features(infer["imgs"])
-        t_feat = _median_time(lambda: model.features(infer["imgs"]), repeats, device)
-        t_cascade = _median_time(lambda: model.depth_cascade(views, projs, infer["depth_values"]), repeats,
-                                 device)
-    mem = (f"peak CUDA memory {torch.cuda.max_memory_allocated(device) / 2**20:.0f} MiB"
-           if device.type == "cuda" else f"peak RSS {_maxrss_mib():.0f} MiB")
-    print(f"infer  B=1 N=3 64x96 no_grad: median {t_infer:.3f} s (features {t_feat:.3f} s, "
-          f"cost-volume stages {t_cascade:.3f} s), {mem}")
+        views = ours.features(batch["imgs"])
+        split = interleaved_best({"features": lambda: ours.features(batch["imgs"]),
+                                  "stages": lambda: ours.depth_cascade(views, projs, batch["depth_values"])},
+                                 repeats)
+    print(f"  gcmvs split: features {split['features'][0]:.3f} s, cost-volume stages "
+          f"{split['stages'][0]:.3f} s (wall); {_memory(device)}", flush=True)
 
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats(device)
-    train = make_batch(5, 128, 160, device)
-    with torch.no_grad():
-        shapes = {s: o["prob_volume"].shape for s, o in model(train).items()}
-    gen = torch.Generator().manual_seed(1)
-    coeffs = {s: torch.rand(shape, generator=gen).to(device) for s, shape in shapes.items()}
-    model.train()
-    t_train = _median_time(lambda: _train_step(model, train, coeffs), repeats, device)
-    mem = (f"peak CUDA memory {torch.cuda.max_memory_allocated(device) / 2**20:.0f} MiB"
-           if device.type == "cuda" else f"peak RSS {_maxrss_mib():.0f} MiB")
-    print(f"train  B=1 N=5 128x160 forward+backward: median {t_train:.3f} s ({repeats} runs), {mem}")
+    n, h, w = TRAIN
+    train = {name: (model, inputs(n, h, w, device, 0)) for name, (model, inputs) in nets.items()}
+    coeffs = _coefficients(*train["gcmvs"])
+    for model, _ in train.values():
+        model.train()
+    steps = {name: (lambda m=m, x=x: _train_step(m, x, coeffs)) for name, (m, x) in train.items()}
+    best = interleaved_best(steps, repeats)
+    print_side_by_side(f"train  B=1 N={n} {h}x{w} forward+backward", best)
+    print(f"  {_memory(device)}; {load_average()} at the end", flush=True)
 
 
 def profile_train_step(rows: int) -> None:
     from torch.profiler import ProfilerActivity, profile
 
     torch.manual_seed(0)
-    model = GCMVSNet().train()
-    batch = make_batch(5, 128, 160, torch.device("cpu"))
-    with torch.no_grad():
-        coeffs = {s: torch.rand_like(o["prob_volume"]) for s, o in model(batch).items()}
+    model = GCMVSNet(depth_interval_ratios=RATIOS)
+    n, h, w = TRAIN
+    batch = make_batch(n, h, w, torch.device("cpu"))
+    coeffs = _coefficients(model, batch)
+    model.train()
     _train_step(model, batch, coeffs)  # warm-up
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         _train_step(model, batch, coeffs)
-    print(f"\ntorch.profiler, one CPU training step (B=1 N=5 128x160), top {rows} operators "
+    print(f"\ntorch.profiler, one CPU training step (B=1 N={n} {h}x{w}), top {rows} operators "
           "by self CPU time:")
     print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=rows))
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description="GC-MVSNet forward/backward timings")
-    parser.add_argument("--repeats", type=int, default=3)
+    parser = argparse.ArgumentParser(description="GC-MVSNet forward/backward timings, gcmvs vs the reference")
+    parser.add_argument("--reference-repo", type=Path, default=None,
+                        help="checkout of vkvats/GC-MVSNet to time side by side (its models package and "
+                             "einops importable)")
+    parser.add_argument("--repeats", type=int, default=3, help="rounds; the best of them is printed")
     parser.add_argument("--profile", action="store_true",
-                        help="print a torch.profiler summary of a training step")
+                        help="print a torch.profiler summary of a gcmvs training step")
     parser.add_argument("--rows", type=int, default=20, help="rows of the profiler table")
     parser.add_argument("--cpu-only", action="store_true",
                         help="skip the CUDA run even when a GPU is present")
     args = parser.parse_args(argv)
-    run(torch.device("cpu"), args.repeats)
+    run(torch.device("cpu"), args.repeats, args.reference_repo)
     if torch.cuda.is_available() and not args.cpu_only:
-        run(torch.device("cuda"), max(args.repeats, 10))
+        run(torch.device("cuda"), max(args.repeats, 10), args.reference_repo)
     if args.profile:
         profile_train_step(args.rows)
 

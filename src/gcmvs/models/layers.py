@@ -8,10 +8,12 @@ reference implementation bit for bit, which the released checkpoint needs.
 
 from __future__ import annotations
 
+import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 __all__ = [
+    "Conv3d",
     "ConvBNReLU",
     "ConvGNReLU",
     "WSConv2d",
@@ -52,7 +54,26 @@ class WSConv2d(nn.Conv2d):
         return self._conv_forward(x, standardize_weight(self.weight, 0), self.bias)
 
 
-class WSConv3d(nn.Conv3d):
+class Conv3d(nn.Conv3d):
+    """``nn.Conv3d`` that sends float32 CPU convolutions with a kernel larger than 1×1×1 to oneDNN.
+
+    For a single-sample volume with few channels · planes · rows (the cascade's B = 1 cost volumes) PyTorch
+    picks its im2col kernel, 3-7× slower here than oneDNN's; both compute the same convolution (float32
+    results agree to rounding). Everything else (CUDA, other dtypes, autocast, 1×1×1 kernels) takes the
+    ``nn.Conv3d`` path.
+    """
+
+    def _conv_forward(self, x: Tensor, weight: Tensor, bias: Tensor | None) -> Tensor:
+        if (x.device.type == "cpu" and x.dtype == weight.dtype == torch.float32 and max(self.kernel_size) > 1
+                and self.padding_mode == "zeros" and not isinstance(self.padding, str)
+                and torch.backends.mkldnn.is_available() and torch.backends.mkldnn.enabled
+                and not torch.is_autocast_enabled("cpu")):
+            return torch.mkldnn_convolution(x, weight, bias, self.padding, self.stride, self.dilation,
+                                            self.groups)
+        return super()._conv_forward(x, weight, bias)
+
+
+class WSConv3d(Conv3d):
     """``nn.Conv3d`` whose weight [out, in, kd, kh, kw] is standardised per output filter at every call."""
 
     def forward(self, x: Tensor) -> Tensor:
@@ -156,7 +177,7 @@ def conv3d_bn_relu(in_channels: int, out_channels: int, kernel_size: int = 3, st
     ``padding`` defaults to ``kernel_size // 2``.  [B, in, D, H, W] -> [B, out, D', H', W'].
     """
     padding = kernel_size // 2 if padding is None else padding
-    return ConvBNReLU(nn.Conv3d(in_channels, out_channels, kernel_size, stride, padding, bias=False),
+    return ConvBNReLU(Conv3d(in_channels, out_channels, kernel_size, stride, padding, bias=False),
                       out_channels)
 
 

@@ -6,7 +6,7 @@ from functools import partial
 
 from torch import Tensor, nn
 
-from gcmvs.models.layers import conv3d_bn_relu, conv3d_gn_relu, deconv3d_bn_relu, deconv3d_gn_relu
+from gcmvs.models.layers import Conv3d, conv3d_bn_relu, conv3d_gn_relu, deconv3d_bn_relu, deconv3d_gn_relu
 
 __all__ = ["CostRegNet"]
 
@@ -51,7 +51,7 @@ class CostRegNet(nn.Module):
         self.conv7 = deconv(8 * c, 4 * c)
         self.conv9 = deconv(4 * c, 2 * c)
         self.conv11 = deconv(2 * c, c)
-        self.prob = nn.Conv3d(c, 1, 3, padding=1, bias=False)
+        self.prob = Conv3d(c, 1, 3, padding=1, bias=False)
 
     def forward(self, x: Tensor) -> Tensor:
         """[B, in, D, h, w] -> [B, 1, D, h, w] (matching cost, before softmax); D, h, w divisible by 8."""
