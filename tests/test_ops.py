@@ -216,6 +216,16 @@ def test_chunked_rows(monkeypatch):
     assert_same(tensors, kwargs)
 
 
+@pytest.mark.parametrize("mask", [True, False])
+def test_no_grad_forward_in_row_blocks(monkeypatch, mask):
+    """Without gradients the sample plan is built per block of output rows of one sample: blocks of two rows
+    (the last one ragged) at stride 2 give torchvision's output, with and without a mask."""
+    tensors, kwargs = make_case(b=3, h=11, w=9, stride=(2, 1), mask=mask)  # 6 output rows per sample
+    # 64 bytes per sample of the plan: two output rows of 9 pixels · 9 taps · 2 offset groups per block
+    monkeypatch.setattr(deform_conv, "_PLAN_BYTES", 64 * 9 * 2 * 9 * 2)
+    assert_same(tensors, kwargs, grad_names=())
+
+
 def test_backward_is_deterministic():
     tensors, kwargs = make_case(offset_groups=1, groups=1)
     first, second = run(deform_conv2d_gather, tensors, kwargs), run(deform_conv2d_gather, tensors, kwargs)

@@ -57,6 +57,7 @@ STAGE_SCALES = (4, 2, 1)  # input size / stage size
 FEATURE_CHANNELS = (32, 16, 8)  # per stage, for base_channels = 8
 
 FEATURES = ("deformable", "arf", "plain")
+_FEATURE_PIXELS = 1 << 20  # image pixels per feature-network call without gradients
 NORMS = ("gn_ws", "bn")
 COST_VOLUMES = ("correlation", "variance")
 HEADS = ("wta", "regression")
@@ -261,7 +262,16 @@ class CascadeMVSNet(nn.Module):
             "stage3": [B, 8, H, W]}``.
         """
         b, n = imgs.shape[:2]
-        feats = self.feature(imgs.flatten(0, 1))
+        flat = imgs.flatten(0, 1)
+        if self.training or torch.is_grad_enabled():
+            feats = self.feature(flat)
+        else:
+            # groups of images of at most _FEATURE_PIXELS pixels (at least one image): the full-resolution
+            # layers' memory stays bounded at test resolution; in eval mode every layer is per image
+            # (GroupNorm, eval BatchNorm, convolutions), so the result is the same
+            step = max(1, _FEATURE_PIXELS // (imgs.shape[-1] * imgs.shape[-2]))
+            groups = [self.feature(part) for part in flat.split(step)]
+            feats = {k: torch.cat([f[k] for f in groups]) for k in groups[0]}
         views = [{k: v.unflatten(0, (b, n))[:, i] for k, v in feats.items()} for i in range(n)]
         return views if self.fmt is None else self.fmt(views)
 

@@ -35,7 +35,9 @@ def source_similarities(ref_feat: Tensor, src_feats: Tensor, ref_proj: Tensor, s
                         depth_hypos: Tensor) -> Tensor:
     """Warp every source view onto the hypothesis planes and correlate it with the reference.
 
-    The S source views are folded into the batch so that one warp call serves all of them.
+    One view at a time: only one warped volume ``[B, C, D, h, w]`` exists at once (C times the size of the
+    result), which bounds the memory at test resolution; the views are independent, so the result is the
+    same as warping them together.
 
     Args:
         ref_feat: [B, C, h, w].
@@ -47,10 +49,9 @@ def source_similarities(ref_feat: Tensor, src_feats: Tensor, ref_proj: Tensor, s
     Returns:
         [B, S, D, h, w] per-view similarity.
     """
-    b, s, c, h, w = src_feats.shape
-    warped = homography_warp(src_feats.reshape(b * s, c, h, w), src_projs.reshape(b * s, 4, 4),
-                             ref_proj.repeat_interleave(s, dim=0), depth_hypos.repeat_interleave(s, dim=0))
-    return correlation(ref_feat, warped.view(b, s, c, *warped.shape[2:]))
+    sims = [correlation(ref_feat, homography_warp(src, proj, ref_proj, depth_hypos)[:, None])
+            for src, proj in zip(src_feats.unbind(1), src_projs.unbind(1), strict=True)]
+    return torch.cat(sims, dim=1)
 
 
 def variance_volume(ref_feat: Tensor, src_feats: Tensor, ref_proj: Tensor, src_projs: Tensor,

@@ -33,6 +33,9 @@ __all__ = ["deform_conv2d", "deform_conv2d_gather"]
 # that are page-faulted on every call; large enough to keep the number of parallel regions (each a
 # synchronisation point, costly on a busy machine) low.
 _CHUNK_BYTES = 1 << 23
+# Without gradients the sample plan (about 64 bytes per sample with its temporaries) is built for blocks of
+# output rows of about this size instead of the whole layer, so that test-resolution inference stays bounded.
+_PLAN_BYTES = 1 << 26
 
 
 class _Geometry(NamedTuple):
@@ -137,11 +140,13 @@ def _check(input: Tensor, offset: Tensor, weight: Tensor, bias: Tensor | None, m
     return _Geometry(stride, padding, dilation, offset_groups, cin // cin_per_group, (ho, wo))
 
 
-def _sample_plan(offset: Tensor, size: tuple[int, int], kernel: tuple[int, int], geo: _Geometry):
+def _sample_plan(offset: Tensor, size: tuple[int, int], kernel: tuple[int, int], geo: _Geometry,
+                 first: tuple[int, int] = (0, 0)):
     """Where every sample reads the padded row table, and its bilinear factors.
 
-    Samples are ordered ``(b, ho, wo, k, g)`` (N = B·Ho·Wo·kh·kw·G), so that each output pixel's samples are
-    consecutive and its im2col row is ``(k, cin)``.
+    ``offset`` ``[B', 2·G·kh·kw, Ho', Wo]`` holds the output rows ``first[1]…`` of the samples ``first[0]…``
+    (the whole layer by default). Samples are ordered ``(b, ho, wo, k, g)`` (N = B'·Ho'·Wo·kh·kw·G), so that
+    each output pixel's samples are consecutive and its im2col row is ``(k, cin)``.
 
     Returns:
         tl: ``[N]`` long, row of the top-left corner in the table of :func:`_padded_rows`.
@@ -158,7 +163,7 @@ def _sample_plan(offset: Tensor, size: tuple[int, int], kernel: tuple[int, int],
     off = offset.reshape(b, groups, k, 2, ho, wo).permute(3, 0, 4, 5, 2, 1)  # [2, *shape]
     tap_y = (torch.arange(kh, device=dev) * geo.dilation[0]).repeat_interleave(kw)
     tap_x = (torch.arange(kw, device=dev) * geo.dilation[1]).repeat(kh)
-    base_y = (torch.arange(ho, device=dev) * geo.stride[0] - geo.padding[0]).view(ho, 1) + tap_y
+    base_y = ((torch.arange(ho, device=dev) + first[1]) * geo.stride[0] - geo.padding[0]).view(ho, 1) + tap_y
     base_x = (torch.arange(wo, device=dev) * geo.stride[1] - geo.padding[1]).view(wo, 1) + tap_x
     # integer base + offset: one rounding, exactly as torchvision forms the position
     y = torch.add(off[0], base_y.to(dt).view(ho, 1, k, 1), out=offset.new_empty(shape))
@@ -176,7 +181,7 @@ def _sample_plan(offset: Tensor, size: tuple[int, int], kernel: tuple[int, int],
     row = y0.long().add_(1).clamp_(0, h)
     col = x0.long().add_(1).clamp_(0, w)
     tl = torch.add(col, row, alpha=w + 2)
-    tl += (torch.arange(b, device=dev) * ((h + 2) * (w + 2))).view(b, 1, 1, 1, 1)
+    tl += ((torch.arange(b, device=dev) + first[0]) * ((h + 2) * (w + 2))).view(b, 1, 1, 1, 1)
     if groups > 1:
         tl = tl * groups + torch.arange(groups, device=dev)
     return tl.view(-1), frac.view(4, -1)
@@ -201,35 +206,63 @@ def _chunks(rows: int, bytes_per_row: int):
     return ((s, min(rows, s + step)) for s in range(0, rows, step))
 
 
+def _sample_order(mask: Tensor, groups: int) -> Tensor:
+    """``[B, G·kh·kw, Ho, Wo]`` mask -> ``[N]`` in the sample order ``(b, ho, wo, k, g)``."""
+    b, gk, ho, wo = mask.shape
+    return mask.reshape(b, groups, gk // groups, ho, wo).permute(0, 3, 4, 2, 1).reshape(-1)
+
+
+def _contract(table: Tensor, tl: Tensor, frac: Tensor, m: Tensor | None, wmat: Tensor, bias: Tensor | None,
+              dims: tuple[int, int, int, int], out: Tensor) -> None:
+    """Gather the im2col rows of the planned samples chunk by chunk and multiply them by ``wmat``.
+
+    Args:
+        table, tl, frac, m, wmat: as in :meth:`_DeformConv.forward`; ``dims``: (input width W, offset
+            groups G, samples per output pixel kh·kw·G, im2col width kh·kw·Cin).
+        out: ``[rows, Cout]`` receives the output pixels of the plan.
+    """
+    w, groups, kg, width = dims
+    shifts = tl.new_tensor(_corner_shifts(w, groups))
+    for s, e in _chunks(out.shape[0], kg * 4 * table.shape[1] * table.element_size()):
+        n0, n1 = s * kg, e * kg
+        w4 = _corner_weights(frac[:, n0:n1], None if m is None else m[n0:n1])
+        cols = F.embedding_bag(tl[n0:n1, None] + shifts, table, mode="sum", per_sample_weights=w4)
+        if bias is None:
+            torch.mm(cols.view(e - s, width), wmat, out=out[s:e])
+        else:
+            torch.addmm(bias, cols.view(e - s, width), wmat, out=out[s:e])
+
+
 class _DeformConv(torch.autograd.Function):
     @staticmethod
     def forward(ctx, input, offset, mask, weight, bias, geo):
         b, cin, h, w = input.shape
         cout, cw, kh, kw = weight.shape
         groups, wgroups, (ho, wo) = geo.offset_groups, geo.weight_groups, geo.out_size
-        k, cg = kh * kw, cin // groups
+        k = kh * kw
         kg = k * groups  # samples per output pixel
         table = _padded_rows(input, groups)
-        tl, frac = _sample_plan(offset, (h, w), (kh, kw), geo)
-        m = None if mask is None else mask.reshape(b, groups, k, ho, wo).permute(0, 3, 4, 2, 1).reshape(-1)
         # [kh·kw·Cin, Cout], block-diagonal over weight groups, rows in the im2col order (k, cin)
         eye = torch.eye(wgroups, dtype=weight.dtype, device=weight.device)
         wmat = torch.einsum("gock,gh->kgcho", weight.reshape(wgroups, cout // wgroups, cw, k), eye)
         wmat = wmat.reshape(k * cin, cout)
-        shifts = tl.new_tensor(_corner_shifts(w, groups))
-        rows = b * ho * wo
-        out = input.new_empty(rows, cout)
-        for s, e in _chunks(rows, kg * 4 * cg * input.element_size()):
-            n0, n1 = s * kg, e * kg
-            w4 = _corner_weights(frac[:, n0:n1], None if m is None else m[n0:n1])
-            cols = F.embedding_bag(tl[n0:n1, None] + shifts, table, mode="sum", per_sample_weights=w4)
-            if bias is None:
-                torch.mm(cols.view(e - s, k * cin), wmat, out=out[s:e])
-            else:
-                torch.addmm(bias, cols.view(e - s, k * cin), wmat, out=out[s:e])
-        ctx.save_for_backward(table, tl, frac, m, wmat)
-        ctx.shapes = (input.shape, weight.shape, geo)
-        return out.view(b, ho, wo, cout).permute(0, 3, 1, 2).contiguous()
+        out = input.new_empty(b, ho, wo, cout)
+        dims = (w, groups, kg, k * cin)
+        if any(ctx.needs_input_grad):
+            tl, frac = _sample_plan(offset, (h, w), (kh, kw), geo)
+            m = None if mask is None else _sample_order(mask, groups)
+            _contract(table, tl, frac, m, wmat, bias, dims, out.view(-1, cout))
+            ctx.save_for_backward(table, tl, frac, m, wmat)
+            ctx.shapes = (input.shape, weight.shape, geo)
+        else:  # nothing to save: plan block by block of output rows
+            step = max(1, _PLAN_BYTES // (64 * kg * wo))
+            for bi in range(b):
+                for h0 in range(0, ho, step):
+                    rows = slice(h0, min(ho, h0 + step))
+                    tl, frac = _sample_plan(offset[bi:bi + 1, :, rows], (h, w), (kh, kw), geo, (bi, h0))
+                    m = None if mask is None else _sample_order(mask[bi:bi + 1, :, rows], groups)
+                    _contract(table, tl, frac, m, wmat, bias, dims, out[bi, rows].view(-1, cout))
+        return out.permute(0, 3, 1, 2).contiguous()
 
     @staticmethod
     @once_differentiable
