@@ -1,50 +1,109 @@
 """Test-time inference cost per view: GC-MVSNet at the DTU test setting (864x1152 input, N = 5 views,
-48/32/8 planes, depth-interval ratios 1.6/0.7/0.3), fp32, ``no_grad``, on the CPU (and on CUDA when present).
+48/32/8 planes, depth-interval ratios 1.6/0.7/0.3), fp32, ``no_grad``, on the CPU (and on CUDA when present),
+optionally side by side with the reference implementation (vkvats/GC-MVSNet).
 
-Run ``python -m benchmarks.bench_inference [--repeats N] [--height H --width W]``. Random weights and images
-(the cost does not depend on them); prints the median seconds per view and the process's peak memory.
+Run ``python -m benchmarks.bench_inference [--reference-repo PATH] [--repeats N] [--height H --width W]``.
+Random weights and images (the cost does not depend on them). Each side runs in a fresh process of its own
+(one after the other, ``--repeats`` rounds of the two, taking turns), so that each peak resident memory is
+its own; prints per side the best wall and CPU seconds per view and the peak RSS, and the ratios
+reference / gcmvs. The reference (its ``models`` package and ``einops`` importable) gets the same weights
+and inputs (:func:`benchmarks.bench_model.reference_inputs`).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import resource
-import statistics
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import torch
 
-from benchmarks.bench_model import make_batch
+from benchmarks.bench_model import ReferenceNet, make_batch, reference_inputs
+from benchmarks.compare_reference import build_reference
+from benchmarks.timing import load_average, print_side_by_side
 from gcmvs.models import GCMVSNet
+from gcmvs.models.reference import reference_key_map
+
+TEST_RATIOS = (1.6, 0.7, 0.3)  # the reference's DTU test script
+VIEWS = 5
 
 
-def main() -> None:
+def _model(side: str, reference_repo: str | None) -> tuple[torch.nn.Module, object]:
+    """(model in eval mode, inputs(views, height, width, device)) of one side, the same weights on both."""
+    torch.manual_seed(0)
+    ours = GCMVSNet(depth_interval_ratios=TEST_RATIOS)
+    if reference_repo is None:
+        return ours.eval(), make_batch
+    ref = build_reference(Path(reference_repo), TEST_RATIOS, float64=False)
+    if side == "reference":
+        return ReferenceNet(ref).eval(), reference_inputs
+    to_ours = {v: k for k, v in reference_key_map(ours).items()}
+    ours.load_state_dict({to_ours[k]: v for k, v in ref.state_dict().items()})
+    return ours.eval(), make_batch
+
+
+def measure(side: str, device: torch.device, height: int, width: int, reference_repo: str | None) -> dict:
+    """One warm-up and one timed forward of ``side`` in this process: wall and CPU seconds, peak memory."""
+    model, inputs = _model(side, reference_repo)
+    model.to(device)
+    batch = inputs(VIEWS, height, width, device)
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+    with torch.no_grad():
+        model(batch)
+        sync()
+        wall, cpu = time.perf_counter(), time.process_time()
+        model(batch)
+        sync()
+        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    peak = {"rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
+    if device.type == "cuda":
+        peak["cuda_gib"] = torch.cuda.max_memory_allocated(device) / 2**30
+    return {"wall": wall, "cpu": cpu, **peak}
+
+
+def _in_subprocess(side: str, device: str, height: int, width: int, reference_repo: str | None) -> dict:
+    cmd = [sys.executable, "-m", "benchmarks.bench_inference", "--measure", side, "--device", device,
+           "--height", str(height), "--width", str(width)]
+    if reference_repo is not None:
+        cmd += ["--reference-repo", reference_repo]
+    out = subprocess.run(cmd, capture_output=True, text=True)
+    if out.returncode:
+        raise SystemExit(f"{side} inference failed:\n{out.stderr[-2000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--reference-repo", default=None, help="checkout of vkvats/GC-MVSNet to run beside")
+    parser.add_argument("--repeats", type=int, default=2, help="rounds; the best of them is printed")
     parser.add_argument("--height", type=int, default=864)
     parser.add_argument("--width", type=int, default=1152)
-    args = parser.parse_args()
-    devices = [torch.device("cpu")] + ([torch.device("cuda")] if torch.cuda.is_available() else [])
+    parser.add_argument("--device", default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--measure", choices=("gcmvs", "reference"), default=None, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.measure is not None:  # the child process of one side
+        print(json.dumps(measure(args.measure, torch.device(args.device), args.height, args.width,
+                                 args.reference_repo)))
+        return
+    devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+    sides = ["gcmvs"] + (["reference"] if args.reference_repo is not None else [])
     for device in devices:
-        torch.manual_seed(0)
-        model = GCMVSNet(depth_interval_ratios=(1.6, 0.7, 0.3)).to(device).eval()
-        batch = make_batch(5, args.height, args.width, device)
-        times = []
-        with torch.no_grad():
-            for _ in range(args.repeats + 1):  # the first is a warm-up
-                if device.type == "cuda":
-                    torch.cuda.synchronize()
-                t0 = time.perf_counter()
-                model(batch)
-                if device.type == "cuda":
-                    torch.cuda.synchronize()
-                times.append(time.perf_counter() - t0)
-        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
-        extra = ""
-        if device.type == "cuda":
-            extra = f", peak CUDA memory {torch.cuda.max_memory_allocated() / 2**30:.2f} GiB"
-        print(f"{device.type}: {statistics.median(times[1:]):.2f} s per view at {args.height}x{args.width}, "
-              f"N=5, {torch.get_num_threads()} threads; peak RSS {peak:.1f} GiB{extra}")
+        print(f"{device}: {load_average()} at the start", flush=True)
+        runs: dict[str, list[dict]] = {side: [] for side in sides}
+        for _ in range(args.repeats):
+            for side in sides:
+                runs[side].append(_in_subprocess(side, device, args.height, args.width, args.reference_repo))
+        best = {side: (min(r["wall"] for r in rs), min(r["cpu"] for r in rs)) for side, rs in runs.items()}
+        print_side_by_side(f"{device} inference per view at {args.height}x{args.width}, N={VIEWS}, "
+                           f"{torch.get_num_threads()} threads", best)
+        for side, rs in runs.items():
+            extra = f", peak CUDA memory {max(r['cuda_gib'] for r in rs):.2f} GiB" if device == "cuda" else ""
+            print(f"  {side}: peak RSS {max(r['rss_gib'] for r in rs):.2f} GiB{extra}")
+        print(f"  {load_average()} at the end", flush=True)
 
 
 if __name__ == "__main__":

@@ -53,7 +53,7 @@ def reference_inputs(views: int, height: int, width: int, device: torch.device, 
             "proj_matrices": {k: v.to(device) for k, v in inputs["proj_matrices"].items()}}
 
 
-class _Reference(torch.nn.Module):
+class ReferenceNet(torch.nn.Module):
     """The reference network called with one dict, as gcmvs's: ``forward(reference_inputs(...))``."""
 
     def __init__(self, net: torch.nn.Module):
@@ -90,7 +90,7 @@ def _networks(reference_repo: Path | None, device: torch.device) -> dict[str, tu
         ref = build_reference(reference_repo, RATIOS, float64=False)
         to_ours = {v: k for k, v in reference_key_map(ours).items()}
         ours.load_state_dict({to_ours[k]: v for k, v in ref.state_dict().items()})
-        nets["reference"] = (_Reference(ref), reference_inputs)
+        nets["reference"] = (ReferenceNet(ref), reference_inputs)
     for model, _ in nets.values():
         model.to(device)
     return nets
