@@ -13,6 +13,7 @@ import torch
 import torch.nn.functional as F
 
 from gcmvs.models.layers import (
+    Conv3d,
     ConvGNReLU,
     WSConv2d,
     WSConv3d,
@@ -131,3 +132,26 @@ def test_kaiming_uniform_init():
     assert w.abs().max() <= bound
     assert abs(w.var().item() - bound**2 / 3) < 0.1 * bound**2 / 3
     assert torch.equal(block.gn.weight, torch.ones(32)) and torch.equal(block.gn.bias, torch.zeros(32))
+
+
+@pytest.mark.parametrize("stride,padding,dilation,planes",
+                         [(1, 1, 1, 8), (2, 1, 1, 8), (1, 2, 2, 9), (2, 0, 1, 7), (1, 1, 1, 1)])
+def test_conv3d_float32_cpu_path_matches_float64(stride, padding, dilation, planes):
+    """Conv3d's oneDNN path (one sample: two halves of the output planes as a batch, even or odd plane counts)
+    gives the float64 convolution's output and gradients.
+
+    Error model: float32 sums of 3·27 products of O(1) terms, relative error ~1e-7 of the largest value; 1e-5
+    leaves a wide margin while a wrong slab (a shifted or missing plane) changes values by O(1)."""
+    g = torch.Generator().manual_seed(7)
+    conv = Conv3d(3, 4, 3, stride, padding, dilation, bias=True)
+    x = torch.randn(1, 3, planes, 7, 6, generator=g, requires_grad=True)
+    x64 = x.detach().double().requires_grad_()
+    w64 = conv.weight.detach().double().requires_grad_()
+    y = conv(x)
+    y64 = F.conv3d(x64, w64, conv.bias.detach().double(), stride, padding, dilation)
+    grad = torch.randn(y64.shape, generator=g, dtype=torch.float64)
+    y.backward(grad.float())
+    y64.backward(grad)
+    for ours, ref in ((y, y64), (x.grad, x64.grad), (conv.weight.grad, w64.grad)):
+        assert ours.shape == ref.shape
+        assert (ours.double() - ref).abs().max() <= 1e-5 * ref.abs().max()

@@ -58,19 +58,44 @@ class Conv3d(nn.Conv3d):
     """``nn.Conv3d`` that sends float32 CPU convolutions with a kernel larger than 1×1×1 to oneDNN.
 
     For a single-sample volume with few channels · planes · rows (the cascade's B = 1 cost volumes) PyTorch
-    picks its im2col kernel, 3-7× slower here than oneDNN's; both compute the same convolution (float32
-    results agree to rounding). Everything else (CUDA, other dtypes, autocast, 1×1×1 kernels) takes the
-    ``nn.Conv3d`` path.
+    picks its im2col kernel, forward and backward, 3-7× slower here than oneDNN's. A single sample whose
+    output has an even number of planes is therefore run as a batch of two: the two halves of the output
+    planes, each from the slab of (zero-padded) input planes it reads, which also gives the backward pass
+    to oneDNN (see :func:`_conv3d_depth_halves`). Both compute the same convolution (float32 results agree
+    to rounding). Everything else (CUDA, other dtypes, autocast, 1×1×1 kernels) takes the ``nn.Conv3d``
+    path.
     """
 
     def _conv_forward(self, x: Tensor, weight: Tensor, bias: Tensor | None) -> Tensor:
-        if (x.device.type == "cpu" and x.dtype == weight.dtype == torch.float32 and max(self.kernel_size) > 1
-                and self.padding_mode == "zeros" and not isinstance(self.padding, str)
-                and torch.backends.mkldnn.is_available() and torch.backends.mkldnn.enabled
-                and not torch.is_autocast_enabled("cpu")):
-            return torch.mkldnn_convolution(x, weight, bias, self.padding, self.stride, self.dilation,
-                                            self.groups)
-        return super()._conv_forward(x, weight, bias)
+        if not (x.device.type == "cpu" and x.dtype == weight.dtype == torch.float32
+                and max(self.kernel_size) > 1 and self.padding_mode == "zeros"
+                and not isinstance(self.padding, str) and torch.backends.mkldnn.is_available()
+                and torch.backends.mkldnn.enabled and not torch.is_autocast_enabled("cpu")):
+            return super()._conv_forward(x, weight, bias)
+        geometry = (self.padding, self.stride, self.dilation, self.groups)
+        planes = (x.shape[2] + 2 * self.padding[0] - self.dilation[0] * (self.kernel_size[0] - 1) - 1) \
+            // self.stride[0] + 1
+        if x.shape[0] == 1 and planes >= 2 and planes % 2 == 0:
+            return _conv3d_depth_halves(x, weight, bias, *geometry)
+        return torch.mkldnn_convolution(x, weight, bias, *geometry)
+
+
+def _conv3d_depth_halves(x: Tensor, weight: Tensor, bias: Tensor | None, padding, stride, dilation,
+                         groups: int) -> Tensor:
+    """oneDNN conv3d of one sample ``[1, C, D, H, W]`` as a batch of two halves of its output planes.
+
+    Output plane ``o`` reads the depth-padded input planes ``o·s … o·s + dil·(k − 1)``; each half of the
+    ``Do`` output planes (``Do`` even) reads a slab of ``(Do/2 − 1)·s + dil·(k − 1) + 1`` of them, starting
+    at plane 0 and at plane ``(Do/2)·s``. The slabs are convolved without depth padding as one batch of two
+    and their outputs concatenated along depth: the same sums as the one-sample convolution.
+    """
+    k, s, p, dil = weight.shape[2], stride[0], padding[0], dilation[0]
+    half = ((x.shape[2] + 2 * p - dil * (k - 1) - 1) // s + 1) // 2
+    slab = (half - 1) * s + dil * (k - 1) + 1
+    padded = F.pad(x, (0, 0, 0, 0, p, p)) if p else x
+    both = torch.cat((padded[:, :, :slab], padded[:, :, half * s:half * s + slab]))
+    y = torch.mkldnn_convolution(both, weight, bias, (0, *padding[1:]), stride, dilation, groups)
+    return torch.cat((y[:1], y[1:]), dim=2)
 
 
 class WSConv3d(Conv3d):
