@@ -58,10 +58,11 @@ class Conv3d(nn.Conv3d):
     """``nn.Conv3d`` that sends float32 CPU convolutions with a kernel larger than 1×1×1 to oneDNN.
 
     For a single-sample volume with few channels · planes · rows (the cascade's B = 1 cost volumes) PyTorch
-    picks its im2col kernel, forward and backward, 3-7× slower here than oneDNN's. A single sample whose
-    output has an even number of planes is therefore run as a batch of two: the two halves of the output
-    planes, each from the slab of (zero-padded) input planes it reads, which also gives the backward pass
-    to oneDNN (see :func:`_conv3d_depth_halves`). Both compute the same convolution (float32 results agree
+    picks its im2col kernel, forward and backward, 3-7× slower here than oneDNN's. When a backward pass
+    follows, a single sample whose output has an even number of planes is therefore run as a batch of two:
+    the two halves of the output planes, each from the slab of (zero-padded) input planes it reads, which
+    also gives the backward pass to oneDNN (see :func:`_conv3d_depth_halves`; without gradients the slab
+    copies would only cost memory). Both compute the same convolution (float32 results agree
     to rounding). Everything else (CUDA, other dtypes, autocast, 1×1×1 kernels) takes the ``nn.Conv3d``
     path.
     """
@@ -75,7 +76,8 @@ class Conv3d(nn.Conv3d):
         geometry = (self.padding, self.stride, self.dilation, self.groups)
         planes = (x.shape[2] + 2 * self.padding[0] - self.dilation[0] * (self.kernel_size[0] - 1) - 1) \
             // self.stride[0] + 1
-        if x.shape[0] == 1 and planes >= 2 and planes % 2 == 0:
+        backward = torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad)
+        if backward and x.shape[0] == 1 and planes >= 2 and planes % 2 == 0:
             return _conv3d_depth_halves(x, weight, bias, *geometry)
         return torch.mkldnn_convolution(x, weight, bias, *geometry)
 
