@@ -31,8 +31,10 @@ ISA ?=
 test-isa: install  ## the float_sensitive tests under each CPU ISA here (default, avx2, avx512); or ISA="default"
 	@bash scripts/test_isa.sh $(PY) $(ISA)
 
-lint: install  ## ruff over the code and tests
-	$(PY) -m ruff check src tests benchmarks
+LINTED := src tests benchmarks experiments scripts
+lint: install  ## ruff: lint rules and the formatting (`ruff format` fixes the latter)
+	$(PY) -m ruff check $(LINTED)
+	$(PY) -m ruff format --check $(LINTED)
 
 bench: install  ## run the CPU benchmarks (numbers go in the closing notes, not in tests)
 	$(PY) -m benchmarks

@@ -66,10 +66,12 @@ def peak_growth_mib(name: str) -> float:
 
     Linux keeps a process's max RSS across exec, so call this before the parent has grown past a fresh
     interpreter's baseline (i.e. before any timing run)."""
-    code = (f"import resource, benchmarks.bench_deform_conv as b; t = b.make_inputs(); "
-            f"r0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss; "
-            f"b.run(b.IMPLEMENTATIONS[{name!r}], t, True); "
-            f"print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - r0) / 1024)")
+    code = (
+        f"import resource, benchmarks.bench_deform_conv as b; t = b.make_inputs(); "
+        f"r0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss; "
+        f"b.run(b.IMPLEMENTATIONS[{name!r}], t, True); "
+        f"print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - r0) / 1024)"
+    )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     return float(done.stdout.split()[-1])
 
@@ -83,26 +85,37 @@ def main() -> None:
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
-    print(f"deform_conv2d CPU ({torch.get_num_threads()} threads), input {'×'.join(map(str, SHAPE))}, "
-          f"k{KERNEL} p{PADDING}, Cout {COUT}, mask+bias, all inputs requiring grad", flush=True)
+    print(
+        f"deform_conv2d CPU ({torch.get_num_threads()} threads), input {'×'.join(map(str, SHAPE))}, "
+        f"k{KERNEL} p{PADDING}, Cout {COUT}, mask+bias, all inputs requiring grad",
+        flush=True,
+    )
     if not args.no_memory:
         growth = {name: peak_growth_mib(name) for name in IMPLEMENTATIONS}
-        print("  peak RSS growth of one forward+backward: "
-              + ", ".join(f"{name} {mib:.0f} MiB" for name, mib in growth.items()), flush=True)
+        print(
+            "  peak RSS growth of one forward+backward: "
+            + ", ".join(f"{name} {mib:.0f} MiB" for name, mib in growth.items()),
+            flush=True,
+        )
 
     tensors = make_inputs()
 
     ours = run(deform_conv2d, tensors, backward=False).detach()  # warm-up
     ref = run(torchvision.ops.deform_conv2d, tensors, backward=False).detach()
-    print(f"  max |gcmvs - torchvision| output: {(ours - ref).abs().max().item():.2e} "
-          f"(output max {ref.abs().max().item():.1f})")
+    print(
+        f"  max |gcmvs - torchvision| output: {(ours - ref).abs().max().item():.2e} "
+        f"(output max {ref.abs().max().item():.1f})"
+    )
 
     repeats = {"gcmvs": args.repeats, "torchvision": args.tv_repeats}
     rows = {}
     for name, fn in IMPLEMENTATIONS.items():
         rows[name] = tuple(median_time(fn, tensors, backward, repeats[name]) for backward in (True, False))
-        print(f"  {name:12s} forward+backward {rows[name][0] * 1e3:8.1f} ms   forward (no grad) "
-              f"{rows[name][1] * 1e3:8.1f} ms   (median of {repeats[name]})", flush=True)
+        print(
+            f"  {name:12s} forward+backward {rows[name][0] * 1e3:8.1f} ms   forward (no grad) "
+            f"{rows[name][1] * 1e3:8.1f} ms   (median of {repeats[name]})",
+            flush=True,
+        )
     (ob, of), (tb, tf) = rows["gcmvs"], rows["torchvision"]
     print(f"  speed-up: forward+backward {tb / ob:.1f}×, forward {tf / of:.1f}×")
 

@@ -83,16 +83,28 @@ def make_scene(recon_points: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray
 def dtueval(checkout: Path, ply: Path, gt_root: Path, out: Path) -> dict[str, float]:
     """Run DTUeval-python's ``eval.py`` (pcd mode) on ``ply``; its accuracy, completeness and overall."""
     script = checkout / "eval.py"
-    argv = [str(script), "--data", str(ply), "--scan", str(SCAN), "--mode", "pcd", "--dataset_dir",
-            str(gt_root), "--vis_out_dir", str(out)]
+    argv = [
+        str(script),
+        "--data",
+        str(ply),
+        "--scan",
+        str(SCAN),
+        "--mode",
+        "pcd",
+        "--dataset_dir",
+        str(gt_root),
+        "--vis_out_dir",
+        str(out),
+    ]
     printed, saved = io.StringIO(), sys.argv
     sys.argv = argv
     try:
         with contextlib.redirect_stdout(printed), contextlib.redirect_stderr(io.StringIO()):  # tqdm
             runpy.run_path(str(script), run_name="__main__")
     except ModuleNotFoundError as err:
-        raise SystemExit(f"{script}: cannot import {err.name!r}; install the benchmark extra: "
-                         f"pip install -e '.[bench]'") from None
+        raise SystemExit(
+            f"{script}: cannot import {err.name!r}; install the benchmark extra: pip install -e '.[bench]'"
+        ) from None
     finally:
         sys.argv = saved
     return dict(zip(SCORES, map(float, printed.getvalue().split()[-3:]), strict=True))
@@ -122,8 +134,9 @@ def main() -> None:
     parser.add_argument("--recon-points", type=int, default=1_200_000)
     args = parser.parse_args()
     if args.dtueval and not (args.dtueval / "eval.py").is_file():
-        raise SystemExit(f"{args.dtueval / 'eval.py'}: not found; --dtueval must be a checkout of "
-                         f"DTUeval-python")
+        raise SystemExit(
+            f"{args.dtueval / 'eval.py'}: not found; --dtueval must be a checkout of DTUeval-python"
+        )
     recon, stl, plane = make_scene(args.recon_points)
     with tempfile.TemporaryDirectory() as tmp:
         gt_root, ply = Path(tmp) / "gt", Path(tmp) / "recon" / RECON_NAME.format(scan=SCAN)
@@ -137,13 +150,17 @@ def main() -> None:
             print("no --dtueval checkout given: timing gcmvs only")
         times, out = _best_times(fns, args.repeats)
     ours = out["ours"]
-    print(f"  evaluate_dtu_scans  {_cells(times['ours'])}  acc {ours['acc']:.5f}  comp {ours['comp']:.5f}  "
-          f"overall {ours['overall']:.5f}  ({ours['n_points']:,} points after the 0.2 mm reduction)")
+    print(
+        f"  evaluate_dtu_scans  {_cells(times['ours'])}  acc {ours['acc']:.5f}  comp {ours['comp']:.5f}  "
+        f"overall {ours['overall']:.5f}  ({ours['n_points']:,} points after the 0.2 mm reduction)"
+    )
     if "ref" not in out:
         return
     ref = out["ref"]
-    print(f"  DTUeval-python      {_cells(times['ref'])}  acc {ref['acc']:.5f}  comp {ref['comp']:.5f}  "
-          f"overall {ref['overall']:.5f}")
+    print(
+        f"  DTUeval-python      {_cells(times['ref'])}  acc {ref['acc']:.5f}  comp {ref['comp']:.5f}  "
+        f"overall {ref['overall']:.5f}"
+    )
     (ref_wall, ref_cpu), (wall, cpu) = times["ref"], times["ours"]
     diffs = "  ".join(f"{k} {100 * (ours[k] - ref[k]) / ref[k]:+.4f} %" for k in SCORES)
     print(f"  speed-up (min of {args.repeats}): {ref_wall / wall:.1f}x wall, {ref_cpu / cpu:.1f}x CPU")

@@ -48,8 +48,13 @@ def fuse_once(folder: Path, out: Path, device: str) -> dict:
     cloud.write(out)
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
     peak_cuda = torch.cuda.max_memory_allocated() / 2**30 if torch.device(device).type == "cuda" else None
-    return {"wall": wall, "cpu": cpu, "rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
-            "cuda_gib": peak_cuda, "points": len(cloud.points)}
+    return {
+        "wall": wall,
+        "cpu": cpu,
+        "rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+        "cuda_gib": peak_cuda,
+        "points": len(cloud.points),
+    }
 
 
 def main() -> None:
@@ -64,21 +69,34 @@ def main() -> None:
         return
 
     folder = build_scan(args.views, height=HEIGHT, width=WIDTH, noise=NOISE, background=True)
-    print(f"scan: {folder.relative_to(folder.parents[2])} ({args.views} views, {HEIGHT}x{WIDTH}, all pixels "
-          f"with depth); fusibile on {args.device}, {torch.get_num_threads()} torch threads; DTU settings "
-          f"{FUSIBILE_DEFAULTS['dtu']}")
+    print(
+        f"scan: {folder.relative_to(folder.parents[2])} ({args.views} views, {HEIGHT}x{WIDTH}, all pixels "
+        f"with depth); fusibile on {args.device}, {torch.get_num_threads()} torch threads; DTU settings "
+        f"{FUSIBILE_DEFAULTS['dtu']}"
+    )
     for i in range(args.repeats):
         load = os.getloadavg()[0]
         with tempfile.TemporaryDirectory() as tmp:
-            cmd = [sys.executable, "-m", "benchmarks.bench_fusibile", "--device", args.device, "--child",
-                   str(folder), str(Path(tmp) / "fusibile.ply")]
+            cmd = [
+                sys.executable,
+                "-m",
+                "benchmarks.bench_fusibile",
+                "--device",
+                args.device,
+                "--child",
+                str(folder),
+                str(Path(tmp) / "fusibile.ply"),
+            ]
             result = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
         cuda = f", peak CUDA {result['cuda_gib']:.2f} GiB" if result["cuda_gib"] is not None else ""
         pairs = args.views * (args.views - 1) * HEIGHT * WIDTH
-        print(f"run {i + 1}: {result['wall']:6.1f} s wall {result['cpu']:6.1f} s CPU "
-              f"({result['cpu'] / pairs * 1e9:.1f} ns per pixel-view pair), peak RSS "
-              f"{result['rss_gib']:.2f} GiB{cuda}, {result['points']} points; load average {load:.1f} "
-              f"before, {os.getloadavg()[0]:.1f} after", flush=True)
+        print(
+            f"run {i + 1}: {result['wall']:6.1f} s wall {result['cpu']:6.1f} s CPU "
+            f"({result['cpu'] / pairs * 1e9:.1f} ns per pixel-view pair), peak RSS "
+            f"{result['rss_gib']:.2f} GiB{cuda}, {result['points']} points; load average {load:.1f} "
+            f"before, {os.getloadavg()[0]:.1f} after",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -68,8 +68,14 @@ SAMPLE = 100_000  # gcmvs points whose nearest reference point is looked up
 # the scan
 
 
-def build_scan(views: int, seed: int = 0, height: int = HEIGHT, width: int = WIDTH, noise: float = NOISE,
-               background: bool = False) -> Path:
+def build_scan(
+    views: int,
+    seed: int = 0,
+    height: int = HEIGHT,
+    width: int = WIDTH,
+    noise: float = NOISE,
+    background: bool = False,
+) -> Path:
     """The fusion input folder (scene layout of :mod:`gcmvs.fusion.scene`) at ``height×width`` with relative
     depth ``noise``, built once; ``background``: the pixels off the object get random depths (a network
     predicts a depth everywhere) instead of none."""
@@ -90,8 +96,9 @@ def build_scan(views: int, seed: int = 0, height: int = HEIGHT, width: int = WID
         error = rng.normal(0, noise, depth.shape)
         outlier = rng.random(depth.shape) < OUTLIERS
         lo, hi = depth[depth > 0].min(), depth.max()
-        est = np.where(outlier | (background & (depth == 0)), rng.uniform(lo, hi, depth.shape),
-                       depth * (1 + error)) * (background | (depth > 0))
+        est = np.where(
+            outlier | (background & (depth == 0)), rng.uniform(lo, hi, depth.shape), depth * (1 + error)
+        ) * (background | (depth > 0))
         conf = np.clip(1 - np.abs(error) / (3 * noise), 0, 1) * np.where(outlier, 0.01, 1)
         image = cv2.resize(read_image(base / "images" / f"{v:08d}.jpg"), (width, height))
         write_pfm(folder / "depth_est" / f"{v:08d}.pfm", est.astype(np.float32))
@@ -123,8 +130,9 @@ def load_script(checkout: Path, script: str, argv: list[str]) -> types.ModuleTyp
         with contextlib.redirect_stdout(io.StringIO()):  # both print their arguments
             spec.loader.exec_module(module)
     except ModuleNotFoundError as err:
-        raise SystemExit(f"{path}: cannot import {err.name!r}; install the benchmark extra: "
-                         f"pip install -e '.[bench]'") from None
+        raise SystemExit(
+            f"{path}: cannot import {err.name!r}; install the benchmark extra: pip install -e '.[bench]'"
+        ) from None
     finally:
         sys.argv = saved_argv
         if saved_models is None:
@@ -136,11 +144,23 @@ def load_script(checkout: Path, script: str, argv: list[str]) -> types.ModuleTyp
 
 def reference_fusions(checkout: Path) -> dict:
     """``{method: fuse(scan_folder, work_dir, ply_path)}`` running the reference's ``filter_depth``."""
-    normal = load_script(checkout, "test.py", ["--interval_scale", "1.06",
-                                               "--conf", str(SETTINGS["normal"]["conf"]),
-                                               "--thres_view", str(SETTINGS["normal"]["thres_view"])])
-    dynamic = load_script(checkout, "dynamic_fusion.py",
-                          ["--test_dataset", "dtu", "--thres_view", str(SETTINGS["dynamic"]["thres_view"])])
+    normal = load_script(
+        checkout,
+        "test.py",
+        [
+            "--interval_scale",
+            "1.06",
+            "--conf",
+            str(SETTINGS["normal"]["conf"]),
+            "--thres_view",
+            str(SETTINGS["normal"]["thres_view"]),
+        ],
+    )
+    dynamic = load_script(
+        checkout,
+        "dynamic_fusion.py",
+        ["--test_dataset", "dtu", "--thres_view", str(SETTINGS["dynamic"]["thres_view"])],
+    )
 
     def linked(scan: Path, work: Path) -> str:
         """``work/scan1`` with links to the scan's files: the reference writes its masks there."""
@@ -157,8 +177,9 @@ def reference_fusions(checkout: Path) -> dict:
 
     def run_dynamic(scan: Path, work: Path, ply: Path) -> None:
         folder = linked(scan, work)
-        dynamic.filter_depth(folder, folder, os.path.join(folder, "pair.txt"), str(ply),
-                             SETTINGS["dynamic"]["photo_threshold"])
+        dynamic.filter_depth(
+            folder, folder, os.path.join(folder, "pair.txt"), str(ply), SETTINGS["dynamic"]["photo_threshold"]
+        )
 
     return {"normal": run_normal, "dynamic": run_dynamic}
 
@@ -171,8 +192,10 @@ def read_cloud(path: Path) -> tuple[np.ndarray, np.ndarray]:
     from plyfile import PlyData
 
     v = PlyData.read(str(path))["vertex"].data
-    return (np.stack([v["x"], v["y"], v["z"]], 1).astype(np.float32),
-            np.stack([v["red"], v["green"], v["blue"]], 1))
+    return (
+        np.stack([v["x"], v["y"], v["z"]], 1).astype(np.float32),
+        np.stack([v["red"], v["green"], v["blue"]], 1),
+    )
 
 
 def closeness(ours: tuple[np.ndarray, np.ndarray], ref: tuple[np.ndarray, np.ndarray]) -> str:
@@ -181,8 +204,10 @@ def closeness(ours: tuple[np.ndarray, np.ndarray], ref: tuple[np.ndarray, np.nda
     dist, idx = cKDTree(ref[0], balanced_tree=False).query(ours[0][pick], k=1, workers=-1)
     same = (ours[1][pick] == ref[1][idx]).all(axis=1).mean()
     p50, p999 = np.percentile(dist, [50, 99.9])
-    return (f"nearest reference point of {len(pick):,} gcmvs points: median {p50:.2e}, 99.9 % {p999:.2e} "
-            f"scene units, same colour {100 * same:.2f} %")
+    return (
+        f"nearest reference point of {len(pick):,} gcmvs points: median {p50:.2e}, 99.9 % {p999:.2e} "
+        f"scene units, same colour {100 * same:.2f} %"
+    )
 
 
 def _best_times(fns: dict, repeats: int) -> dict[str, tuple[float, float]]:
@@ -214,17 +239,21 @@ def bench_method(method: str, folder: Path, dev: torch.device, work: Path, refer
 
     times = _best_times({"gcmvs": ours} | ({"reference": ref} if reference else {}), repeats)
     ours_cloud = last["cloud"].points, last["cloud"].colours
-    line = f"{method:8s} gcmvs     {times['gcmvs'][0]:6.2f} s wall {times['gcmvs'][1]:6.2f} s CPU, " \
-           f"{len(ours_cloud[0])} points"
+    line = (
+        f"{method:8s} gcmvs     {times['gcmvs'][0]:6.2f} s wall {times['gcmvs'][1]:6.2f} s CPU, "
+        f"{len(ours_cloud[0])} points"
+    )
     if reference is None:
         return line
     ref_cloud = read_cloud(ref_ply)
     n_ours, n_ref = len(ours_cloud[0]), len(ref_cloud[0])
     (ref_wall, ref_cpu), (wall, cpu) = times["reference"], times["gcmvs"]
-    return (f"{line}\n         reference {ref_wall:6.2f} s wall {ref_cpu:6.2f} s CPU, {n_ref} points\n"
-            f"         speed-up {ref_wall / wall:.1f}x wall, {ref_cpu / cpu:.1f}x CPU; points "
-            f"{n_ours - n_ref:+d} ({100 * (n_ours - n_ref) / max(n_ref, 1):+.4f} %)\n         "
-            f"{closeness(ours_cloud, ref_cloud)}")
+    return (
+        f"{line}\n         reference {ref_wall:6.2f} s wall {ref_cpu:6.2f} s CPU, {n_ref} points\n"
+        f"         speed-up {ref_wall / wall:.1f}x wall, {ref_cpu / cpu:.1f}x CPU; points "
+        f"{n_ours - n_ref:+d} ({100 * (n_ours - n_ref) / max(n_ref, 1):+.4f} %)\n         "
+        f"{closeness(ours_cloud, ref_cloud)}"
+    )
 
 
 def main() -> None:
@@ -238,9 +267,11 @@ def main() -> None:
     folder = build_scan(args.views)
     reference = reference_fusions(args.reference.resolve()) if args.reference else {}
     dev = torch.device(args.device)
-    print(f"scan: {folder.relative_to(CACHE.parents[1])} ({args.views} views, {HEIGHT}x{WIDTH}); gcmvs on "
-          f"{dev} with {torch.get_num_threads()} torch threads; min of {args.repeats} runs; load average "
-          f"{os.getloadavg()[0]:.1f}")
+    print(
+        f"scan: {folder.relative_to(CACHE.parents[1])} ({args.views} views, {HEIGHT}x{WIDTH}); gcmvs on "
+        f"{dev} with {torch.get_num_threads()} torch threads; min of {args.repeats} runs; load average "
+        f"{os.getloadavg()[0]:.1f}"
+    )
     if not reference:
         print("no --reference checkout given: timing gcmvs only")
     fuse_scene(folder, "normal", dev, progress=False, **SETTINGS["normal"])  # warm-up

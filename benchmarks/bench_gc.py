@@ -122,8 +122,9 @@ def side_by_side(scene: dict, repo: Path, repeats: int) -> None:
             with ref_gc._reference_on_cpu(module):
                 return ref.generate_geometric_weights(conf, est, p_mats, src_gt, k)[0]
 
-        best = interleaved_best({"gcmvs": lambda a=args, kw=kwargs: gc_penalty(*a, **kw),
-                                 "reference": reference}, repeats)
+        best = interleaved_best(
+            {"gcmvs": lambda a=args, kw=kwargs: gc_penalty(*a, **kw), "reference": reference}, repeats
+        )
         equal = ((gc_penalty(*args, **kwargs) - reference()).abs() <= ref_gc.EQUAL_TOL).double().mean()
         print_side_by_side(f"  {stage} {tuple(est.shape[1:])}, {equal.item():.3%} of the pixels equal", best)
         for name, (wall, cpu) in best.items():
@@ -134,8 +135,9 @@ def side_by_side(scene: dict, repo: Path, repeats: int) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--reference-repo", type=Path, default=None,
-                        help="checkout of vkvats/GC-MVSNet to time side by side")
+    parser.add_argument(
+        "--reference-repo", type=Path, default=None, help="checkout of vkvats/GC-MVSNet to time side by side"
+    )
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
     scene = make_scene(3, 8)

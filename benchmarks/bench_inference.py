@@ -66,8 +66,19 @@ def measure(side: str, device: torch.device, height: int, width: int, reference_
 
 
 def _in_subprocess(side: str, device: str, height: int, width: int, reference_repo: str | None) -> dict:
-    cmd = [sys.executable, "-m", "benchmarks.bench_inference", "--measure", side, "--device", device,
-           "--height", str(height), "--width", str(width)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "benchmarks.bench_inference",
+        "--measure",
+        side,
+        "--device",
+        device,
+        "--height",
+        str(height),
+        "--width",
+        str(width),
+    ]
     if reference_repo is not None:
         cmd += ["--reference-repo", reference_repo]
     out = subprocess.run(cmd, capture_output=True, text=True)
@@ -86,8 +97,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--measure", choices=("gcmvs", "reference"), default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.measure is not None:  # the child process of one side
-        print(json.dumps(measure(args.measure, torch.device(args.device), args.height, args.width,
-                                 args.reference_repo)))
+        print(
+            json.dumps(
+                measure(args.measure, torch.device(args.device), args.height, args.width, args.reference_repo)
+            )
+        )
         return
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
     sides = ["gcmvs"] + (["reference"] if args.reference_repo is not None else [])
@@ -98,8 +112,11 @@ def main(argv: list[str] | None = None) -> None:
             for side in sides:
                 runs[side].append(_in_subprocess(side, device, args.height, args.width, args.reference_repo))
         best = {side: (min(r["wall"] for r in rs), min(r["cpu"] for r in rs)) for side, rs in runs.items()}
-        print_side_by_side(f"{device} inference per view at {args.height}x{args.width}, N={VIEWS}, "
-                           f"{torch.get_num_threads()} threads", best)
+        print_side_by_side(
+            f"{device} inference per view at {args.height}x{args.width}, N={VIEWS}, "
+            f"{torch.get_num_threads()} threads",
+            best,
+        )
         for side, rs in runs.items():
             extra = f", peak CUDA memory {max(r['cuda_gib'] for r in rs):.2f} GiB" if device == "cuda" else ""
             print(f"  {side}: peak RSS {max(r['rss_gib'] for r in rs):.2f} GiB{extra}")

@@ -69,10 +69,19 @@ def lightning_steps(batches: list[dict], num_gc_views: int) -> list[float]:
     module = MVSModule(model, loss_fn, metrics="dtu")
     timer = _StepTimer()
     logger = L.pytorch.loggers.CSVLogger(tempfile.mkdtemp(prefix="gcmvs-bench-"))  # the default logger
-    trainer = L.Trainer(accelerator="cpu", devices=1, max_steps=len(batches), limit_val_batches=0,
-                        num_sanity_val_steps=0, logger=logger, enable_checkpointing=False,
-                        enable_progress_bar=False, enable_model_summary=False, log_every_n_steps=1,
-                        callbacks=[timer, L.pytorch.callbacks.LearningRateMonitor("step")])
+    trainer = L.Trainer(
+        accelerator="cpu",
+        devices=1,
+        max_steps=len(batches),
+        limit_val_batches=0,
+        num_sanity_val_steps=0,
+        logger=logger,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        log_every_n_steps=1,
+        callbacks=[timer, L.pytorch.callbacks.LearningRateMonitor("step")],
+    )
     loader = DataLoader(batches, batch_size=None, shuffle=False)  # the same in-memory batches, in order
     trainer.fit(module, train_dataloaders=loader)
     return timer.times
@@ -86,8 +95,9 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(torch.get_num_threads())
 
-    root = ensure_synthetic(Path("cache/bench"), "dtu", scenes=1, views=16, height=args.height,
-                            width=args.width, seed=0)
+    root = ensure_synthetic(
+        Path("cache/bench"), "dtu", scenes=1, views=16, height=args.height, width=args.width, seed=0
+    )
     data = DTUTrainDataset(root, [1], num_views_net=5, num_gc_views=8, lights=[3])
     collate = torch.utils.data.default_collate
     batches = [collate([data[i]]) for i in range(WARMUP + args.steps)]
@@ -96,10 +106,14 @@ def main() -> None:
     li = statistics.median(lightning_steps(batches, 8)[WARMUP:])
     after = statistics.median(bare_steps(batches, 8)[WARMUP:])
     b = (before + after) / 2
-    print(f"training step, GC-MVSNet + GC cross-entropy, N=5 M=8 B=1 {args.height}x{args.width}, "
-          f"{torch.get_num_threads()} threads, median of {args.steps}:")
-    print(f"  bare model + loss + Adam : {b * 1000:8.1f} ms "
-          f"(before {before * 1000:.1f}, after {after * 1000:.1f})")
+    print(
+        f"training step, GC-MVSNet + GC cross-entropy, N=5 M=8 B=1 {args.height}x{args.width}, "
+        f"{torch.get_num_threads()} threads, median of {args.steps}:"
+    )
+    print(
+        f"  bare model + loss + Adam : {b * 1000:8.1f} ms "
+        f"(before {before * 1000:.1f}, after {after * 1000:.1f})"
+    )
     print(f"  MVSModule under Trainer  : {li * 1000:8.1f} ms")
     print(f"  Lightning overhead       : {(li - b) / b * 100:+8.1f} %")
 

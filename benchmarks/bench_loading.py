@@ -45,8 +45,9 @@ def main() -> None:
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
 
-    root = ensure_synthetic(CACHE, "dtu", scenes=1, views=VIEWS, height=HEIGHT, width=WIDTH, seed=0,
-                            progress=True, log=print)
+    root = ensure_synthetic(
+        CACHE, "dtu", scenes=1, views=VIEWS, height=HEIGHT, width=WIDTH, seed=0, progress=True, log=print
+    )
     ds = DTUTrainDataset(root, [1], num_views_net=args.net, num_gc_views=args.gc, lights=[3])
     for i in range(args.warmup):
         ds[i % len(ds)]
@@ -54,25 +55,31 @@ def main() -> None:
     for i in range(args.samples):
         ds[i % len(ds)]
     per_sample = (time.perf_counter() - t0) / args.samples
-    print(f"DTUTrainDataset {WIDTH}x{HEIGHT}, N={args.net}, M={args.gc}, 1 thread: {1 / per_sample:.2f} "
-          f"samples/s ({per_sample * 1e3:.0f} ms per sample over {args.samples}; target >= 5 samples/s "
-          f"per worker)")
+    print(
+        f"DTUTrainDataset {WIDTH}x{HEIGHT}, N={args.net}, M={args.gc}, 1 thread: {1 / per_sample:.2f} "
+        f"samples/s ({per_sample * 1e3:.0f} ms per sample over {args.samples}; target >= 5 samples/s "
+        f"per worker)"
+    )
 
     scan, gt = root / "Rectified" / "scan1_train", root / "Depths_raw" / "scan1"
     raw = read_depth(gt / "depth_map_0000.pfm")
     parts = {
-        f"{args.net} images (decode)": args.net * _seconds(
-            lambda: read_image(scan / "rect_001_3_r5000.png"), 10),
-        f"{args.gc + 1} depth maps (read, check)": (args.gc + 1) * _seconds(
-            lambda: read_depth(gt / "depth_map_0000.pfm"), 10),
-        f"{args.gc + 1} depth crops": (args.gc + 1) * _seconds(
-            lambda: crop_raw_depth(raw, (HEIGHT, WIDTH)), 10),
+        f"{args.net} images (decode)": args.net
+        * _seconds(lambda: read_image(scan / "rect_001_3_r5000.png"), 10),
+        f"{args.gc + 1} depth maps (read, check)": (args.gc + 1)
+        * _seconds(lambda: read_depth(gt / "depth_map_0000.pfm"), 10),
+        f"{args.gc + 1} depth crops": (args.gc + 1)
+        * _seconds(lambda: crop_raw_depth(raw, (HEIGHT, WIDTH)), 10),
         "1 mask (decode, crop)": _seconds(
-            lambda: crop_raw_depth(read_gray(gt / "depth_visual_0000.png"), (HEIGHT, WIDTH)), 10),
+            lambda: crop_raw_depth(read_gray(gt / "depth_visual_0000.png"), (HEIGHT, WIDTH)), 10
+        ),
     }
     rest = max(per_sample - sum(parts.values()), 0.0)
-    print("  parts of a sample (medians, ms): " + ", ".join(f"{k} {v * 1e3:.0f}" for k, v in parts.items())
-          + f"; rest (tensors, stages) {rest * 1e3:.0f}")
+    print(
+        "  parts of a sample (medians, ms): "
+        + ", ".join(f"{k} {v * 1e3:.0f}" for k, v in parts.items())
+        + f"; rest (tensors, stages) {rest * 1e3:.0f}"
+    )
 
 
 if __name__ == "__main__":

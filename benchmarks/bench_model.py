@@ -40,16 +40,23 @@ def make_batch(views: int, height: int, width: int, device: torch.device, seed: 
     gen = torch.Generator().manual_seed(seed)
     k, e = dtu_like_cameras(1, views, height, width)
     dv = np.arange(425.0, 425.0 + 2.65 * 192, 2.65, dtype=np.float32)[None, :192]
-    batch = {"imgs": torch.rand(1, views, 3, height, width, generator=gen), "intrinsics": k, "extrinsics": e,
-             "depth_values": torch.from_numpy(dv)}
+    batch = {
+        "imgs": torch.rand(1, views, 3, height, width, generator=gen),
+        "intrinsics": k,
+        "extrinsics": e,
+        "depth_values": torch.from_numpy(dv),
+    }
     return {key: v.to(device) for key, v in batch.items()}
 
 
 def reference_inputs(views: int, height: int, width: int, device: torch.device, seed: int = 0) -> dict:
     """The reference's inputs for the batch of :func:`make_batch` (same images, cameras and hypotheses)."""
     inputs = dtu_like_inputs(1, views, height, width, seed, mixed_ranges=False)
-    return {"imgs": inputs["imgs"].to(device), "depth_values": inputs["depth_values"].to(device),
-            "proj_matrices": {k: v.to(device) for k, v in inputs["proj_matrices"].items()}}
+    return {
+        "imgs": inputs["imgs"].to(device),
+        "depth_values": inputs["depth_values"].to(device),
+        "proj_matrices": {k: v.to(device) for k, v in inputs["proj_matrices"].items()},
+    }
 
 
 class ReferenceNet(torch.nn.Module):
@@ -100,8 +107,9 @@ def _coefficients(model: torch.nn.Module, batch: dict, seed: int = 1) -> dict[st
     with torch.no_grad():
         out = model(batch)
     gen = torch.Generator().manual_seed(seed)
-    return {s: torch.rand(out[s]["prob_volume"].shape, generator=gen).to(out[s]["prob_volume"])
-            for s in STAGES}
+    return {
+        s: torch.rand(out[s]["prob_volume"].shape, generator=gen).to(out[s]["prob_volume"]) for s in STAGES
+    }
 
 
 def run(device: torch.device, repeats: int, reference_repo: Path | None = None) -> None:
@@ -117,14 +125,23 @@ def run(device: torch.device, repeats: int, reference_repo: Path | None = None) 
         best = interleaved_best({name: (lambda m=m, x=x: m(x)) for name, (m, x) in infer.items()}, repeats)
         print_side_by_side(f"infer  B=1 N={n} {h}x{w} no_grad", best)
         ours, batch = infer["gcmvs"]
-        projs = [projection_matrix(scale_intrinsics(batch["intrinsics"], 1.0 / s), batch["extrinsics"])
-                 for s in STAGE_SCALES]
+        projs = [
+            projection_matrix(scale_intrinsics(batch["intrinsics"], 1.0 / s), batch["extrinsics"])
+            for s in STAGE_SCALES
+        ]
         views = ours.features(batch["imgs"])
-        split = interleaved_best({"features": lambda: ours.features(batch["imgs"]),
-                                  "stages": lambda: ours.depth_cascade(views, projs, batch["depth_values"])},
-                                 repeats)
-    print(f"  gcmvs split: features {split['features'][0]:.3f} s, cost-volume stages "
-          f"{split['stages'][0]:.3f} s (wall); {_memory(device)}", flush=True)
+        split = interleaved_best(
+            {
+                "features": lambda: ours.features(batch["imgs"]),
+                "stages": lambda: ours.depth_cascade(views, projs, batch["depth_values"]),
+            },
+            repeats,
+        )
+    print(
+        f"  gcmvs split: features {split['features'][0]:.3f} s, cost-volume stages "
+        f"{split['stages'][0]:.3f} s (wall); {_memory(device)}",
+        flush=True,
+    )
 
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats(device)
@@ -151,22 +168,28 @@ def profile_train_step(rows: int) -> None:
     _train_step(model, batch, coeffs)  # warm-up
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         _train_step(model, batch, coeffs)
-    print(f"\ntorch.profiler, one CPU training step (B=1 N={n} {h}x{w}), top {rows} operators "
-          "by self CPU time:")
+    print(
+        f"\ntorch.profiler, one CPU training step (B=1 N={n} {h}x{w}), top {rows} operators by self CPU time:"
+    )
     print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=rows))
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description="GC-MVSNet forward/backward timings, gcmvs vs the reference")
-    parser.add_argument("--reference-repo", type=Path, default=None,
-                        help="checkout of vkvats/GC-MVSNet to time side by side (its models package and "
-                             "einops importable)")
+    parser.add_argument(
+        "--reference-repo",
+        type=Path,
+        default=None,
+        help="checkout of vkvats/GC-MVSNet to time side by side (its models package and einops importable)",
+    )
     parser.add_argument("--repeats", type=int, default=3, help="rounds; the best of them is printed")
-    parser.add_argument("--profile", action="store_true",
-                        help="print a torch.profiler summary of a gcmvs training step")
+    parser.add_argument(
+        "--profile", action="store_true", help="print a torch.profiler summary of a gcmvs training step"
+    )
     parser.add_argument("--rows", type=int, default=20, help="rows of the profiler table")
-    parser.add_argument("--cpu-only", action="store_true",
-                        help="skip the CUDA run even when a GPU is present")
+    parser.add_argument(
+        "--cpu-only", action="store_true", help="skip the CUDA run even when a GPU is present"
+    )
     args = parser.parse_args(argv)
     run(torch.device("cpu"), args.repeats, args.reference_repo)
     if torch.cuda.is_available() and not args.cpu_only:

@@ -59,12 +59,21 @@ def make_batch(root: Path, device: torch.device) -> dict:
     ds = DTUTrainDataset(root, [1], num_views_net=NUM_VIEWS_NET, num_gc_views=NUM_GC_VIEWS, lights=[3])
     batch = default_collate([ds[0]])
     batch["imgs"] = batch["imgs"][:, :NUM_VIEWS_NET]  # the GC uses all M + 1 cameras
-    return {k: ({s: t.to(device) for s, t in v.items()} if isinstance(v, dict) else
-                v.to(device) if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
+    return {
+        k: (
+            {s: t.to(device) for s, t in v.items()}
+            if isinstance(v, dict)
+            else v.to(device)
+            if isinstance(v, torch.Tensor)
+            else v
+        )
+        for k, v in batch.items()
+    }
 
 
-def time_pipeline(model_name: str, loss_name: str, batch: dict, device: torch.device,
-                  repeats: int) -> tuple[float, float]:
+def time_pipeline(
+    model_name: str, loss_name: str, batch: dict, device: torch.device, repeats: int
+) -> tuple[float, float]:
     """Median step time and median GC time (seconds) of one pipeline with ``gc=default``."""
     overrides = [f"model={model_name}", f"loss={loss_name}", "gc=default", f"gc.num_gc_views={NUM_GC_VIEWS}"]
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
@@ -92,8 +101,10 @@ def time_pipeline(model_name: str, loss_name: str, batch: dict, device: torch.de
 def run(device: torch.device, repeats: int) -> None:
     label = "cpu" if device.type == "cpu" else torch.cuda.get_device_name(device)
     threads = f", {torch.get_num_threads()} threads" if device.type == "cpu" else ""
-    print(f"device: {label}{threads}; B=1, N={NUM_VIEWS_NET}, M={NUM_GC_VIEWS}, 128x160, "
-          f"median of {repeats} steps")
+    print(
+        f"device: {label}{threads}; B=1, N={NUM_VIEWS_NET}, M={NUM_GC_VIEWS}, 128x160, "
+        f"median of {repeats} steps"
+    )
     with tempfile.TemporaryDirectory() as tmp:
         batch = make_batch(Path(tmp), device)
     print(f"{'pipeline':<14} {'model':<12} {'loss':<10} {'step s':>8} {'GC s':>8} {'GC share':>9}")
@@ -105,8 +116,9 @@ def run(device: torch.device, repeats: int) -> None:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description="Table 6 pipelines: training-step and GC timings")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--cpu-only", action="store_true",
-                        help="skip the CUDA run even when a GPU is present")
+    parser.add_argument(
+        "--cpu-only", action="store_true", help="skip the CUDA run even when a GPU is present"
+    )
     args = parser.parse_args(argv)
     run(torch.device("cpu"), args.repeats)
     if torch.cuda.is_available() and not args.cpu_only:

@@ -87,11 +87,16 @@ folder = sys.argv[1]
 sys.path.insert(0, folder)
 os.chdir(folder)
 """
-_RUN = _SHIM + """
+_RUN = (
+    _SHIM
+    + """
 sys.argv = ["run.py"] + sys.argv[2:]
 runpy.run_path("run.py", run_name="__main__")
 """
-_HISTO = _SHIM + """
+)
+_HISTO = (
+    _SHIM
+    + """
 import numpy as np
 from evaluation import EvaluateHisto
 gt_dir, ply, out = sys.argv[2:5]
@@ -102,6 +107,7 @@ os.makedirs(out, exist_ok=True)
 EvaluateHisto(o3d.io.read_point_cloud(ply), o3d.io.read_point_cloud(os.path.join(gt_dir, scene + ".ply")),
               trans, vol, float(sys.argv[5]) / 2, float(sys.argv[5]), out, 5, scene)
 """
+)
 
 
 def similarity(angle_deg: float, axis, scale: float, shift) -> np.ndarray:
@@ -169,16 +175,27 @@ def make_case(root: Path, recon_points: int, gt_points: int, seed: int = 0) -> t
     gt = sample_surface(rng, gt_points)
     write_ply(gt_dir / f"{SCENE}.ply", gt, np.zeros(gt.shape, np.uint8))
     polygon = [[-2.5, -2.4, 0], [2.4, -2.5, 0], [2.6, 0.5, 0], [0.2, 2.5, 0], [-2.5, 2.2, 0]]
-    (gt_dir / f"{SCENE}.json").write_text(json.dumps({
-        "class_name": "SelectionPolygonVolume", "version_major": 1, "version_minor": 0,
-        "orthogonal_axis": "Z", "axis_min": -0.3, "axis_max": 1.5, "bounding_polygon": polygon}))
+    (gt_dir / f"{SCENE}.json").write_text(
+        json.dumps(
+            {
+                "class_name": "SelectionPolygonVolume",
+                "version_major": 1,
+                "version_minor": 0,
+                "orthogonal_axis": "Z",
+                "axis_min": -0.3,
+                "axis_max": 1.5,
+                "bounding_polygon": polygon,
+            }
+        )
+    )
     np.savetxt(gt_dir / f"{SCENE}_trans.txt", trans)
     poses = _camera_poses(trans)
     extrinsics = list(np.linalg.inv(poses))
     write_log(gt_dir / f"{SCENE}_COLMAP_SfM.log", extrinsics)
     surface = sample_surface(rng, int(recon_points * 0.96))
     holes = (np.hypot(surface[:, 0] - 1.6, surface[:, 1] + 1.2) < 0.5) | (
-        (surface[:, 0] > 0.999) & (np.hypot(surface[:, 1] - 0.2, surface[:, 2] - 0.6) < 0.3))
+        (surface[:, 0] > 0.999) & (np.hypot(surface[:, 1] - 0.2, surface[:, 2] - 0.6) < 0.3)
+    )
     surface = surface[~holes] + rng.normal(0, 0.3 * TAU, (int((~holes).sum()), 3))
     outliers = rng.uniform([-3, -3, -0.2], [3, 3, 2.0], (recon_points - len(surface), 3))
     misaligned = similarity(_MIS_ANGLE, _MIS_AXIS, _MIS_SCALE, _MIS_SHIFT)
@@ -193,8 +210,9 @@ def _timed(command: list[str], log: Path) -> tuple[float, float]:
     """Wall and CPU seconds (user + system, all threads) of a child process."""
     start, before = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
     with open(log, "w") as f:
-        done = subprocess.run(command, stdout=f, stderr=subprocess.STDOUT,
-                              env={**os.environ, "MPLBACKEND": "Agg"})
+        done = subprocess.run(
+            command, stdout=f, stderr=subprocess.STDOUT, env={**os.environ, "MPLBACKEND": "Agg"}
+        )
     if done.returncode:
         raise SystemExit(f"{' '.join(command[:4])} ... failed (exit {done.returncode}); see {log}")
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -202,21 +220,43 @@ def _timed(command: list[str], log: Path) -> tuple[float, float]:
     return time.perf_counter() - start, cpu
 
 
-def run_ours(gt_dir: Path, ply: Path, log: Path, out: Path,
-             refine: bool) -> tuple[tuple[float, float], list[float]]:
-    command = [sys.executable, "-m", "gcmvs.evaluate", "tnt", "--recon", str(ply), "--gt", str(gt_dir),
-               "--out", str(out)] + (["--traj", str(log), "--refine"] if refine else [])
+def run_ours(
+    gt_dir: Path, ply: Path, log: Path, out: Path, refine: bool
+) -> tuple[tuple[float, float], list[float]]:
+    command = [
+        sys.executable,
+        "-m",
+        "gcmvs.evaluate",
+        "tnt",
+        "--recon",
+        str(ply),
+        "--gt",
+        str(gt_dir),
+        "--out",
+        str(out),
+    ] + (["--traj", str(log), "--refine"] if refine else [])
     times = _timed(command, out.with_suffix(".log"))
     row = list(csv.reader((out / "tnt_scores.csv").open()))[1]
     return times, [float(v) for v in row[2:5]]
 
 
-def run_toolbox(checkout: Path, gt_dir: Path, ply: Path, log: Path, out: Path,
-                refine: bool) -> tuple[tuple[float, float], list[float]]:
+def run_toolbox(
+    checkout: Path, gt_dir: Path, ply: Path, log: Path, out: Path, refine: bool
+) -> tuple[tuple[float, float], list[float]]:
     folder = str(checkout.resolve() / "python_toolbox" / "evaluation")
     if refine:
-        args = [_RUN, folder, "--dataset-dir", str(gt_dir), "--traj-path", str(log), "--ply-path", str(ply),
-                "--out-dir", str(out)]
+        args = [
+            _RUN,
+            folder,
+            "--dataset-dir",
+            str(gt_dir),
+            "--traj-path",
+            str(log),
+            "--ply-path",
+            str(ply),
+            "--out-dir",
+            str(out),
+        ]
     else:
         args = [_HISTO, folder, str(gt_dir), str(ply), str(out), str(TAU)]
     times = _timed([sys.executable, "-c", *args], out.with_suffix(".log"))
@@ -232,21 +272,28 @@ def main() -> None:
     parser.add_argument("--keep", type=Path, help="write the case and outputs here (kept), not in a temp dir")
     args = parser.parse_args()
     if args.toolbox and not (args.toolbox / "python_toolbox" / "evaluation" / "run.py").is_file():
-        raise SystemExit(f"{args.toolbox}: not a TanksAndTemples checkout (no "
-                         f"python_toolbox/evaluation/run.py)")
+        raise SystemExit(
+            f"{args.toolbox}: not a TanksAndTemples checkout (no python_toolbox/evaluation/run.py)"
+        )
     with tempfile.TemporaryDirectory() as tmp:
         root = args.keep or Path(tmp)
         gt_dir, ply, log = make_case(root, args.recon_points, args.gt_points)
-        print(f"{SCENE}: reconstruction {args.recon_points:,} points, GT {args.gt_points:,} points, "
-              f"τ = {TAU}")
-        runs = {"gcmvs.evaluate tnt": lambda: run_ours(gt_dir, ply, log, root / "ours_plain", False),
-                "gcmvs.evaluate tnt --traj --refine": lambda: run_ours(gt_dir, ply, log,
-                                                                       root / "ours_refined", True)}
+        print(
+            f"{SCENE}: reconstruction {args.recon_points:,} points, GT {args.gt_points:,} points, τ = {TAU}"
+        )
+        runs = {
+            "gcmvs.evaluate tnt": lambda: run_ours(gt_dir, ply, log, root / "ours_plain", False),
+            "gcmvs.evaluate tnt --traj --refine": lambda: run_ours(
+                gt_dir, ply, log, root / "ours_refined", True
+            ),
+        }
         if args.toolbox:
             runs["toolbox EvaluateHisto with _trans.txt"] = lambda: run_toolbox(
-                args.toolbox, gt_dir, ply, log, root / "toolbox_plain", False)
-            runs["toolbox run.py"] = lambda: run_toolbox(args.toolbox, gt_dir, ply, log, root / "toolbox_run",
-                                                         True)
+                args.toolbox, gt_dir, ply, log, root / "toolbox_plain", False
+            )
+            runs["toolbox run.py"] = lambda: run_toolbox(
+                args.toolbox, gt_dir, ply, log, root / "toolbox_run", True
+            )
         else:
             print("no --toolbox checkout given: timing gcmvs only")
         results = {}
@@ -256,12 +303,16 @@ def main() -> None:
             cells = " | ".join(f"{s:.4f}" for s in scores)
             print(f"| {name} | {cells} | {wall:.1f} | {cpu:.1f} |", flush=True)
     if args.toolbox:
-        for ours, ref in (("gcmvs.evaluate tnt", "toolbox EvaluateHisto with _trans.txt"),
-                          ("gcmvs.evaluate tnt --traj --refine", "toolbox run.py")):
+        for ours, ref in (
+            ("gcmvs.evaluate tnt", "toolbox EvaluateHisto with _trans.txt"),
+            ("gcmvs.evaluate tnt --traj --refine", "toolbox run.py"),
+        ):
             diff = max(abs(a - b) for a, b in zip(results[ours][1], results[ref][1], strict=True))
             (wall, cpu), (ref_wall, ref_cpu) = results[ours][0], results[ref][0]
-            print(f"{ours}: {ref_wall / wall:.2f}x (wall), {ref_cpu / cpu:.2f}x (CPU) faster than {ref}; "
-                  f"scores differ by at most {diff:.4f} % points")
+            print(
+                f"{ours}: {ref_wall / wall:.2f}x (wall), {ref_cpu / cpu:.2f}x (CPU) faster than {ref}; "
+                f"scores differ by at most {diff:.4f} % points"
+            )
 
 
 if __name__ == "__main__":

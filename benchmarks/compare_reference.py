@@ -77,10 +77,12 @@ def dtu_like_inputs(batch: int, views: int, height: int, width: int, seed: int, 
         p[:, :, 0] = extr
         p[:, :, 1, :3, :3] = scale_intrinsics(k, 1.0 / scale)
         proj[stage] = p
-    ranges = [(425.0 + 40.0 * b, 2.65 * (1 + 0.2 * b)) if mixed_ranges else (425.0, 2.65)
-              for b in range(batch)]
-    depth_values = np.stack([np.arange(start, start + step * 192, step, dtype=np.float32)[:192]
-                             for start, step in ranges])
+    ranges = [
+        (425.0 + 40.0 * b, 2.65 * (1 + 0.2 * b)) if mixed_ranges else (425.0, 2.65) for b in range(batch)
+    ]
+    depth_values = np.stack(
+        [np.arange(start, start + step * 192, step, dtype=np.float32)[:192] for start, step in ranges]
+    )
     return {"imgs": imgs, "proj_matrices": proj, "depth_values": torch.from_numpy(depth_values)}
 
 
@@ -89,12 +91,20 @@ def build_reference(repo: Path, ratios: tuple[float, ...], float64: bool):
     try:
         module = importlib.import_module("models.GCMVSNet")
     except ImportError as err:
-        raise SystemExit(f"cannot import the reference 'models' package from {repo}: {err} "
-                         "(it needs einops on the Python path)") from err
+        raise SystemExit(
+            f"cannot import the reference 'models' package from {repo}: {err} "
+            "(it needs einops on the Python path)"
+        ) from err
     if float64:
         module.homo_warping = homography_warp  # the reference's warp only runs in float32
-    return module.GCMVSNet(ndepths=list(NDEPTHS), depth_interals_ratio=list(ratios), share_cr=False,
-                           grad_method="detach", arch_mode="fpn", cr_base_chs=[8, 8, 8])
+    return module.GCMVSNet(
+        ndepths=list(NDEPTHS),
+        depth_interals_ratio=list(ratios),
+        share_cr=False,
+        grad_method="detach",
+        arch_mode="fpn",
+        cr_base_chs=[8, 8, 8],
+    )
 
 
 def _gradients(model, run, inputs: dict, seed: int) -> dict[str, torch.Tensor]:
@@ -118,14 +128,17 @@ def compare_gradients(ref, ours, inputs: dict, seed: int, rel_tol: float | None)
     per cent, and the reference's own float32 gradients differ from its float64 ones by even more (up to
     ~0.25 measured at 64×96), so float32 differences are only printed unless ``rel_tol`` is given.
     """
+
     def part(ref_key: str) -> str:
         head = ref_key.split(".")
         return ".".join(head[:2]) if ref_key.startswith("cost_") else head[0]
 
     mapping = reference_key_map(ours)
     g_ref = _gradients(ref, lambda x: ref(**x), inputs, seed)
-    g_ours = {mapping[k]: g for k, g in
-              _gradients(ours, lambda x: forward_reference_format(ours, **x), inputs, seed).items()}
+    g_ours = {
+        mapping[k]: g
+        for k, g in _gradients(ours, lambda x: forward_reference_format(ours, **x), inputs, seed).items()
+    }
     worst: dict[str, float] = {}
     for key, g in g_ref.items():
         if (g is None) != (g_ours[key] is None):
@@ -134,8 +147,10 @@ def compare_gradients(ref, ours, inputs: dict, seed: int, rel_tol: float | None)
         if g is not None:
             diff = ((g_ours[key] - g).abs().max() / g.abs().max().clamp_min(1e-30)).item()
             worst[part(key)] = max(worst.get(part(key), 0.0), diff)
-    print("gradients, worst max|Δg|/max|g_ref| per part: "
-          + ", ".join(f"{name} {diff:.1e}" for name, diff in worst.items()))
+    print(
+        "gradients, worst max|Δg|/max|g_ref| per part: "
+        + ", ".join(f"{name} {diff:.1e}" for name, diff in worst.items())
+    )
     return rel_tol is None or max(worst.values()) <= rel_tol
 
 
@@ -149,16 +164,26 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--ratios", type=float, nargs=3, default=(2.0, 0.8, 0.4))
     parser.add_argument("--mixed-ranges", action="store_true", help="give each sample its own depth range")
-    parser.add_argument("--grad", action="store_true",
-                        help="also compare parameter gradients of a random linear loss on the prob volumes "
-                             "(train mode)")
+    parser.add_argument(
+        "--grad",
+        action="store_true",
+        help="also compare parameter gradients of a random linear loss on the prob volumes (train mode)",
+    )
     parser.add_argument("--prob-tol", type=float, default=1e-4)
     parser.add_argument("--min-depth-equal", type=float, default=0.995)
-    parser.add_argument("--grad-tol", type=float, default=None,
-                        help="max |Δg| / max |g_ref| per part (default 1e-9 in float64; float32 "
-                             "differences are only printed unless this is given)")
-    parser.add_argument("--dtype", choices=("float32", "float64"), default="float32",
-                        help="float64 separates float32 round-off from real differences")
+    parser.add_argument(
+        "--grad-tol",
+        type=float,
+        default=None,
+        help="max |Δg| / max |g_ref| per part (default 1e-9 in float64; float32 "
+        "differences are only printed unless this is given)",
+    )
+    parser.add_argument(
+        "--dtype",
+        choices=("float32", "float64"),
+        default="float32",
+        help="float64 separates float32 round-off from real differences",
+    )
     args = parser.parse_args(argv)
 
     dtype = getattr(torch, args.dtype)
@@ -172,9 +197,11 @@ def main(argv: list[str] | None = None) -> int:
     inputs = dtu_like_inputs(args.batch, args.views, args.height, args.width, args.seed, args.mixed_ranges)
     ref.to(dtype)
     ours.to(dtype)
-    inputs = {"imgs": inputs["imgs"].to(dtype), "proj_matrices": {k: v.to(dtype) for k, v in
-                                                                  inputs["proj_matrices"].items()},
-              "depth_values": inputs["depth_values"].to(dtype)}
+    inputs = {
+        "imgs": inputs["imgs"].to(dtype),
+        "proj_matrices": {k: v.to(dtype) for k, v in inputs["proj_matrices"].items()},
+        "depth_values": inputs["depth_values"].to(dtype),
+    }
     with torch.no_grad():
         t0 = time.perf_counter()
         out_ref = ref(inputs["imgs"], inputs["proj_matrices"], inputs["depth_values"])
@@ -182,8 +209,10 @@ def main(argv: list[str] | None = None) -> int:
         out_ours = forward_reference_format(ours, **inputs)
         t2 = time.perf_counter()
 
-    print(f"input B={args.batch} V={args.views} {args.height}x{args.width} {args.dtype}, ratios "
-          f"{tuple(args.ratios)}, seed {args.seed}, mixed ranges {args.mixed_ranges}")
+    print(
+        f"input B={args.batch} V={args.views} {args.height}x{args.width} {args.dtype}, ratios "
+        f"{tuple(args.ratios)}, seed {args.seed}, mixed ranges {args.mixed_ranges}"
+    )
     print(f"forward (no_grad, noisy shared CPU): reference {t1 - t0:.2f} s, gcmvs {t2 - t1:.2f} s")
     print(f"{'stage':<8}{'max|Δprob|':>12}{'max|Δhypo|':>12}{'depth equal':>13}{'max|Δconf|':>12}")
     ok = True
@@ -196,8 +225,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{stage:<8}{dprob:>12.2e}{dhyp:>12.2e}{equal:>12.2%}{dconf:>12.2e}")
         ok &= dprob <= args.prob_tol and equal >= args.min_depth_equal
     top_equal = all(torch.equal(out_ours[k], out_ours["stage3"][k]) for k in out_ours["stage3"])
-    print(f"top-level keys equal stage 3: {top_equal}; keys match the reference: "
-          f"{set(out_ref) >= set(out_ours) and set(out_ref['stage1']) == set(out_ours['stage1'])}")
+    print(
+        f"top-level keys equal stage 3: {top_equal}; keys match the reference: "
+        f"{set(out_ref) >= set(out_ours) and set(out_ref['stage1']) == set(out_ours['stage1'])}"
+    )
     if args.grad:
         grad_tol = args.grad_tol if args.grad_tol is not None else (1e-9 if dtype == torch.float64 else None)
         ok &= compare_gradients(ref, ours, inputs, args.seed, grad_tol)

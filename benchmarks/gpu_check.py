@@ -98,8 +98,11 @@ def _reset_peak(device: torch.device) -> None:
 
 def cuda_test_files() -> list[str]:
     """The test files with CUDA tests (they skip on ``torch.cuda.is_available()``), relative to the root."""
-    return [str(p.relative_to(ROOT)) for p in sorted((ROOT / "tests").glob("test_*.py"))
-            if "torch.cuda.is_available()" in p.read_text()]
+    return [
+        str(p.relative_to(ROOT))
+        for p in sorted((ROOT / "tests").glob("test_*.py"))
+        if "torch.cuda.is_available()" in p.read_text()
+    ]
 
 
 def check_tests(device: torch.device, quick: bool, args: argparse.Namespace) -> dict:
@@ -107,8 +110,17 @@ def check_tests(device: torch.device, quick: bool, args: argparse.Namespace) -> 
     with tempfile.TemporaryDirectory() as tmp:
         report = Path(tmp) / "junit.xml"
         # a file that cannot be imported (a package missing on a GPU image) is an error; the others still run
-        command = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", f"--junitxml={report}",
-                   "--continue-on-collection-errors", *args.pytest_args]
+        command = [
+            sys.executable,
+            "-m",
+            "pytest",
+            "-q",
+            "-p",
+            "no:cacheprovider",
+            f"--junitxml={report}",
+            "--continue-on-collection-errors",
+            *args.pytest_args,
+        ]
         done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True)
         cases = ET.parse(report).getroot().iter("testcase") if report.is_file() else []
         outcomes = {}
@@ -116,21 +128,30 @@ def check_tests(device: torch.device, quick: bool, args: argparse.Namespace) -> 
             name = f"{case.get('classname')}::{case.get('name')}"
             kinds = [child.tag for child in case if child.tag in ("failure", "error", "skipped")]
             outcomes[name] = kinds[0] if kinds else "passed"
-    counts = {kind: sum(v == kind for v in outcomes.values())
-              for kind in ("passed", "failure", "error", "skipped")}
-    result = {"command": " ".join(["python -m pytest", *args.pytest_args]),
-              "returncode": done.returncode,
-              "counts": counts, "not_passed": {k: v for k, v in outcomes.items() if v != "passed"},
-              "tail": done.stdout[-3000:]}
+    counts = {
+        kind: sum(v == kind for v in outcomes.values()) for kind in ("passed", "failure", "error", "skipped")
+    }
+    result = {
+        "command": " ".join(["python -m pytest", *args.pytest_args]),
+        "returncode": done.returncode,
+        "counts": counts,
+        "not_passed": {k: v for k, v in outcomes.items() if v != "passed"},
+        "tail": done.stdout[-3000:],
+    }
     if not outcomes:
-        raise RuntimeError(f"pytest reported no test (exit {done.returncode}): {done.stdout[-500:]}"
-                           f"{done.stderr[-500:]}")
+        raise RuntimeError(
+            f"pytest reported no test (exit {done.returncode}): {done.stdout[-500:]}{done.stderr[-500:]}"
+        )
     if device.type == "cuda" and counts["skipped"]:
-        raise RuntimeError(f"{counts['skipped']} CUDA test(s) skipped although CUDA is present: "
-                           f"{[k for k, v in outcomes.items() if v == 'skipped']}")
+        raise RuntimeError(
+            f"{counts['skipped']} CUDA test(s) skipped although CUDA is present: "
+            f"{[k for k, v in outcomes.items() if v == 'skipped']}"
+        )
     if counts["failure"] or counts["error"]:
-        raise RuntimeError(f"{counts['failure']} failed, {counts['error']} errors: "
-                           f"{[k for k, v in outcomes.items() if v in ('failure', 'error')]}")
+        raise RuntimeError(
+            f"{counts['failure']} failed, {counts['error']} errors: "
+            f"{[k for k, v in outcomes.items() if v in ('failure', 'error')]}"
+        )
     return result
 
 
@@ -147,8 +168,11 @@ def _reference_step(checkout: Path, size: dict, device: torch.device, args: argp
 
     ref = build_reference(checkout, (2.0, 0.8, 0.4), float64=False)  # GCMVSNet()'s ratios.to(device).train()
     inputs = dtu_like_inputs(1, size["views"], size["height"], size["width"], seed=0, mixed_ranges=False)
-    inputs = {"imgs": inputs["imgs"].to(device), "depth_values": inputs["depth_values"].to(device),
-              "proj_matrices": {k: v.to(device) for k, v in inputs["proj_matrices"].items()}}
+    inputs = {
+        "imgs": inputs["imgs"].to(device),
+        "depth_values": inputs["depth_values"].to(device),
+        "proj_matrices": {k: v.to(device) for k, v in inputs["proj_matrices"].items()},
+    }
     coeffs = _stand_in_coeffs(lambda b: ref(b["imgs"], b["proj_matrices"], b["depth_values"]), inputs)
 
     def step() -> None:
@@ -210,8 +234,11 @@ def agreement(fp32: dict, bf16: dict) -> dict:
     """How the bf16 outputs agree with the fp32 ones: per stage the share of pixels whose WTA hypothesis (the
     prob volume's argmax) is the same, and percentiles of |Δdepth| of the final stage in units of its depth
     interval (the hypotheses' spacing)."""
-    same = {s: (fp32[s]["prob_volume"].argmax(1) == bf16[s]["prob_volume"].argmax(1)).double().mean().item()
-            for s in fp32 if s.startswith("stage")}
+    same = {
+        s: (fp32[s]["prob_volume"].argmax(1) == bf16[s]["prob_volume"].argmax(1)).double().mean().item()
+        for s in fp32
+        if s.startswith("stage")
+    }
     last = max(same)
     hypos = fp32[last]["depth_values"]
     interval = (hypos[:, 1] - hypos[:, 0]).abs().float()
@@ -235,8 +262,11 @@ def check_inference(device: torch.device, quick: bool, args: argparse.Namespace)
         def forward(dtype=dtype, name=name) -> None:
             with torch.no_grad(), torch.autocast(device.type, dtype=dtype, enabled=dtype != torch.float32):
                 out = model(batch)
-            outputs[name] = {s: {k: out[s][k].float() for k in ("prob_volume", "depth_values", "depth")}
-                             for s in out if s.startswith("stage")}
+            outputs[name] = {
+                s: {k: out[s][k].float() for k in ("prob_volume", "depth_values", "depth")}
+                for s in out
+                if s.startswith("stage")
+            }
 
         _reset_peak(device)
         result[name] = {**timed(forward, device, args), "peak_mib": _peak_mib(device)}
@@ -257,8 +287,9 @@ def plane_scan(folder: Path, views: int, step: int, seed: int = 0) -> Path:
     outlier = rng.random(depth.shape) < 0.03
     est = np.where(outlier, rng.uniform(depth.min(), depth.max(), depth.shape), depth * (1 + error))
     conf = np.clip(1 - np.abs(error) / 0.006, 0, 1) * np.where(outlier, 0.01, 1)
-    image = np.broadcast_to(np.linspace(0, 255, depth.shape[-1], dtype=np.uint8)[None, :, None],
-                            (*depth.shape[1:], 3))
+    image = np.broadcast_to(
+        np.linspace(0, 255, depth.shape[-1], dtype=np.uint8)[None, :, None], (*depth.shape[1:], 3)
+    )
     centres = np.einsum("vji,vj->vi", E[:, :3, :3], -E[:, :3, 3])  # -R^T t
     gaps = np.linalg.norm(centres[:, None] - centres[None], axis=-1)
     for v in range(views):
@@ -281,13 +312,16 @@ def check_fusion(device: torch.device, quick: bool, args: argparse.Namespace) ->
     with tempfile.TemporaryDirectory() as tmp:
         folder = plane_scan(Path(tmp) / "scan", size["views"], size["step"])
         for method in ("normal", "dynamic"):
+
             def fuse(method=method, clouds=clouds) -> None:
                 clouds.append(fuse_scene(folder, method, device, progress=False))
                 clouds[-1].write(Path(tmp) / f"{method}.ply")  # on the host: also waits for the device
 
             # file-bound (PFM decode, PLY write): a few repeats suffice
-            result[method] = {**timed(fuse, device, args, min(args.repeats, 3)),
-                              "points": len(clouds[-1].points)}
+            result[method] = {
+                **timed(fuse, device, args, min(args.repeats, 3)),
+                "points": len(clouds[-1].points),
+            }
     return result
 
 
@@ -304,8 +338,11 @@ def run_sections(device: torch.device, quick: bool, args: argparse.Namespace) ->
         try:
             summary[name] = {"ok": True, **fn()}
         except Exception as err:  # noqa: BLE001 - recorded, the check goes on
-            summary[name] = {"ok": False, "error": f"{type(err).__name__}: {err}",
-                             "traceback": traceback.format_exc()[-4000:]}
+            summary[name] = {
+                "ok": False,
+                "error": f"{type(err).__name__}: {err}",
+                "traceback": traceback.format_exc()[-4000:],
+            }
             print(f"[gpu-check] {name} FAILED: {type(err).__name__}: {err}", flush=True)
         summary[name]["section_s"] = time.perf_counter() - start
         _reset_peak(device)
@@ -323,6 +360,7 @@ def run_sections(device: torch.device, quick: bool, args: argparse.Namespace) ->
 
 def headline(summary: dict) -> dict:
     """The numbers the issue asks for, where their sections succeeded."""
+
     def get(*keys):
         node = summary
         for key in keys:
@@ -331,34 +369,47 @@ def headline(summary: dict) -> dict:
             node = node[key]
         return node
 
-    return {"train_step_s": get("train", "gcmvs", "median_s"),
-            "reference_train_step_s": get("train", "reference", "median_s"),
-            "inference_s_per_view": get("inference", "float32", "median_s"),
-            "inference_bf16_s_per_view": get("inference", "bfloat16", "median_s"),
-            "gc_share_of_step_pct": get("gc", "share_of_step_pct"),
-            "bf16_wta_same_share": get("inference", "bf16_vs_fp32", "wta_same_share"),
-            "failed_sections": [k for k, v in summary.items() if not v.get("ok", True)]}
+    return {
+        "train_step_s": get("train", "gcmvs", "median_s"),
+        "reference_train_step_s": get("train", "reference", "median_s"),
+        "inference_s_per_view": get("inference", "float32", "median_s"),
+        "inference_bf16_s_per_view": get("inference", "bfloat16", "median_s"),
+        "gc_share_of_step_pct": get("gc", "share_of_step_pct"),
+        "bf16_wta_same_share": get("inference", "bf16_vs_fp32", "wta_same_share"),
+        "failed_sections": [k for k, v in summary.items() if not v.get("ok", True)],
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.gpu_check",
-                                     description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m benchmarks.gpu_check", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("--device", default="cuda", help="torch device (default: cuda)")
     parser.add_argument("--quick", action="store_true", help="tiny sizes: a dry run of the same code")
-    parser.add_argument("--reference", type=Path,
-                        help="a GC-MVSNet checkout: its training step is timed on the same device")
-    parser.add_argument("--out", type=Path, default=ROOT / "outputs" / "gpu_check.json",
-                        help="the JSON summary (default: %(default)s)")
+    parser.add_argument(
+        "--reference", type=Path, help="a GC-MVSNet checkout: its training step is timed on the same device"
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=ROOT / "outputs" / "gpu_check.json",
+        help="the JSON summary (default: %(default)s)",
+    )
     parser.add_argument("--repeats", type=int, help="timed runs per case (default 10; 1 with --quick)")
     parser.add_argument("--no-tests", action="store_true", help="skip the pytest section")
-    parser.add_argument("--pytest-args", type=shlex.split,
-                        help="what the tests section runs, one string (default: the test files that ask "
-                             "torch.cuda.is_available(), -k cuda)")
+    parser.add_argument(
+        "--pytest-args",
+        type=shlex.split,
+        help="what the tests section runs, one string (default: the test files that ask "
+        "torch.cuda.is_available(), -k cuda)",
+    )
     args = parser.parse_args(argv)
     device = torch.device(args.device)
     if device.type == "cuda" and not torch.cuda.is_available():
-        print("gpu-check: no CUDA device here, nothing checked (a dry run on the CPU: --device cpu --quick)",
-              file=sys.stderr)
+        print(
+            "gpu-check: no CUDA device here, nothing checked (a dry run on the CPU: --device cpu --quick)",
+            file=sys.stderr,
+        )
         return 2
     if args.reference is not None and not (args.reference / "models").is_dir():
         parser.error(f"--reference {args.reference}: not a GC-MVSNet checkout (no models/ folder)")
@@ -366,9 +417,15 @@ def main(argv: list[str] | None = None) -> int:
     args.pytest_args = args.pytest_args or [*cuda_test_files(), "-k", "cuda"]
     start = time.perf_counter()
     summary = run_sections(device, args.quick, args)
-    record = {"device": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
-              "torch": torch.__version__, "quick": args.quick, "load_average": os.getloadavg()[0],
-              "total_s": time.perf_counter() - start, "headline": headline(summary), **summary}
+    record = {
+        "device": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
+        "torch": torch.__version__,
+        "quick": args.quick,
+        "load_average": os.getloadavg()[0],
+        "total_s": time.perf_counter() - start,
+        "headline": headline(summary),
+        **summary,
+    }
     atomic_write(args.out, (json.dumps(record, indent=2) + "\n").encode())
     print(json.dumps(record["headline"], indent=2))
     print(f"[gpu-check] {args.out} written in {record['total_s']:.0f} s")

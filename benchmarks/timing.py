@@ -23,8 +23,9 @@ def _sync() -> None:
         torch.cuda.synchronize()
 
 
-def interleaved_best(fns: Mapping[str, Callable[[], object]], repeats: int,
-                     warmup: bool = True) -> dict[str, Best]:
+def interleaved_best(
+    fns: Mapping[str, Callable[[], object]], repeats: int, warmup: bool = True
+) -> dict[str, Best]:
     """Best wall and CPU seconds of each function over ``repeats`` rounds, the functions taking turns.
 
     Args:
@@ -52,13 +53,16 @@ def load_average() -> str:
     return f"load average {one:.2f}, {five:.2f}, {fifteen:.2f} on {os.cpu_count()} CPUs"
 
 
-def print_side_by_side(case: str, best: Mapping[str, Best], ours: str = "gcmvs",
-                       reference: str = "reference") -> None:
+def print_side_by_side(
+    case: str, best: Mapping[str, Best], ours: str = "gcmvs", reference: str = "reference"
+) -> None:
     """One line: both sides' best wall and CPU seconds and the ratios reference / gcmvs."""
     w_ours, c_ours = best[ours]
     line = f"{case}: {ours} {w_ours:.3f} s wall, {c_ours:.3f} s CPU"
     if reference in best:
         w_ref, c_ref = best[reference]
-        line += (f" | {reference} {w_ref:.3f} s wall, {c_ref:.3f} s CPU | ratio {w_ref / w_ours:.1f}x wall, "
-                 f"{c_ref / c_ours:.1f}x CPU")
+        line += (
+            f" | {reference} {w_ref:.3f} s wall, {c_ref:.3f} s CPU | ratio {w_ref / w_ours:.1f}x wall, "
+            f"{c_ref / c_ours:.1f}x CPU"
+        )
     print(line, flush=True)

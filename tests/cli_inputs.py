@@ -19,8 +19,15 @@ from conftest import REPO
 KILL_HOOK = Path(__file__).resolve().parent / "killhook"
 
 
-def run_module(module: str, args: list[str], cwd: Path, timeout: float = 900, kill_at: str | None = None,
-               watch: Path | None = None, log: Path | None = None) -> subprocess.CompletedProcess:
+def run_module(
+    module: str,
+    args: list[str],
+    cwd: Path,
+    timeout: float = 900,
+    kill_at: str | None = None,
+    watch: Path | None = None,
+    log: Path | None = None,
+) -> subprocess.CompletedProcess:
     """``python -m MODULE ARGS`` in ``cwd``, in its own session (process group).
 
     With ``watch``, every file opened for writing below it is listed in ``log``; with ``kill_at`` too, the
@@ -32,8 +39,15 @@ def run_module(module: str, args: list[str], cwd: Path, timeout: float = 900, ki
         env.update(GCMVS_KILL_WATCH=str(watch), GCMVS_KILL_LOG=str(log), GCMVS_KILL_AT=kill_at or "")
     # files, not pipes: a helper process outside the group (wandb's service) must not hold the output open
     with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
-        proc = subprocess.Popen([sys.executable, "-m", module, *args], cwd=cwd, env=env, text=True,
-                                stdout=out, stderr=err, start_new_session=True)
+        proc = subprocess.Popen(
+            [sys.executable, "-m", module, *args],
+            cwd=cwd,
+            env=env,
+            text=True,
+            stdout=out,
+            stderr=err,
+            start_new_session=True,
+        )
         try:
             proc.wait(timeout=timeout)
         finally:
@@ -111,10 +125,19 @@ def tnt_set(root: Path) -> tuple[Path, Path]:
     sheet = np.stack([x.ravel(), y.ravel(), 0.02 * np.sin(5 * x.ravel())], 1)
     gt = root / "gt" / "Barn"
     write_ply(gt / "Barn.ply", sheet, np.zeros(sheet.shape, np.uint8))
-    (gt / "Barn.json").write_text(json.dumps({
-        "class_name": "SelectionPolygonVolume", "version_major": 1, "version_minor": 0,
-        "orthogonal_axis": "Z", "axis_min": -1.0, "axis_max": 1.0,
-        "bounding_polygon": [[0.05, 0.05, 0], [0.35, 0.05, 0], [0.35, 0.35, 0], [0.05, 0.35, 0]]}))
+    (gt / "Barn.json").write_text(
+        json.dumps(
+            {
+                "class_name": "SelectionPolygonVolume",
+                "version_major": 1,
+                "version_minor": 0,
+                "orthogonal_axis": "Z",
+                "axis_min": -1.0,
+                "axis_max": 1.0,
+                "bounding_polygon": [[0.05, 0.05, 0], [0.35, 0.05, 0], [0.35, 0.35, 0], [0.05, 0.35, 0]],
+            }
+        )
+    )
     np.savetxt(gt / "Barn_trans.txt", np.eye(4))
     write_ply(root / "recon" / "Barn.ply", sheet, np.zeros(sheet.shape, np.uint8))
     return root / "gt", root / "recon"

@@ -39,8 +39,9 @@ def synthetic_roots(tmp_path_factory) -> dict[str, Path]:
 
     base = tmp_path_factory.mktemp("roots")
     generate("dtu", base / "dtu", scenes=3, views=16, height=128, width=160, seed=0, progress=False)
-    generate("blendedmvs", base / "blendedmvs", scenes=2, views=16, height=128, width=160, seed=0,
-             progress=False)
+    generate(
+        "blendedmvs", base / "blendedmvs", scenes=2, views=16, height=128, width=160, seed=0, progress=False
+    )
     return {"dtu": base / "dtu", "blendedmvs": base / "blendedmvs"}
 
 
@@ -114,16 +115,26 @@ def run_inprocess(overrides: list[str], run_dir: Path, cache: Path | None = None
     return run(compose_run(overrides, run_dir, cache))
 
 
-def run_cli(args: list[str], cwd: Path, timeout: float = 900, check: bool = True, env: dict | None = None,
-            **popen) -> subprocess.CompletedProcess:
+def run_cli(
+    args: list[str], cwd: Path, timeout: float = 900, check: bool = True, env: dict | None = None, **popen
+) -> subprocess.CompletedProcess:
     """``python -m gcmvs.train ARGS`` in ``cwd`` (so that logs/ and cache/ land there); ``env`` adds to the
     environment."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "HYDRA_FULL_ERROR": "0", **(env or {})}
-    proc = subprocess.run([sys.executable, "-m", "gcmvs.train", *args], cwd=cwd, env=env, capture_output=True,
-                          text=True, timeout=timeout, **popen)
+    proc = subprocess.run(
+        [sys.executable, "-m", "gcmvs.train", *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        **popen,
+    )
     if check and proc.returncode != 0:
-        raise AssertionError(f"gcmvs.train {' '.join(args)} failed ({proc.returncode}):\n"
-                             f"{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}")
+        raise AssertionError(
+            f"gcmvs.train {' '.join(args)} failed ({proc.returncode}):\n"
+            f"{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}"
+        )
     return proc
 
 

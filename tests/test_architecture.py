@@ -8,9 +8,17 @@ import subprocess
 import sys
 
 # the inference / fusion / scoring side, the command lines and the library modules they run
-BELOW_LIGHTNING = ("gcmvs.test", "gcmvs.fusion", "gcmvs.evaluation", "gcmvs.evaluation.blendedmvs",
-                   "gcmvs.evaluate", "gcmvs.inference", "gcmvs.models.checkpoint", "gcmvs.metrics",
-                   "gcmvs.atomic")
+BELOW_LIGHTNING = (
+    "gcmvs.test",
+    "gcmvs.fusion",
+    "gcmvs.evaluation",
+    "gcmvs.evaluation.blendedmvs",
+    "gcmvs.evaluate",
+    "gcmvs.inference",
+    "gcmvs.models.checkpoint",
+    "gcmvs.metrics",
+    "gcmvs.atomic",
+)
 TRAINING_STACK = ("lightning", "pytorch_lightning", "rich", "wandb", "tensorboard")
 
 _PROBE = f"""

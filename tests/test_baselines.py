@@ -33,8 +33,12 @@ def random_batch(b: int = 2, n: int = 3, h: int = 32, w: int = 64, seed: int = 0
     e = torch.eye(4).repeat(b, n, 1, 1)
     e[:, :, 0, 3] = 40.0 * torch.arange(n) * (-1.0) ** torch.arange(n)
     dv = torch.from_numpy(np.arange(425.0, 425.0 + 2.65 * 192, 2.65, dtype=np.float32)[:192]).expand(b, 192)
-    return {"imgs": torch.rand(b, n, 3, h, w, generator=gen), "intrinsics": k, "extrinsics": e,
-            "depth_values": dv.clone()}
+    return {
+        "imgs": torch.rand(b, n, 3, h, w, generator=gen),
+        "intrinsics": k,
+        "extrinsics": e,
+        "depth_values": dv.clone(),
+    }
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -47,8 +51,15 @@ def conv_norm(cin: int, cout: int, k: int) -> int:
 
 
 def costregnet_params(cin: int, c: int = 8) -> int:
-    enc = [(cin, c), (c, 2 * c), (2 * c, 2 * c), (2 * c, 4 * c), (4 * c, 4 * c), (4 * c, 8 * c),
-           (8 * c, 8 * c)]
+    enc = [
+        (cin, c),
+        (c, 2 * c),
+        (2 * c, 2 * c),
+        (2 * c, 4 * c),
+        (4 * c, 4 * c),
+        (4 * c, 8 * c),
+        (8 * c, 8 * c),
+    ]
     dec = [(8 * c, 4 * c), (4 * c, 2 * c), (2 * c, c)]
     return sum(conv_norm(i, o, 27) for i, o in enc + dec) + 27 * c  # + the plain `prob` conv
 
@@ -59,7 +70,7 @@ def dcnv2_params(cin: int, cout: int) -> int:
 
 
 def arf_head_params(first_kernel: int, cout: int, c: int = 32) -> int:
-    return conv_norm(c, c, first_kernel ** 2) + 2 * dcnv2_params(c, c) + 2 * 2 * c + dcnv2_params(c, cout)
+    return conv_norm(c, c, first_kernel**2) + 2 * dcnv2_params(c, c) + 2 * 2 * c + dcnv2_params(c, cout)
 
 
 PLAIN_FPN = 48_920
@@ -110,8 +121,10 @@ def test_variance_volume_matches_view_loop():
     assert got.shape == (b, c, d, h, w) and got.dtype == torch.float32
     # float64, one view at a time, the textbook two-pass variance over the N = S + 1 views
     views = [ref.double()[:, :, None].expand(b, c, d, h, w)]
-    views += [homography_warp(src[:, i].double(), src_projs[:, i].double(), ref_proj.double(), hypos.double())
-              for i in range(s)]
+    views += [
+        homography_warp(src[:, i].double(), src_projs[:, i].double(), ref_proj.double(), hypos.double())
+        for i in range(s)
+    ]
     mean = sum(views) / (s + 1)
     want = sum((v - mean) ** 2 for v in views) / (s + 1)
     # Error model: float32 warps (grid position ~10·eps·|u| ≈ 1e-5 px x slope ~1 of the features) and the
@@ -119,7 +132,7 @@ def test_variance_volume_matches_view_loop():
     # The float64 identity below: ~10 roundings of 2.2e-16 at ≲ 10, ≤ 1e-10.
     torch.testing.assert_close(got.double(), want, rtol=1e-5, atol=1e-5)
     # and CasMVSNet's form E[f²] − E[f]²
-    torch.testing.assert_close(want, sum(v ** 2 for v in views) / (s + 1) - mean ** 2, rtol=0, atol=1e-10)
+    torch.testing.assert_close(want, sum(v**2 for v in views) / (s + 1) - mean**2, rtol=0, atol=1e-10)
     assert (got >= 0).all()
 
 
@@ -294,8 +307,9 @@ def test_cuda_float16_autocast_train_step(cls):
         gpu = net(batch)
         cpu = net.cpu()({k: v.cpu() for k, v in batch.items()})
     for stage in cpu:
-        torch.testing.assert_close(gpu[stage]["prob_volume"].cpu(), cpu[stage]["prob_volume"], rtol=0,
-                                   atol=1e-3)
+        torch.testing.assert_close(
+            gpu[stage]["prob_volume"].cpu(), cpu[stage]["prob_volume"], rtol=0, atol=1e-3
+        )
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -326,11 +340,13 @@ def test_model_configs_instantiate_the_presets():
 
 def _crop_width(batch: dict, left: int, width: int) -> dict:
     """Crop columns [left, left + width) of the full-resolution maps (left divisible by 4) and shift cx."""
-    out = dict(batch, imgs=batch["imgs"][..., left:left + width], intrinsics=batch["intrinsics"].clone())
+    out = dict(batch, imgs=batch["imgs"][..., left : left + width], intrinsics=batch["intrinsics"].clone())
     out["intrinsics"][..., 0, 2] -= left
     for key in ("depth", "mask", "src_depths"):
-        out[key] = {s: m[..., left // k:(left + width) // k]
-                    for (s, m), k in zip(batch[key].items(), (4, 2, 1), strict=True)}
+        out[key] = {
+            s: m[..., left // k : (left + width) // k]
+            for (s, m), k in zip(batch[key].items(), (4, 2, 1), strict=True)
+        }
     return out
 
 

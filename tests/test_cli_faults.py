@@ -23,8 +23,14 @@ from gcmvs.fusion.ply import write_ply
 pytestmark = pytest.mark.slow
 
 FAULTS = ("missing", "truncated", "nan", "layout")
-TEST_ARGS = ["scenes.scenes=[scan1]", "scenes.num_views=2", "scenes.max_size=[64,96]",
-             "cascade.ndepths=[8,8,8]", "num_workers=0", "device=cpu"]
+TEST_ARGS = [
+    "scenes.scenes=[scan1]",
+    "scenes.num_views=2",
+    "scenes.max_size=[64,96]",
+    "cascade.ndepths=[8,8,8]",
+    "num_workers=0",
+    "device=cpu",
+]
 
 
 def _nan_cam(path: Path) -> None:
@@ -68,16 +74,22 @@ def _test(work: Path, inp: dict, fault: str):
     elif fault == "layout":
         (root / "scan1" / "images").rename(root / "scan1" / "imgs")
         named = root / "scan1"
-    return "gcmvs.test", [f"scenes.root={root}", f"ckpt_path={ckpt}", f"out_dir={work / 'out'}",
-                          *TEST_ARGS], named
+    return (
+        "gcmvs.test",
+        [f"scenes.root={root}", f"ckpt_path={ckpt}", f"out_dir={work / 'out'}", *TEST_ARGS],
+        named,
+    )
 
 
 def _fusion(work: Path, inp: dict, fault: str):
     scene = _copy(inp["scan"] / "scan1", work / "scan1")
     named = scene / ("confidence" if fault == "nan" else "depth_est") / "00000001.pfm"
     {"missing": Path.unlink, "truncated": truncate, "nan": _nan_pfm, "layout": _colour_pfm}[fault](named)
-    return "gcmvs.fusion", [str(scene), "--out", str(work / "cloud.ply"), "--device", "cpu", "--quiet",
-                            "--thres-view", "1"], named
+    return (
+        "gcmvs.fusion",
+        [str(scene), "--out", str(work / "cloud.ply"), "--device", "cpu", "--quiet", "--thres-view", "1"],
+        named,
+    )
 
 
 def _dtu(work: Path, inp: dict, fault: str):
@@ -113,8 +125,11 @@ def _blendedmvs(work: Path, inp: dict, fault: str):
         named.unlink()
     else:
         {"truncated": truncate, "nan": _nan_pfm, "layout": _colour_pfm}[fault](named)
-    return "gcmvs.evaluate", ["blendedmvs", "--pred", str(pred), "--root", str(root), "--out",
-                              str(work / "s")], named
+    return (
+        "gcmvs.evaluate",
+        ["blendedmvs", "--pred", str(pred), "--root", str(root), "--out", str(work / "s")],
+        named,
+    )
 
 
 def _tnt(work: Path, inp: dict, fault: str):
@@ -140,12 +155,22 @@ def _run(work: Path, inp: dict, fault: str):
     if fault == "missing":
         named = args["ckpt_path"] = str(work / "none.ckpt")
     tests = ",".join(f"'{a}'" for a in TEST_ARGS)
-    return "gcmvs.experiments", ["run", "table1", "--dir", str(work / "runs"),
-                                 f"protocol.scenes_root={args['scenes.root']}",
-                                 f"protocol.gt_root={args['scenes.root']}",
-                                 f"protocol.ckpt_path={args['ckpt_path']}",
-                                 f"protocol.test_overrides=[{tests}]",
-                                 "++protocol.fusion.thres_view=0", "++protocol.fusion.conf=0.0"], named
+    return (
+        "gcmvs.experiments",
+        [
+            "run",
+            "table1",
+            "--dir",
+            str(work / "runs"),
+            f"protocol.scenes_root={args['scenes.root']}",
+            f"protocol.gt_root={args['scenes.root']}",
+            f"protocol.ckpt_path={args['ckpt_path']}",
+            f"protocol.test_overrides=[{tests}]",
+            "++protocol.fusion.thres_view=0",
+            "++protocol.fusion.conf=0.0",
+        ],
+        named,
+    )
 
 
 def _collect(work: Path, inp: dict, fault: str):
@@ -154,8 +179,9 @@ def _collect(work: Path, inp: dict, fault: str):
     (job / ".hydra").mkdir(parents=True)
     (sweep / "multirun.yaml").write_text("{}\n")
     (job / ".hydra" / "overrides.yaml").write_text("- +protocol=dtu\n")
-    record = json.dumps({"status": "ok", "metrics": {"acc": 0.3, "comp": 0.3, "overall": 0.3},
-                         "synthetic": False})
+    record = json.dumps(
+        {"status": "ok", "metrics": {"acc": 0.3, "comp": 0.3, "overall": 0.3}, "synthetic": False}
+    )
     named = job / "eval.json"
     named.write_text(record)
     if fault == "missing":
@@ -163,20 +189,31 @@ def _collect(work: Path, inp: dict, fault: str):
     elif fault == "truncated":
         truncate(named)
     elif fault == "nan":
-        named.write_text(record.replace("0.3, \"comp\"", "NaN, \"comp\""))
+        named.write_text(record.replace('0.3, "comp"', 'NaN, "comp"'))
     else:  # a job folder where a multirun folder belongs
         named = sweep = job
     return "gcmvs.experiments", ["collect", "table1", str(sweep), "--out", str(work / "tables")], named
 
 
-COMMANDS = {"test": _test, "fusion": _fusion, "evaluate-dtu": _dtu, "evaluate-blendedmvs": _blendedmvs,
-            "evaluate-tnt": _tnt, "experiments-run": _run, "experiments-collect": _collect}
+COMMANDS = {
+    "test": _test,
+    "fusion": _fusion,
+    "evaluate-dtu": _dtu,
+    "evaluate-blendedmvs": _blendedmvs,
+    "evaluate-tnt": _tnt,
+    "experiments-run": _run,
+    "experiments-collect": _collect,
+}
 # experiments run goes through gcmvs.test's readers (the cases above) in a job of its own (two more processes
 # per case): two of its faults, one in the checkpoint and one in the scenes, show that the job's error line
 # reaches the table's command
 RUN_FAULTS = ("missing", "nan")
-CASES = [(command, fault) for command in COMMANDS for fault in FAULTS
-         if command != "experiments-run" or fault in RUN_FAULTS]
+CASES = [
+    (command, fault)
+    for command in COMMANDS
+    for fault in FAULTS
+    if command != "experiments-run" or fault in RUN_FAULTS
+]
 
 
 @pytest.fixture(scope="module")

@@ -17,10 +17,15 @@ from gcmvs.experiments.tables import load_tables
 from gcmvs.fusion.__main__ import _parser as fusion_parser
 from gcmvs.models.reference import _parser as reference_parser
 
-PARSERS = {"gcmvs.fusion": fusion_parser, "gcmvs.evaluate": evaluate_parser,
-           "gcmvs.experiments": lambda: experiments_parser(load_tables()),
-           "gcmvs.data.synthetic": synthetic_parser, "gcmvs.models.reference": reference_parser,
-           "gcmvs.experiments.studies": studies_parser, "gcmvs.demo": demo_parser}
+PARSERS = {
+    "gcmvs.fusion": fusion_parser,
+    "gcmvs.evaluate": evaluate_parser,
+    "gcmvs.experiments": lambda: experiments_parser(load_tables()),
+    "gcmvs.data.synthetic": synthetic_parser,
+    "gcmvs.models.reference": reference_parser,
+    "gcmvs.experiments.studies": studies_parser,
+    "gcmvs.demo": demo_parser,
+}
 
 
 def _parsers(parser: argparse.ArgumentParser):

@@ -110,8 +110,9 @@ def remap(img, u, v):
     ).astype(np.float64)
 
 
-def naive(depth, K, E, srcd, Ks, Es, pixel_thresh, depth_thresh, sampler=bilinear, count_invalid=True,
-          gaps=None):
+def naive(
+    depth, K, E, srcd, Ks, Es, pixel_thresh, depth_thresh, sampler=bilinear, count_invalid=True, gaps=None
+):
     """Returns (count, judged views) [B, H, W]; count_invalid=False keeps views landing on valid GT only.
     ``gaps``: a list that receives the distances of PDE and RDD to their thresholds, ``[B, M, H, W]`` each."""
     B, M, H, W = srcd.shape
@@ -135,8 +136,9 @@ def naive(depth, K, E, srcd, Ks, Es, pixel_thresh, depth_thresh, sampler=bilinea
                 rdd = np.abs(X2_ref[2] - d) / d
             inconsistent = (pde > pixel_thresh) | (rdd > depth_thresh)
             if gaps is not None:
-                gaps.append((np.abs(pde - pixel_thresh).reshape(H, W),
-                             np.abs(rdd - depth_thresh).reshape(H, W)))
+                gaps.append(
+                    (np.abs(pde - pixel_thresh).reshape(H, W), np.abs(rdd - depth_thresh).reshape(H, W))
+                )
             view = np.ones(H * W, bool)
             if not count_invalid:
                 valid = sampler((srcd[b, j] > 0).astype(float), u.reshape(H, W), v.reshape(H, W)).ravel()

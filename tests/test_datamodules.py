@@ -55,20 +55,40 @@ def bld_root(tmp_path_factory) -> Path:
 
 
 def dtu(root: Path, **kwargs) -> DTUDataModule:
-    args = {"train_scans": [1, 2], "val_scans": [3], "num_views_net": 3, "num_gc_views": 4, "lights": [0, 3],
-            "val_lights": [3], "batch_size": 2, **LOADER, **kwargs}
+    args = {
+        "train_scans": [1, 2],
+        "val_scans": [3],
+        "num_views_net": 3,
+        "num_gc_views": 4,
+        "lights": [0, 3],
+        "val_lights": [3],
+        "batch_size": 2,
+        **LOADER,
+        **kwargs,
+    }
     return DTUDataModule(root, **args)
 
 
-def fake_trainer(rank: int = 0, world: int = 1, epoch: int = 0, processed: int = 0, per_epoch: int = 1,
-                 distributed_sampler: bool = False) -> SimpleNamespace:
+def fake_trainer(
+    rank: int = 0,
+    world: int = 1,
+    epoch: int = 0,
+    processed: int = 0,
+    per_epoch: int = 1,
+    distributed_sampler: bool = False,
+) -> SimpleNamespace:
     """The attributes of a Trainer the DataModules read (rank, world, progress counters)."""
     progress = SimpleNamespace(current=SimpleNamespace(processed=processed))
     return SimpleNamespace(
-        global_rank=rank, world_size=world, current_epoch=epoch, num_training_batches=per_epoch,
+        global_rank=rank,
+        world_size=world,
+        current_epoch=epoch,
+        num_training_batches=per_epoch,
         fit_loop=SimpleNamespace(epoch_loop=SimpleNamespace(batch_progress=progress)),
-        _accelerator_connector=SimpleNamespace(use_distributed_sampler=distributed_sampler,
-                                               is_distributed=world > 1))
+        _accelerator_connector=SimpleNamespace(
+            use_distributed_sampler=distributed_sampler, is_distributed=world > 1
+        ),
+    )
 
 
 def sample_ids(loader, dataset) -> list[tuple]:
@@ -85,12 +105,29 @@ def test_dtu_batches_and_view_counts(dtu_root):
     dm = dtu(dtu_root)
     assert dm.train_dataset is None and dm.val_dataset is None  # nothing built before setup
     assert (dm.metrics, dm.num_views_net, dm.num_gc_views, dm.num_views, dm.val_num_views_net) == (
-        "dtu", 3, 4, 5, 5)
+        "dtu",
+        3,
+        4,
+        5,
+        5,
+    )
     dm.setup("fit")
     assert len(dm.train_dataset) == 2 * VIEWS * 2 and len(dm.val_dataset) == VIEWS
     batch = next(iter(dm.train_dataloader()))
-    assert set(batch) >= {"imgs", "intrinsics", "extrinsics", "depth_values", "depth_interval", "depth",
-                          "mask", "src_depths", "view_ids", "scan", "ref_view", "light"}
+    assert set(batch) >= {
+        "imgs",
+        "intrinsics",
+        "extrinsics",
+        "depth_values",
+        "depth_interval",
+        "depth",
+        "mask",
+        "src_depths",
+        "view_ids",
+        "scan",
+        "ref_view",
+        "light",
+    }
     assert batch["imgs"].shape == (2, 3, 3, H, W)  # [B, N, 3, H, W]
     assert batch["intrinsics"].shape == (2, 5, 3, 3) and batch["extrinsics"].shape == (2, 5, 4, 4)
     assert batch["view_ids"].shape == (2, 5) and batch["depth_values"].shape == (2, 192)
@@ -134,7 +171,11 @@ def test_loader_settings(dtu_root):
     assert isinstance(train, ResumableDataLoader) and isinstance(train.sampler, ShardedSampler)
     assert train.drop_last and train.worker_init_fn is seed_worker and val.worker_init_fn is seed_worker
     assert (train.sampler.shuffle, train.sampler.drop_last, val.sampler.shuffle, val.sampler.drop_last) == (
-        True, True, False, False)
+        True,
+        True,
+        False,
+        False,
+    )
     assert train.pin_memory == torch.cuda.is_available() and not train.persistent_workers  # auto; 0 workers
     unpinned = dtu(dtu_root, pin_memory=False)
     unpinned.setup("fit")
@@ -166,8 +207,10 @@ def test_two_ranks_shard_train_and_val(dtu_root):
         dm = dtu(dtu_root, train_scans=[1], lights=[3], batch_size=1)  # 9 training and 9 validation samples
         dm.trainer = fake_trainer(rank=rank, world=2)
         dm.setup("fit")
-        shards[rank] = (sample_ids(dm.train_dataloader(), dm.train_dataset),
-                        sample_ids(dm.val_dataloader(), dm.val_dataset))
+        shards[rank] = (
+            sample_ids(dm.train_dataloader(), dm.train_dataset),
+            sample_ids(dm.val_dataloader(), dm.val_dataset),
+        )
     (train0, val0), (train1, val1) = shards[0], shards[1]
     assert len(train0) == len(train1) == 4 and not set(train0) & set(train1)  # equal lengths, tail dropped
     assert len(set(train0 + train1)) == 8
@@ -211,7 +254,12 @@ def test_resumable_loader_round_trip(dtu_root):
     dm.trainer = fake_trainer(epoch=1, processed=5, per_epoch=per_epoch)  # 5 batches of epoch 1 trained
     state = loader.state_dict()
     assert (state["epoch"], state["batches"], state["seed"], state["world_size"], state["batch_size"]) == (
-        1, 5, 3, 1, 2)
+        1,
+        5,
+        3,
+        1,
+        2,
+    )
     dm.trainer = fake_trainer(epoch=1, processed=per_epoch, per_epoch=per_epoch)
     assert (loader.state_dict()["epoch"], loader.state_dict()["batches"]) == (2, 0)  # at the epoch's end
 
@@ -252,10 +300,19 @@ def test_lightning_fit_checkpoints_and_resumes_the_data_order(dtu_root, tmp_path
     """A run killed after a periodic checkpoint at step 3 resumes with the batches the full run saw next."""
 
     def trainer(callbacks=()) -> L.Trainer:
-        return L.Trainer(accelerator="cpu", devices=1, max_steps=6, limit_val_batches=0, logger=False,
-                         callbacks=list(callbacks), enable_checkpointing=bool(callbacks),
-                         enable_progress_bar=False, enable_model_summary=False, use_distributed_sampler=False,
-                         default_root_dir=tmp_path)
+        return L.Trainer(
+            accelerator="cpu",
+            devices=1,
+            max_steps=6,
+            limit_val_batches=0,
+            logger=False,
+            callbacks=list(callbacks),
+            enable_checkpointing=bool(callbacks),
+            enable_progress_bar=False,
+            enable_model_summary=False,
+            use_distributed_sampler=False,
+            default_root_dir=tmp_path,
+        )
 
     full = _Probe()
     every3 = ModelCheckpoint(dirpath=tmp_path / "ckpt", every_n_train_steps=3, save_top_k=-1)
@@ -272,16 +329,34 @@ def test_lightning_fit_checkpoints_and_resumes_the_data_order(dtu_root, tmp_path
 # --- synthetic DataModules and the cache
 def test_synthetic_dtu_generates_once_and_loads_like_dtu(tmp_path):
     cache = tmp_path / "cache"
-    args = {"cache_dir": cache, "scenes": 2, "views": VIEWS, "height": H, "width": W, "generator_seed": 7,
-            "num_views_net": 3, "num_gc_views": 8, "lights": [2], "batch_size": 3, **LOADER}
+    args = {
+        "cache_dir": cache,
+        "scenes": 2,
+        "views": VIEWS,
+        "height": H,
+        "width": W,
+        "generator_seed": 7,
+        "num_views_net": 3,
+        "num_gc_views": 8,
+        "lights": [2],
+        "batch_size": 3,
+        **LOADER,
+    }
     dm = SyntheticDTUDataModule(**args)
     assert not cache.exists()  # the constructor writes nothing
     assert (dm.train_scans, dm.val_scans, dm.metrics) == (["scan1"], ["scan2"], "dtu")
     assert dm.root == cache / synthetic_name("dtu", 2, VIEWS, H, W, 7)
     dm.prepare_data()
     marker = dm.root / cache_module.MARKER
-    assert json.loads(marker.read_text()) == {"fmt": "dtu", "scenes": 2, "views": VIEWS, "height": H,
-                                              "width": W, "seed": 7, "generator_version": GENERATOR_VERSION}
+    assert json.loads(marker.read_text()) == {
+        "fmt": "dtu",
+        "scenes": 2,
+        "views": VIEWS,
+        "height": H,
+        "width": W,
+        "seed": 7,
+        "generator_version": GENERATOR_VERSION,
+    }
     stamp = marker.stat().st_mtime_ns
     dm.setup("fit")
     batch = next(iter(dm.train_dataloader()))
@@ -293,20 +368,37 @@ def test_synthetic_dtu_generates_once_and_loads_like_dtu(tmp_path):
     other = SyntheticDTUDataModule(**args, val_views="net")
     other.setup("fit")  # no prepare_data: setup ensures the data itself (reused here)
     assert marker.stat().st_mtime_ns == stamp and next(iter(other.val_dataloader()))["imgs"].shape[1] == 3
-    plain = DTUDataModule(dm.root, [1], [2], num_views_net=3, num_gc_views=8, lights=[2], batch_size=3,
-                          **LOADER)
+    plain = DTUDataModule(
+        dm.root, [1], [2], num_views_net=3, num_gc_views=8, lights=[2], batch_size=3, **LOADER
+    )
     plain.setup("fit")
     assert plain.train_dataset.samples == dm.train_dataset.samples
 
-    fresh = SyntheticDTUDataModule(**{**args, "cache_dir": tmp_path / "other", "scenes": 3,
-                                      "train_scans": [1, 3], "val_scans": ["scan2"]})
+    fresh = SyntheticDTUDataModule(
+        **{
+            **args,
+            "cache_dir": tmp_path / "other",
+            "scenes": 3,
+            "train_scans": [1, 3],
+            "val_scans": ["scan2"],
+        }
+    )
     fresh.setup("validate")  # a fresh cache: setup alone generates
     assert fresh.val_scans == ["scan2"] and {s[0] for s in fresh.val_dataset.samples} == {"scan2"}
 
 
 def test_synthetic_blendedmvs(tmp_path):
-    dm = SyntheticBlendedMVSDataModule(cache_dir=tmp_path, scenes=2, views=8, height=H, width=W,
-                                       num_views_net=3, num_gc_views=5, batch_size=2, **LOADER)
+    dm = SyntheticBlendedMVSDataModule(
+        cache_dir=tmp_path,
+        scenes=2,
+        views=8,
+        height=H,
+        width=W,
+        num_views_net=3,
+        num_gc_views=5,
+        batch_size=2,
+        **LOADER,
+    )
     assert (dm.metrics, dm.num_views, dm.val_num_views_net) == ("blendedmvs", 6, 3)
     dm.prepare_data()
     dm.setup("fit")
@@ -320,14 +412,21 @@ def test_synthetic_blendedmvs(tmp_path):
 
 
 def test_blendedmvs_datamodule_on_a_real_layout(bld_root, tmp_path):
-    dm = BlendedMVSDataModule(bld_root, batch_size=1, num_views_net=4, num_gc_views=3, val_views="all",
-                              **LOADER)
+    dm = BlendedMVSDataModule(
+        bld_root, batch_size=1, num_views_net=4, num_gc_views=3, val_views="all", **LOADER
+    )
     dm.setup("fit")
     assert dm.train_scenes == (bld_root / "training_list.txt").read_text().split()
     assert next(iter(dm.val_dataloader()))["imgs"].shape == (1, 4, 3, H, W)  # V = 4 either way
     (tmp_path / "mine.txt").write_text("\n".join(dm.train_scenes + dm.val_scenes))
-    both = BlendedMVSDataModule(bld_root, train_list=tmp_path / "mine.txt", val_list="validation_list.txt",
-                                num_views_net=2, num_gc_views=0, **LOADER)  # absolute and relative lists
+    both = BlendedMVSDataModule(
+        bld_root,
+        train_list=tmp_path / "mine.txt",
+        val_list="validation_list.txt",
+        num_views_net=2,
+        num_gc_views=0,
+        **LOADER,
+    )  # absolute and relative lists
     both.setup("fit")
     assert len(both.train_dataset) == 16 and len(both.train_dataset.samples[0][2]) == 1
 
@@ -349,8 +448,16 @@ print("PATH", cache.ensure_synthetic(sys.argv[1], "dtu", 1, 3, 64, 80, 0))
 def test_concurrent_ensure_synthetic_generates_once(tmp_path):
     cache = tmp_path / "cache"
     start = time.time() + 3.0
-    procs = [subprocess.Popen([sys.executable, "-c", _RACER, str(cache), str(start)], cwd=tmp_path,
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", _RACER, str(cache), str(start)],
+            cwd=tmp_path,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for _ in range(2)
+    ]
     outs = [p.communicate(timeout=120) for p in procs]
     assert [p.returncode for p in procs] == [0, 0], [err for _, err in outs]
     paths = {line.split(" ", 1)[1] for out, _ in outs for line in out.splitlines() if line.startswith("PATH")}
@@ -449,21 +556,38 @@ def test_unset_root(root):
     with pytest.raises(DatasetLayoutError) as err:
         DTUDataModule(root, [1], [2])
     message = str(err.value)
-    for part in ("data.root: not set", "Cameras/pair.txt", "Cameras/train/", "Rectified/", "Depths_raw/",
-                 "dtu_training", "python -m gcmvs.data.synthetic --format dtu --out DIR"):
+    for part in (
+        "data.root: not set",
+        "Cameras/pair.txt",
+        "Cameras/train/",
+        "Rectified/",
+        "Depths_raw/",
+        "dtu_training",
+        "python -m gcmvs.data.synthetic --format dtu --out DIR",
+    ):
         assert part in message, part
     with pytest.raises(DatasetLayoutError) as err:
         BlendedMVSDataModule(root)
-    for part in ("data.root: not set", "{scene}/blended_images/", "{scene}/cams/",
-                 "{scene}/rendered_depth_maps/", "data.train_list",
-                 "python -m gcmvs.data.synthetic --format blendedmvs --out DIR"):
+    for part in (
+        "data.root: not set",
+        "{scene}/blended_images/",
+        "{scene}/cams/",
+        "{scene}/rendered_depth_maps/",
+        "data.train_list",
+        "python -m gcmvs.data.synthetic --format blendedmvs --out DIR",
+    ):
         assert part in str(err.value), part
 
 
 def test_bad_roots(tmp_path, dtu_root):
-    cases = [(tmp_path / "nowhere", "no such folder"), (tmp_path / "file.txt", "not a folder"),
-             (tmp_path / "empty", "not the DTU training layout, missing Cameras/pair.txt, Cameras/train/, "
-                                  "Rectified/, Depths_raw/")]
+    cases = [
+        (tmp_path / "nowhere", "no such folder"),
+        (tmp_path / "file.txt", "not a folder"),
+        (
+            tmp_path / "empty",
+            "not the DTU training layout, missing Cameras/pair.txt, Cameras/train/, Rectified/, Depths_raw/",
+        ),
+    ]
     (tmp_path / "file.txt").write_text("x")
     (tmp_path / "empty").mkdir()
     for root, problem in cases:
@@ -515,25 +639,32 @@ def test_malformed_files_fail_at_setup(tmp_path):
 
 
 def test_bad_arguments(dtu_root, tmp_path):
-    cases = [({"val_views": "some"}, "data.val_views must be one of 'all', 'net'"),
-             ({"batch_size": 0}, "data.batch_size must be an integer >= 1"),
-             ({"num_views_net": 1}, "data.num_views_net must be an integer >= 2"),
-             ({"num_workers": -1}, "data.num_workers"), ({"seed": -3}, "data.seed"),
-             ({"lights": [0, 0]}, "data.lights lists a light more than once"),
-             ({"train_scans": ["x"]}, "data.train_scans: 'x' is not a DTU scan"),
-             ({"val_scans": []}, "data.val_scans must not be empty"),
-             ({"pin_memory": "yes"}, "data.pin_memory must be true, false or null"),
-             ({"interval_scale": 0}, "data.interval_scale must be a number > 0")]
+    cases = [
+        ({"val_views": "some"}, "data.val_views must be one of 'all', 'net'"),
+        ({"batch_size": 0}, "data.batch_size must be an integer >= 1"),
+        ({"num_views_net": 1}, "data.num_views_net must be an integer >= 2"),
+        ({"num_workers": -1}, "data.num_workers"),
+        ({"seed": -3}, "data.seed"),
+        ({"lights": [0, 0]}, "data.lights lists a light more than once"),
+        ({"train_scans": ["x"]}, "data.train_scans: 'x' is not a DTU scan"),
+        ({"val_scans": []}, "data.val_scans must not be empty"),
+        ({"pin_memory": "yes"}, "data.pin_memory must be true, false or null"),
+        ({"interval_scale": 0}, "data.interval_scale must be a number > 0"),
+    ]
     for kwargs, message in cases:
         with pytest.raises(ValueError, match=message):
             dtu(dtu_root, **kwargs)
     synthetic = {"cache_dir": tmp_path, "height": H, "width": W}
-    for kwargs, message in [({"views": 8}, r"data.views=8: the generated pair files list 7 sources per view, "
-                                           r"fewer than the 8 needed"),
-                            ({"train_scans": [1, 4]},
-                             r"data.train_scans: \['scan4'\] not among the generated"),
-                            ({"width": 96}, "data.height, data.width: DTU layouts need"),
-                            ({"cache_dir": None}, "data.cache_dir must be set")]:
+    for kwargs, message in [
+        (
+            {"views": 8},
+            r"data.views=8: the generated pair files list 7 sources per view, "
+            r"fewer than the 8 needed",
+        ),
+        ({"train_scans": [1, 4]}, r"data.train_scans: \['scan4'\] not among the generated"),
+        ({"width": 96}, "data.height, data.width: DTU layouts need"),
+        ({"cache_dir": None}, "data.cache_dir must be set"),
+    ]:
         with pytest.raises(ValueError, match=message):
             SyntheticDTUDataModule(**{**synthetic, **kwargs})
     with pytest.raises(ValueError, match="validation_list.txt needs at least 2 scenes"):

@@ -59,8 +59,10 @@ def make_dtu(root: Path, *, num_views: int = 5, width: int = 160, lights=(0, 1),
     write_pair(root / "Cameras" / "pair.txt", pairs or _ring_pairs(num_views))
     for v in range(num_views):
         k = np.array([[50.0 + v, 0.1, width / 8 + 0.25], [0, 52.0, height / 8 + 0.5], [0, 0, 1]])
-        write_cam(root / "Cameras" / "train" / f"{v:08d}_cam.txt",
-                  Camera(_extrinsic(v), k, depth_min=425.0, depth_interval=2.5))
+        write_cam(
+            root / "Cameras" / "train" / f"{v:08d}_cam.txt",
+            Camera(_extrinsic(v), k, depth_min=425.0, depth_interval=2.5),
+        )
     y, x = np.mgrid[0:height, 0:width]
     for scan in scans:
         images, gt = root / "Rectified" / f"scan{scan}_train", root / "Depths_raw" / f"scan{scan}"
@@ -109,8 +111,9 @@ def test_dtu_sample_matches_naive_pipeline(tmp_path):
 
     k = sample["intrinsics"]
     assert k.shape == (3, 3, 3) and k.dtype == torch.float32
-    np.testing.assert_allclose(k[0].numpy(), [[4 * 51.0, 0.4, width / 2 + 1], [0, 208, height / 2 + 2],
-                                              [0, 0, 1]])
+    np.testing.assert_allclose(
+        k[0].numpy(), [[4 * 51.0, 0.4, width / 2 + 1], [0, 208, height / 2 + 2], [0, 0, 1]]
+    )
     # Error model: the file's float64 values as float32: eps/2 relative (≈ 6e-8) of entries ≤ ~100: ≤ 6e-6.
     np.testing.assert_allclose(sample["extrinsics"][2].numpy(), _extrinsic(3), atol=1e-5)
 
@@ -226,8 +229,11 @@ def test_dtu_errors_name_the_file(tmp_path):
         ds[4]  # view 0 as the source of view 4
 
     (images / "rect_004_0_r5000.png").unlink()
-    with pytest.raises(MVSFormatError, match=r"pair\.txt: 1 listed view id\(s\) have no image file in "
-                                             r".*scan1_train.*: 3 \(view 3"):
+    with pytest.raises(
+        MVSFormatError,
+        match=r"pair\.txt: 1 listed view id\(s\) have no image file in "
+        r".*scan1_train.*: 3 \(view 3",
+    ):
         DTUTrainDataset(tmp_path, [1], lights=[0], num_gc_views=2)
     with pytest.raises(FileNotFoundError, match="scan9_train"):
         DTUTrainDataset(tmp_path, [9], lights=[0], num_gc_views=2)
@@ -299,16 +305,24 @@ def test_blended_min_max_line_and_errors(tmp_path):
     assert ds[0]["eval_interval"].item() == pytest.approx(6.4 / 128)
 
     write_pfm(tmp_path / "s" / "rendered_depth_maps" / "00000001.pfm", np.ones((48, 60), np.float32))
-    with pytest.raises(MVSFormatError, match=r"00000001\.pfm: depth map is 60x48, the image 00000001\.jpg "
-                                             r"is 64x48"):
+    with pytest.raises(
+        MVSFormatError,
+        match=r"00000001\.pfm: depth map is 60x48, the image 00000001\.jpg "
+        r"is 64x48",
+    ):
         ds[0]
     write_pfm(tmp_path / "s" / "rendered_depth_maps" / "00000003.pfm", np.full((48, 64), 20.0, np.float32))
-    with pytest.raises(MVSFormatError, match=r"00000003\.pfm: reference mask is empty: no depth in "
-                                             r"\[6, 12\.4\]"):
+    with pytest.raises(
+        MVSFormatError,
+        match=r"00000003\.pfm: reference mask is empty: no depth in "
+        r"\[6, 12\.4\]",
+    ):
         ds[3]
     # Cameras are parsed when the dataset is built, so a bad one fails before any sample is drawn.
-    write_cam(tmp_path / "s" / "cams" / "00000002_cam.txt",
-              Camera(np.eye(4), np.eye(3), depth_min=6.0, depth_interval=0.1, depth_num=64))
+    write_cam(
+        tmp_path / "s" / "cams" / "00000002_cam.txt",
+        Camera(np.eye(4), np.eye(3), depth_min=6.0, depth_interval=0.1, depth_num=64),
+    )
     with pytest.raises(MVSFormatError, match=r"00000002_cam\.txt: BlendedMVS camera needs depth_max"):
         BlendedMVSDataset(tmp_path, ["s"], num_views_net=3, num_gc_views=2)
     (tmp_path / "s" / "cams" / "00000001_cam.txt").write_text("extrinsic\n1 0 0\n")
@@ -372,8 +386,12 @@ def test_corrupt_files_name_the_file_also_from_a_worker(tmp_path, how, workers):
     bld = BlendedMVSDataset(tmp_path / "bld", ["s"], num_views_net=3, num_gc_views=2)
     pfm_problem = "truncated" if how == "truncated" else "bad PFM header"
     cases = [  # (dataset, sample index, file to break, what the reader says)
-        (dtu, 0, tmp_path / "dtu" / "Rectified" / "scan1_train" / "rect_002_0_r5000.png",
-         "cannot be decoded"),
+        (
+            dtu,
+            0,
+            tmp_path / "dtu" / "Rectified" / "scan1_train" / "rect_002_0_r5000.png",
+            "cannot be decoded",
+        ),
         (dtu, 0, tmp_path / "dtu" / "Depths_raw" / "scan1" / "depth_map_0002.pfm", pfm_problem),
         (dtu, 0, tmp_path / "dtu" / "Depths_raw" / "scan1" / "depth_visual_0000.png", "cannot be decoded"),
         (bld, 1, tmp_path / "bld" / "s" / "blended_images" / "00000002.jpg", "cannot be decoded"),
@@ -432,8 +450,24 @@ def test_synthetic_scenes_load_end_to_end_with_consistent_geometry(tmp_path, cap
     holes keep the agreement below 1 (BlendedMVS-style orbits more so); a K off by a factor 2 destroys it."""
     from gcmvs.data.synthetic.__main__ import main as synthetic
 
-    synthetic(["--format", "dtu", "--out", str(tmp_path / "dtu"), "--scenes", "1", "--views", "5",
-               "--height", "128", "--width", "160", "--seed", "0"])
+    synthetic(
+        [
+            "--format",
+            "dtu",
+            "--out",
+            str(tmp_path / "dtu"),
+            "--scenes",
+            "1",
+            "--views",
+            "5",
+            "--height",
+            "128",
+            "--width",
+            "160",
+            "--seed",
+            "0",
+        ]
+    )
     ds = DTUTrainDataset(tmp_path / "dtu", [1], num_views_net=3, num_gc_views=4, lights=range(7))
     assert len(ds) == 5 * 7
     sample = ds[8]
@@ -445,10 +479,27 @@ def test_synthetic_scenes_load_end_to_end_with_consistent_geometry(tmp_path, cap
         assert agree > 0.7 and behind < 0.1, (stage, agree, behind)
         assert _geometry_scores(sample, stage, k_factor=0.5)[0] < 0.3
 
-    synthetic(["--format", "blendedmvs", "--out", str(tmp_path / "bld"), "--scenes", "1", "--views", "5",
-               "--height", "64", "--width", "80", "--seed", "0"])
-    ds = BlendedMVSDataset(tmp_path / "bld", tmp_path / "bld" / "training_list.txt", num_views_net=4,
-                           num_gc_views=3)
+    synthetic(
+        [
+            "--format",
+            "blendedmvs",
+            "--out",
+            str(tmp_path / "bld"),
+            "--scenes",
+            "1",
+            "--views",
+            "5",
+            "--height",
+            "64",
+            "--width",
+            "80",
+            "--seed",
+            "0",
+        ]
+    )
+    ds = BlendedMVSDataset(
+        tmp_path / "bld", tmp_path / "bld" / "training_list.txt", num_views_net=4, num_gc_views=3
+    )
     assert len(ds) == 5
     sample = ds[1]
     assert sample["imgs"].shape == (4, 3, 64, 80) and sample["depth_values"].shape == (128,)

@@ -64,8 +64,9 @@ def kdtree_reduction(points: np.ndarray, min_dist: float, seed: int) -> np.ndarr
     return np.sort(order[keep])
 
 
-def matlab_max_dist_cp(targets: np.ndarray, queries: np.ndarray, bb: np.ndarray,
-                       max_dist: float) -> np.ndarray:
+def matlab_max_dist_cp(
+    targets: np.ndarray, queries: np.ndarray, bb: np.ndarray, max_dist: float
+) -> np.ndarray:
     """MaxDistCP.m: 60 mm blocks from BB(1,:), exact 1-NN among the targets of the block ± 60 mm."""
     dist = np.full(len(queries), max_dist)
     blocks = np.floor((bb[1] - bb[0]) / max_dist).astype(int)
@@ -81,8 +82,14 @@ def matlab_max_dist_cp(targets: np.ndarray, queries: np.ndarray, bb: np.ndarray,
     return dist
 
 
-def naive_dtu(points: np.ndarray, gt_root: Path, scan: int, max_dist: float = 20.0,
-              downsample: float | None = 0.2, seed: int = 0) -> dict[str, float]:
+def naive_dtu(
+    points: np.ndarray,
+    gt_root: Path,
+    scan: int,
+    max_dist: float = 20.0,
+    downsample: float | None = 0.2,
+    seed: int = 0,
+) -> dict[str, float]:
     """PointCompareMain.m + ComputeStat_web.m, read straight from the files."""
     stl = np.asarray(o3d.io.read_point_cloud(str(gt_root / f"Points/stl/stl{scan:03d}_total.ply")).points)
     m = scipy.io.loadmat(gt_root / f"ObsMask/ObsMask{scan}_10.mat")
@@ -115,8 +122,9 @@ def naive_bilinear(img: np.ndarray, out_h: int, out_w: int) -> np.ndarray:
             y0, x0 = int(y), int(x)
             y1, x1 = min(y0 + 1, h - 1), min(x0 + 1, w - 1)
             fy, fx = y - y0, x - x0
-            out[r, c] = ((1 - fy) * ((1 - fx) * img[y0, x0] + fx * img[y0, x1])
-                         + fy * ((1 - fx) * img[y1, x0] + fx * img[y1, x1]))
+            out[r, c] = (1 - fy) * ((1 - fx) * img[y0, x0] + fx * img[y0, x1]) + fy * (
+                (1 - fx) * img[y1, x0] + fx * img[y1, x1]
+            )
     return out
 
 
@@ -218,11 +226,14 @@ def test_dense_reduction_equals_naive_loop(monkeypatch):
 @pytest.mark.parametrize("name", ["uniform", "grid", "ball", "coincident and far"])
 def test_pair_bound_is_an_upper_bound(name):
     rng = np.random.default_rng(8)
-    points = {"uniform": lambda: rng.uniform(0, 10, (5000, 3)),
-              "grid": lambda: np.stack(np.meshgrid(*[np.arange(12) * 0.2] * 3), -1).reshape(-1, 3),
-              "ball": lambda: rng.uniform(0, 0.05, (300, 3)),
-              "coincident and far": lambda: np.r_[np.zeros((200, 3)), rng.uniform(0, 1, (500, 3)),
-                                                  [[1e12, -1e12, 3.0]]]}[name]()
+    points = {
+        "uniform": lambda: rng.uniform(0, 10, (5000, 3)),
+        "grid": lambda: np.stack(np.meshgrid(*[np.arange(12) * 0.2] * 3), -1).reshape(-1, 3),
+        "ball": lambda: rng.uniform(0, 0.05, (300, 3)),
+        "coincident and far": lambda: np.r_[
+            np.zeros((200, 3)), rng.uniform(0, 1, (500, 3)), [[1e12, -1e12, 3.0]]
+        ],
+    }[name]()
     n, pairs = len(points), len(cKDTree(points).query_pairs(0.2, output_type="ndarray"))
     tight = dtu._pair_bound(points, 0.2, 0)  # limit 0: the neighbour-cell bound
     loose = dtu._pair_bound(points, 0.2, n * (n - 1) // 2 - 1)  # the 27 Σ n² one where that is below
@@ -345,8 +356,9 @@ def test_mask_voxel_rounding_matches_matlab():
     bb = np.array([[0.0, 0.0, 0.0], [6.0, 1.0, 1.0]])
     # x = 1.0 is voxel index 0.5: MATLAB rounds the 1-based 1.5 up to voxel 2 (0-based 1); rint would give 0
     pts = np.array([[0.99, 0, 0], [1.0, 0, 0], [2.99, 0, 0], [3.0, 0, 0], [2.0, 1.0, 0], [2.0, 0, -1.01]])
-    np.testing.assert_array_equal(dtu.points_in_mask(pts, mask, bb, 2.0),
-                                  [False, True, True, False, False, False])
+    np.testing.assert_array_equal(
+        dtu.points_in_mask(pts, mask, bb, 2.0), [False, True, True, False, False, False]
+    )
 
 
 def test_block_tiling_matches_maxdistcp():
@@ -369,8 +381,10 @@ def test_empty_reconstruction(plane_gt):
 
 def _empty_ply(path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\n"
-                     b"property float z\nend_header\n")
+    path.write_bytes(
+        b"ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\n"
+        b"property float z\nend_header\n"
+    )
     return path
 
 
@@ -440,10 +454,28 @@ def test_find_reconstructions(tmp_path):
 
 
 def test_score_tables(tmp_path):
-    rows = [{"scan": 1, "acc": 0.3, "comp": 0.2, "overall": 0.25, "n_points": 10, "n_points_in_mask": 8,
-             "n_gt_above_plane": 9, "n_nan_dropped": 0},
-            {"scan": 4, "acc": 0.5, "comp": 0.6, "overall": 0.55, "n_points": 20, "n_points_in_mask": 18,
-             "n_gt_above_plane": 19, "n_nan_dropped": 2}]
+    rows = [
+        {
+            "scan": 1,
+            "acc": 0.3,
+            "comp": 0.2,
+            "overall": 0.25,
+            "n_points": 10,
+            "n_points_in_mask": 8,
+            "n_gt_above_plane": 9,
+            "n_nan_dropped": 0,
+        },
+        {
+            "scan": 4,
+            "acc": 0.5,
+            "comp": 0.6,
+            "overall": 0.55,
+            "n_points": 20,
+            "n_points_in_mask": 18,
+            "n_gt_above_plane": 19,
+            "n_nan_dropped": 2,
+        },
+    ]
     write_scores_csv(rows, tmp_path / "s.csv")
     write_scores_markdown(rows, tmp_path / "s.md")
     table = list(csv.reader((tmp_path / "s.csv").open()))
@@ -457,15 +489,25 @@ def test_score_tables(tmp_path):
 
 # --- command line
 def _cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "gcmvs.evaluate", *args], cwd=REPO, capture_output=True,
-                          text=True, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "gcmvs.evaluate", *args], cwd=REPO, capture_output=True, text=True, timeout=120
+    )
 
 
 def test_cli_end_to_end(synthetic_gt, noisy_recon, tmp_path):
     finite = noisy_recon[np.isfinite(noisy_recon).all(axis=1)]  # a PLY with NaN points is refused as corrupt
     _write_ply(tmp_path / "fused" / "mvsnet001_l3.ply", finite)
-    proc = _cli("dtu", "--recon", str(tmp_path / "fused"), "--gt", str(synthetic_gt), "--scans", "1",
-                "--out", str(tmp_path / "scores"))
+    proc = _cli(
+        "dtu",
+        "--recon",
+        str(tmp_path / "fused"),
+        "--gt",
+        str(synthetic_gt),
+        "--scans",
+        "1",
+        "--out",
+        str(tmp_path / "scores"),
+    )
     assert proc.returncode == 0, proc.stderr
     table = list(csv.reader((tmp_path / "scores" / "dtu_scores.csv").open()))
     # the PLY stores float64 points, so the scores equal the in-process ones

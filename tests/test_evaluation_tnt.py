@@ -31,10 +31,19 @@ def _surface(spacing: float = 0.002, size: float = 0.4) -> np.ndarray:
 def crop(tmp_path):
     """Crop volume: the square [0.05, 0.35]^2 in x, y, any z in [-1, 1]."""
     path = tmp_path / "Scene.json"
-    path.write_text(json.dumps({
-        "class_name": "SelectionPolygonVolume", "version_major": 1, "version_minor": 0,
-        "orthogonal_axis": "Z", "axis_min": -1.0, "axis_max": 1.0,
-        "bounding_polygon": [[0.05, 0.05, 0], [0.35, 0.05, 0], [0.35, 0.35, 0], [0.05, 0.35, 0]]}))
+    path.write_text(
+        json.dumps(
+            {
+                "class_name": "SelectionPolygonVolume",
+                "version_major": 1,
+                "version_minor": 0,
+                "orthogonal_axis": "Z",
+                "axis_min": -1.0,
+                "axis_max": 1.0,
+                "bounding_polygon": [[0.05, 0.05, 0], [0.35, 0.05, 0], [0.35, 0.35, 0], [0.05, 0.35, 0]],
+            }
+        )
+    )
     return read_crop(path)
 
 
@@ -117,8 +126,10 @@ def _flat(spacing: float = 0.002, size: float = 0.4) -> np.ndarray:
 def _write_ply(path, points: np.ndarray) -> None:
     """A binary PLY of float32 x, y, z (the layout gcmvs.fusion writes, less the colours)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    header = (f"ply\nformat binary_little_endian 1.0\nelement vertex {len(points)}\nproperty float x\n"
-              "property float y\nproperty float z\nend_header\n")
+    header = (
+        f"ply\nformat binary_little_endian 1.0\nelement vertex {len(points)}\nproperty float x\n"
+        "property float y\nproperty float z\nend_header\n"
+    )
     path.write_bytes(header.encode() + np.asarray(points, "<f4").tobytes())
 
 
@@ -171,9 +182,13 @@ def test_cli_scores_known_shifts(tnt_gt, tmp_path, capsys):
     assert meeting[1] == pytest.approx(100 * (0.15 + np.sqrt(0.75) * TAU) / crop_width, abs=2.0)
     np.testing.assert_allclose(mean, [(b + m) / 2 for b, m in zip(barn, meeting, strict=True)], atol=1e-3)
     # the same numbers as scoring the files in process with the alignment applied
-    expected = evaluate_tnt(read_points(tmp_path / "fused" / "Meetingroom.ply"),
-                            read_points(gt_root / "Meetingroom" / "Meetingroom.ply"), TAU,
-                            read_crop(gt_root / "Meetingroom" / "Meetingroom.json"), trans)
+    expected = evaluate_tnt(
+        read_points(tmp_path / "fused" / "Meetingroom.ply"),
+        read_points(gt_root / "Meetingroom" / "Meetingroom.ply"),
+        TAU,
+        read_crop(gt_root / "Meetingroom" / "Meetingroom.json"),
+        trans,
+    )
     assert meeting[2] == pytest.approx(100 * expected["fscore"], abs=1e-4)
     assert int(table[2][5]) == expected["n_points"] and int(table[2][6]) == expected["n_gt"]
     markdown = (tmp_path / "s" / "tnt_scores.md").read_text()
@@ -207,8 +222,16 @@ def test_cli_errors_name_the_file(tnt_gt, tmp_path, capsys):
 
     def fails(*args: str) -> str:
         with pytest.raises(SystemExit) as exit_info:
-            _evaluate("tnt", "--recon", str(tmp_path / "fused"), "--gt", str(gt_root), "--out",
-                      str(tmp_path / "s"), *args)
+            _evaluate(
+                "tnt",
+                "--recon",
+                str(tmp_path / "fused"),
+                "--gt",
+                str(gt_root),
+                "--out",
+                str(tmp_path / "s"),
+                *args,
+            )
         err = capsys.readouterr().err
         assert exit_info.value.code == 1 and err.startswith("gcmvs.evaluate: error: ")
         assert err.strip().count("\n") == 0
@@ -256,8 +279,16 @@ def submission_inputs(tmp_path):
 
 
 def _package(tmp_path, *args: str) -> None:
-    _evaluate("tnt-package", "--fused", str(tmp_path / "fused"), "--depth", str(tmp_path / "depth"),
-              "--out", str(tmp_path / "submission"), *args)
+    _evaluate(
+        "tnt-package",
+        "--fused",
+        str(tmp_path / "fused"),
+        "--depth",
+        str(tmp_path / "depth"),
+        "--out",
+        str(tmp_path / "submission"),
+        *args,
+    )
 
 
 def _package_fails(tmp_path, capsys, *args: str) -> str:
@@ -284,7 +315,7 @@ def test_package_round_trip(submission_inputs, capsys):
         assert len(lines) == 5 * len(extrinsics)
         for v, e in enumerate(extrinsics):
             assert lines[5 * v].split() == [str(v), str(v), str(v + 1)]
-            pose = np.array([[float(x) for x in row.split()] for row in lines[5 * v + 1:5 * v + 5]])
+            pose = np.array([[float(x) for x in row.split()] for row in lines[5 * v + 1 : 5 * v + 5]])
             np.testing.assert_allclose(pose, np.linalg.inv(e), atol=1e-7)
     # packaging again is a no-op
     _package(tmp_path, "--scenes", "Family", "Horse")
@@ -340,8 +371,9 @@ def _naive_icp(source, target, threshold: float) -> tuple[np.ndarray, int]:
     transform, iterations = np.eye(4), 0
     before = reg.evaluate_registration(source, target, threshold, transform)
     while iterations < 30:
-        after = reg.registration_icp(source, target, threshold, transform, estimation,
-                                     reg.ICPConvergenceCriteria(max_iteration=1))
+        after = reg.registration_icp(
+            source, target, threshold, transform, estimation, reg.ICPConvergenceCriteria(max_iteration=1)
+        )
         transform, iterations = np.asarray(after.transformation), iterations + 1
         if abs(after.fitness - before.fitness) < 1e-6 and abs(after.inlier_rmse - before.inlier_rmse) < 20:
             break
@@ -354,8 +386,9 @@ def _naive_refinement(points, gt, tau, crop, init, icp) -> tuple[np.ndarray, lis
     and downsample the GT, ICP from the identity, chain (the clouds here are far below the 4e6-point cap)."""
     transform, counts = init, []
     for voxel, threshold in ((tau, 80 * tau), (tau / 2, 20 * tau), (None, 2 * tau)):
-        source = crop.crop_point_cloud(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points)).transform(
-            transform))
+        source = crop.crop_point_cloud(
+            o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points)).transform(transform)
+        )
         target = crop.crop_point_cloud(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(gt)))
         if voxel is not None:
             source, target = source.voxel_down_sample(voxel), target.voxel_down_sample(voxel)
@@ -379,9 +412,14 @@ def test_refinement_stops_as_the_toolbox_does(crop):
     reg = o3d.pipelines.registration
 
     def fixed_20(source, target, threshold):
-        result = reg.registration_icp(source, target, threshold, np.eye(4),
-                                      reg.TransformationEstimationPointToPoint(True),
-                                      reg.ICPConvergenceCriteria(max_iteration=20))
+        result = reg.registration_icp(
+            source,
+            target,
+            threshold,
+            np.eye(4),
+            reg.TransformationEstimationPointToPoint(True),
+            reg.ICPConvergenceCriteria(max_iteration=20),
+        )
         return np.asarray(result.transformation), 20
 
     fixed, _ = _naive_refinement(recon, gt, TAU, crop, np.eye(4), fixed_20)
@@ -420,8 +458,9 @@ def test_trajectory_alignment(tmp_path):
     video = np.tile(np.eye(4), (1700, 1, 1))
     frames = rng.choice(1700, 40, replace=False)
     video[frames] = reference
-    np.testing.assert_allclose(align_trajectory(video, reference, gt_trans, mapping=frames), gt_trans,
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        align_trajectory(video, reference, gt_trans, mapping=frames), gt_trans, atol=1e-9
+    )
     with pytest.raises(ValueError, match="no frame mapping"):
         align_trajectory(video, reference, gt_trans)
     with pytest.raises(ValueError, match="the log has 39 poses, the reference trajectory 40"):
@@ -460,8 +499,9 @@ def test_cli_official_layout_and_names(tnt_gt, tmp_path, capsys):
     err = fails("--recon", str(gt_root / "Barn"), "--gt", str(gt_root))
     assert "is the ground-truth file" in err and "Barn.ply" in err
     os.link(gt_root / "Barn" / "Barn.ply", tmp_path / "linked.ply")
-    assert "is the ground-truth file" in fails("--recon", str(tmp_path / "linked.ply"), "--scene", "Barn",
-                                               "--gt", str(gt_root))
+    assert "is the ground-truth file" in fails(
+        "--recon", str(tmp_path / "linked.ply"), "--scene", "Barn", "--gt", str(gt_root)
+    )
     # names not found: what was looked for, and what is there
     err = fails("--recon", str(tmp_path / "fused"), "--gt", str(gt_root), "--scenes", "Truck")
     assert "looked for Truck.ply; found Barn.ply" in err
@@ -478,8 +518,18 @@ def test_cli_outputs_curves_and_transform(tnt_gt, tmp_path, capsys):
     rng = np.random.default_rng(4)
     recon = _flat() + [0, 0, 2 * TAU] + rng.normal(0, 0.5 * TAU, _flat().shape)
     _write_recon(tmp_path / "fused" / "Barn.ply", recon, trans)
-    _evaluate("tnt", "--recon", str(tmp_path / "fused"), "--gt", str(gt_root), "--scene", "Barn", "--refine",
-              "--out", str(tmp_path / "s"))
+    _evaluate(
+        "tnt",
+        "--recon",
+        str(tmp_path / "fused"),
+        "--gt",
+        str(gt_root),
+        "--scene",
+        "Barn",
+        "--refine",
+        "--out",
+        str(tmp_path / "s"),
+    )
     capsys.readouterr()
     out = tmp_path / "s"
     refined = np.loadtxt(out / "Barn_refined_trans.txt")
@@ -520,8 +570,15 @@ def test_cli_trajectory_alignment_of_an_own_sfm(tnt_gt, tmp_path, capsys):
     write_log(tmp_path / "Barn.log", list(np.linalg.inv(user)))
     colmap = apply_transform(np.linalg.inv(trans), _flat())
     _write_ply(tmp_path / "fused" / "Barn.ply", apply_transform(own, colmap))
-    args = ("tnt", "--recon", str(tmp_path / "fused" / "Barn.ply"), "--gt", str(gt_root / "Barn"), "--traj",
-            str(tmp_path / "Barn.log"))
+    args = (
+        "tnt",
+        "--recon",
+        str(tmp_path / "fused" / "Barn.ply"),
+        "--gt",
+        str(gt_root / "Barn"),
+        "--traj",
+        str(tmp_path / "Barn.log"),
+    )
     _evaluate(*args, "--out", str(tmp_path / "ransac"))
     _evaluate(*args, "--refine", "--out", str(tmp_path / "s"))
     capsys.readouterr()
@@ -542,8 +599,16 @@ def test_dense_cluster_of_coincident_points(tnt_gt, tmp_path, capsys):
     # 300 000 copies of one point inside the crop beside the sheet: one τ/2 voxel, scored as one point
     cluster = np.vstack([_flat(), np.tile([[0.2, 0.2, 0.3]], (300_000, 1))])
     _write_recon(tmp_path / "fused" / "Barn.ply", cluster, trans)
-    _evaluate("tnt", "--recon", str(tmp_path / "fused"), "--gt", str(gt_root), "--refine", "--out",
-              str(tmp_path / "s"))
+    _evaluate(
+        "tnt",
+        "--recon",
+        str(tmp_path / "fused"),
+        "--gt",
+        str(gt_root),
+        "--refine",
+        "--out",
+        str(tmp_path / "s"),
+    )
     capsys.readouterr()
     row = list(csv.reader((tmp_path / "s" / "tnt_scores.csv").open()))[1]
     assert int(row[5]) == int(row[6]) + 1 and float(row[3]) == 100.0

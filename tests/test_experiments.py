@@ -25,8 +25,14 @@ TABLES = {"table1", "table2", "tnt", "table3", "table4", "table5", "table6", "di
 
 def _cli(args: list[str], cwd: Path, timeout: float = 600) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    return subprocess.run([sys.executable, "-m", "gcmvs.experiments", *args], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "gcmvs.experiments", *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def _rows(path: Path) -> list[dict]:
@@ -74,8 +80,10 @@ def test_paper_tables_are_complete_and_match_the_sweeps():
 # --- the paper's LaTeX tables, parsed here, against every number of paper_tables.yaml
 
 PAPER_DIR = Path(__file__).resolve().parents[2] / "shared" / "paper"
-_UNWRAP = re.compile(r"\\(?:textbf|underline|textcolor\{\w+\}|multirow\{\d+\}\{\*\}|parbox\[t\]\{\w+\}|"
-                     r"rotatebox\[origin=c\]\{90\}|multicolumn\{\d+\}\{\w\})\{([^{}]*)\}")
+_UNWRAP = re.compile(
+    r"\\(?:textbf|underline|textcolor\{\w+\}|multirow\{\d+\}\{\*\}|parbox\[t\]\{\w+\}|"
+    r"rotatebox\[origin=c\]\{90\}|multicolumn\{\d+\}\{\w\})\{([^{}]*)\}"
+)
 _NUMBER = re.compile(r"-?\d+(?:\.\d+)?")
 
 
@@ -99,7 +107,7 @@ def _latex_tables(text: str) -> dict[str, list[list[str]]]:
     """``{label: data rows}`` of every tabular of the paper: the rows with a number in them, cells cleaned."""
     tables = {}
     for match in re.finditer(r"\\begin\{tabular\}\{[^}]*\}(.*?)\\end\{tabular\}", text, re.S):
-        label = re.search(r"\\label\{([^}]*)\}", text[match.end():]).group(1)
+        label = re.search(r"\\label\{([^}]*)\}", text[match.end() :]).group(1)
         rows = []
         for line in match.group(1).split("\\\\"):
             line = re.sub(r"\\(?:toprule|midrule|bottomrule)|\\cmidrule\{[^}]*\}", "", line)
@@ -128,11 +136,16 @@ def test_paper_tables_equal_the_papers_latex():
         pytest.skip(f"the paper's LaTeX source is not here ({paper}): nothing to compare the tables with")
     latex = _latex_tables(paper.read_text())
     tables = load_tables()
-    where = {"table1": "Table:DTU-model-comparison", "table2": "table:quantitative-comparison-on-blended",
-             "tnt": "table:quantitative-comparison-tanks-and-temples",
-             "table3": "table:range-of-per-pixel-penalty", "table4": "table:src views gc check ablation",
-             "table5": "table:gc-module-hyperparameter",
-             "table6": "table:performance-comparison-with-GC-module", "dir": "table:dir"}
+    where = {
+        "table1": "Table:DTU-model-comparison",
+        "table2": "table:quantitative-comparison-on-blended",
+        "tnt": "table:quantitative-comparison-tanks-and-temples",
+        "table3": "table:range-of-per-pixel-penalty",
+        "table4": "table:src views gc check ablation",
+        "table5": "table:gc-module-hyperparameter",
+        "table6": "table:performance-comparison-with-GC-module",
+        "dir": "table:dir",
+    }
     assert set(where) == set(tables)
     for name, table in tables.items():
         rows = latex[where[name]]
@@ -146,7 +159,7 @@ def test_paper_tables_equal_the_papers_latex():
             elif name == "table4":
                 printed = dict(zip(metrics, map(_value, cells[1:5]), strict=True))
             else:
-                printed = dict(zip(metrics, map(_value, cells[-len(metrics):]), strict=True))
+                printed = dict(zip(metrics, map(_value, cells[-len(metrics) :]), strict=True))
             assert row.paper == printed, (name, row.name, cells)
             if name in ("table1", "table2", "tnt"):  # the method's name
                 method = re.match(r"[A-Za-z][\w-]*", cells[1] if name == "table1" else cells[0]).group()
@@ -195,8 +208,11 @@ def test_collect_lists_missing_incomplete_and_failed_jobs(tmp_path):
     sweep.mkdir()
     (sweep / "multirun.yaml").write_text("{}\n")
     for i, row in enumerate(table.rows[:5]):
-        record = {"status": "ok", "metrics": {"acc": 1.0 + i, "comp": 2.0, "overall": 1.5 + i / 2,
-                                              "epoch": 1}, "synthetic": False}
+        record = {
+            "status": "ok",
+            "metrics": {"acc": 1.0 + i, "comp": 2.0, "overall": 1.5 + i / 2, "epoch": 1},
+            "synthetic": False,
+        }
         if i == 4:
             record = {"status": "failed", "error": "ValueError: no point passed the fusion checks"}
         _fake_job(sweep / str(i), [*row.override, "+protocol=dtu"], None if i == 3 else record)
@@ -257,8 +273,10 @@ def test_every_epoch_is_scored_once_and_the_best_is_reported(tmp_path):
     folder = tmp_path / "eval" / "epochs"
     with pytest.raises(KeyboardInterrupt):
         score_epochs(paths, folder, score)
-    assert calls == [0, 1, 2] and sorted(p.name for p in folder.glob("*.json")) == ["epoch000.json",
-                                                                                    "epoch001.json"]
+    assert calls == [0, 1, 2] and sorted(p.name for p in folder.glob("*.json")) == [
+        "epoch000.json",
+        "epoch001.json",
+    ]
     calls.clear()
     killed.clear()
     records = score_epochs(paths, folder, score)
@@ -280,14 +298,20 @@ def test_collect_prints_the_peers_rows_as_the_papers(tmp_path):
     ours; the fusion and epoch selection of the jobs named under the table."""
     table = load_tables()["table2"]
     sweep = tmp_path / "sweep"
-    _fake_job(sweep / "0", ["+protocol=blendedmvs"],
-              {"status": "ok", "metrics": {"epe": 0.5, "e1": 8.0, "e3": 3.0}, "synthetic": False,
-               "fusion": None})
+    _fake_job(
+        sweep / "0",
+        ["+protocol=blendedmvs"],
+        {"status": "ok", "metrics": {"epe": 0.5, "e1": 8.0, "e3": 3.0}, "synthetic": False, "fusion": None},
+    )
     csv_path, _, markdown = write_outputs(table, sweep, tmp_path / "out")
     rows = _rows(csv_path)
     assert [(r["row"], r["job"], r["status"]) for r in rows if r["metric"] == "e1"] == [
-        *((name, "", "paper") for name in ("MVSNet", "CasMVSNet", "CVP-MVSNet", "Vis-MVSNet", "EPP-MVSNet",
-                                           "TransMVSNet")), ("GC-MVSNet", "0", "ok")]
+        *(
+            (name, "", "paper")
+            for name in ("MVSNet", "CasMVSNet", "CVP-MVSNet", "Vis-MVSNet", "EPP-MVSNet", "TransMVSNet")
+        ),
+        ("GC-MVSNet", "0", "ok"),
+    ]
     assert {r["value"] for r in rows if r["status"] == "paper"} == {""}
     assert "| MVSNet | – | paper | – | 1.49 | – | 21.98 | – | 8.32 |" in markdown
     assert "| GC-MVSNet | 0 | ok | 0.5 | 0.48 | 8 | 7.48 | 3 | 2.78 |" in markdown
@@ -295,9 +319,17 @@ def test_collect_prints_the_peers_rows_as_the_papers(tmp_path):
 
     table6 = load_tables()["table6"]
     for i, row in enumerate(table6.jobs):
-        _fake_job(tmp_path / "t6" / str(i), list(row.override),
-                  {"status": "ok", "metrics": {"overall": 0.3, "epoch": 2}, "synthetic": False,
-                   "fusion": {"method": "normal"}, "epoch_selection": "test"})
+        _fake_job(
+            tmp_path / "t6" / str(i),
+            list(row.override),
+            {
+                "status": "ok",
+                "metrics": {"overall": 0.3, "epoch": 2},
+                "synthetic": False,
+                "fusion": {"method": "normal"},
+                "epoch_selection": "test",
+            },
+        )
     markdown = write_outputs(table6, tmp_path / "t6", tmp_path / "out")[2]
     assert 'Fusion (from the jobs\' eval.json): `{"method": "normal"}`.' in markdown
     assert "Epoch selection `test`" in markdown and "chosen on the test set" in markdown
@@ -318,8 +350,9 @@ def test_tiny_table_runs_end_to_end_and_collects(tmp_path, synthetic_cache):
     assert [e["epoch"] for e in epochs] == [1, 2] and record["epoch_selection"] == "test"
     best = min(epochs, key=lambda e: (e["overall"], e["epoch"]))
     assert record["metrics"] == {k: best[k] for k in ("acc", "comp", "overall", "epoch")}
-    assert record["checkpoint"] == str(run_dir.resolve() / "0" / "checkpoints" /
-                                       f"epoch{best['epoch'] - 1:03d}.ckpt")
+    assert record["checkpoint"] == str(
+        run_dir.resolve() / "0" / "checkpoints" / f"epoch{best['epoch'] - 1:03d}.ckpt"
+    )
     for e in epochs:
         work = run_dir / "0" / "eval" / "epochs" / f"epoch{e['epoch'] - 1:03d}"
         scored = json.loads(work.with_suffix(".json").read_text())
@@ -331,7 +364,8 @@ def test_tiny_table_runs_end_to_end_and_collects(tmp_path, synthetic_cache):
     assert list(rows[0]) == list(CSV_HEADER)
     rows = [r for r in rows if r["status"] != "paper"]
     assert [(r["row"], r["metric"], r["status"]) for r in rows] == [
-        ("GC-MVSNet", m, "ok") for m in ("acc", "comp", "overall")]
+        ("GC-MVSNet", m, "ok") for m in ("acc", "comp", "overall")
+    ]
     for r in rows:
         assert float(r["value"]) == pytest.approx(record["metrics"][r["metric"]], rel=1e-5)
         assert r["synthetic"] == "true" and r["unit"] == "mm"
@@ -345,9 +379,21 @@ def test_tiny_table_runs_end_to_end_and_collects(tmp_path, synthetic_cache):
     # validation scans (here the generated set's one scan), then only the chosen epoch on the test scans
     ckpt_times = {p.name: p.stat().st_mtime_ns for p in (run_dir / "0" / "checkpoints").iterdir()}
     (run_dir / "0" / "eval.json").unlink()
-    proc = _cli(["run", "table1", "--tiny", "--dir", str(run_dir), "--out", str(out), *light,
-                 "protocol.epoch_selection=val",
-                 "protocol.val_scenes=[scan1]"], tmp_path)
+    proc = _cli(
+        [
+            "run",
+            "table1",
+            "--tiny",
+            "--dir",
+            str(run_dir),
+            "--out",
+            str(out),
+            *light,
+            "protocol.epoch_selection=val",
+            "protocol.val_scenes=[scan1]",
+        ],
+        tmp_path,
+    )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert {p.name: p.stat().st_mtime_ns for p in (run_dir / "0" / "checkpoints").iterdir()} == ckpt_times
     clean = json.loads((run_dir / "0" / "eval.json").read_text())
@@ -393,8 +439,18 @@ def test_table1_scores_a_released_checkpoint_without_training(tmp_path, syntheti
     ckpt.parent.mkdir()
     torch.save({"epoch": 9, "model": to_reference_state_dict(GCMVSNet())}, ckpt)
     run_dir = tmp_path / "table1"
-    proc = _cli(["run", "table1", "--tiny", "--dir", str(run_dir), f"protocol.ckpt_path={ckpt}",
-                 f"paths.cache_dir={synthetic_cache}"], tmp_path)
+    proc = _cli(
+        [
+            "run",
+            "table1",
+            "--tiny",
+            "--dir",
+            str(run_dir),
+            f"protocol.ckpt_path={ckpt}",
+            f"paths.cache_dir={synthetic_cache}",
+        ],
+        tmp_path,
+    )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     job = run_dir / "0"
     assert not (job / "metrics.json").exists() and not (job / "checkpoints").exists()  # nothing trained

@@ -43,8 +43,11 @@ def test_needed_overrides_are_what_the_composed_configs_leave_open():
             elif cfg["data"].get("root", "") is None:
                 expect.add("data.root")
             assert set(needed_overrides(table)) == expect, name
-    assert set(needed_overrides(TABLES["table3"])) == {"data.root", "protocol.scenes_root",
-                                                        "protocol.gt_root"}
+    assert set(needed_overrides(TABLES["table3"])) == {
+        "data.root",
+        "protocol.scenes_root",
+        "protocol.gt_root",
+    }
 
 
 def test_run_help_names_each_tables_overrides(capsys):
@@ -64,8 +67,9 @@ def test_dry_run_prints_every_job_and_writes_nothing(tiny, tmp_path, capsys):
     for name, table in TABLES.items():
         sweep = tmp_path / name
         given = [] if tiny else [f"{key}=/given/{key}" for key in needed_overrides(table)]
-        code, out = _run([name, "--dry-run", "--dir", str(sweep), *(["--tiny"] if tiny else []), *given],
-                         capsys)
+        code, out = _run(
+            [name, "--dry-run", "--dir", str(sweep), *(["--tiny"] if tiny else []), *given], capsys
+        )
         assert code == 0 and not sweep.exists() and "not given" not in out, name
         jobs = [line.split(": ", 1)[1] for line in out.splitlines() if line.startswith("[experiments] job ")]
         assert len(jobs) == len(table.jobs), name

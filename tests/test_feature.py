@@ -25,7 +25,7 @@ def reference_shapes(prefix: str) -> dict[str, tuple[int, ...]]:
     for line in STATE_DICT_FILE.read_text().splitlines():
         if line.startswith(prefix):
             key, shape = line.split(" ", 1)
-            shapes[key[len(prefix):]] = tuple(int(s) for s in shape.strip("() ").split(",") if s.strip())
+            shapes[key[len(prefix) :]] = tuple(int(s) for s in shape.strip("() ").split(",") if s.strip())
     return shapes
 
 
@@ -139,8 +139,16 @@ def test_initialisation():
 def test_parameter_counts():
     fpn = DeformableFPN()
     counts = {name: sum(p.numel() for p in child.parameters()) for name, child in fpn.named_children()}
-    assert counts == {"conv0": 3551, "conv1": 30809, "conv2": 77105, "out1": 52369, "inner1": 544,
-                      "inner2": 288, "out2": 63740, "out3": 61428}
+    assert counts == {
+        "conv0": 3551,
+        "conv1": 30809,
+        "conv2": 77105,
+        "out1": 52369,
+        "inner1": 544,
+        "inner2": 288,
+        "out2": 63740,
+        "out3": 61428,
+    }
     assert sum(counts.values()) == 289_834
 
 
@@ -176,8 +184,9 @@ def test_ws_head_matches_formula():
     torch.testing.assert_close(block(x), expected, atol=1e-10, rtol=1e-10)
 
 
-@pytest.mark.parametrize("fpn_factory", [DeformableFPN, lambda: PlainFPN(norm="bn"),
-                                         lambda: PlainFPN(norm="gn")])
+@pytest.mark.parametrize(
+    "fpn_factory", [DeformableFPN, lambda: PlainFPN(norm="bn"), lambda: PlainFPN(norm="gn")]
+)
 @pytest.mark.float_sensitive
 def test_pyramid_wiring_and_shapes(fpn_factory):
     """stage1 = out1(c2), stage2 = out2(up(c2) + inner1(c1)), stage3 = out3(up(·) + inner2(c0))."""
@@ -191,10 +200,16 @@ def test_pyramid_wiring_and_shapes(fpn_factory):
         c2 = fpn.conv2(c1)
         up = lambda t: t.repeat_interleave(2, dim=2).repeat_interleave(2, dim=3)  # noqa: E731 nearest ×2
         intra = up(c2) + fpn.inner1(c1)
-        expected = {"stage1": fpn.out1(c2), "stage2": fpn.out2(intra),
-                    "stage3": fpn.out3(up(intra) + fpn.inner2(c0))}
-    assert {k: v.shape for k, v in out.items()} == {"stage1": (2, 32, 8, 10), "stage2": (2, 16, 16, 20),
-                                                    "stage3": (2, 8, 32, 40)}
+        expected = {
+            "stage1": fpn.out1(c2),
+            "stage2": fpn.out2(intra),
+            "stage3": fpn.out3(up(intra) + fpn.inner2(c0)),
+        }
+    assert {k: v.shape for k, v in out.items()} == {
+        "stage1": (2, 32, 8, 10),
+        "stage2": (2, 16, 16, 20),
+        "stage3": (2, 8, 32, 40),
+    }
     # Error model: the same layers on the same tensors; only a kernel picking another summation order for the
     # recomposed calls can differ, ~√K·eps·|y| per convolution (K ≤ 9·32 = 288: ≈ 2e-6), the normalisations
     # keep |y| = O(1) across the ≤ 3 layers after a difference can start: ≲ 6e-6 ≤ 1e-5 + 1e-5·|y|.
@@ -216,8 +231,9 @@ def test_base_channels_and_multiview_batch():
     # convolution (K ≤ 9·16 = 144: ≈ 1.4e-6) over the pyramid's ~8 convolutions, GroupNorm keeping |y| = O(1):
     # a random walk of ~√8·1.4e-6 ≈ 4e-6 ≤ 1e-5 + 1e-5·|y|.
     for k in batched:
-        torch.testing.assert_close(batched[k].unflatten(0, (2, 3)), torch.stack([s[k] for s in single], 1),
-                                   atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(
+            batched[k].unflatten(0, (2, 3)), torch.stack([s[k] for s in single], 1), atol=1e-5, rtol=1e-5
+        )
 
 
 @pytest.mark.parametrize("fpn_factory", [DeformableFPN, PlainFPN])
@@ -246,16 +262,23 @@ def _original_fpn_keys(arf: bool) -> set[str]:
     def block(prefix: str) -> set[str]:
         return {f"{prefix}.conv.weight"} | {f"{prefix}.bn.{k}" for k in bn}
 
-    keys = {k for name, n in (("conv0", 2), ("conv1", 3), ("conv2", 3)) for i in range(n)
-            for k in block(f"{name}.{i}")}
+    keys = {
+        k
+        for name, n in (("conv0", 2), ("conv1", 3), ("conv2", 3))
+        for i in range(n)
+        for k in block(f"{name}.{i}")
+    }
     keys |= {f"inner{i}.{k}" for i in (1, 2) for k in ("weight", "bias")}
     for head in ("out1", "out2", "out3"):
         if not arf:
             keys.add(f"{head}.weight")
             continue
         keys |= block(f"{head}.0")
-        keys |= {f"{head}.{i}.{k}" for i in (1, 4, 7)
-                 for k in ("weight", "bias", "conv_offset_mask.weight", "conv_offset_mask.bias")}
+        keys |= {
+            f"{head}.{i}.{k}"
+            for i in (1, 4, 7)
+            for k in ("weight", "bias", "conv_offset_mask.weight", "conv_offset_mask.bias")
+        }
         keys |= {f"{head}.{i}.{k}" for i in (2, 5) for k in bn}
     return keys
 

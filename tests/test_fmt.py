@@ -43,9 +43,14 @@ def dense_attention(q, k, v, eps=1e-6):
 
 
 def random_features(b, v, h, w, dtype=torch.float32, base=8):
-    return [{"stage1": torch.randn(b, 4 * base, h, w, dtype=dtype),
-             "stage2": torch.randn(b, 2 * base, 2 * h, 2 * w, dtype=dtype),
-             "stage3": torch.randn(b, base, 4 * h, 4 * w, dtype=dtype)} for _ in range(v)]
+    return [
+        {
+            "stage1": torch.randn(b, 4 * base, h, w, dtype=dtype),
+            "stage2": torch.randn(b, 2 * base, 2 * h, 2 * w, dtype=dtype),
+            "stage3": torch.randn(b, base, 4 * h, 4 * w, dtype=dtype),
+        }
+        for _ in range(v)
+    ]
 
 
 def test_linear_attention_matches_loop_and_dense():
@@ -105,8 +110,15 @@ def test_position_encoding_default_table():
     assert pe.pe.shape == (32, 600, 600) and "pe" not in pe.state_dict()
     div = torch.exp(torch.arange(0, 16, 2, dtype=torch.float64) * (-math.log(10000.0) / 16))
     for i, j in [(0, 0), (599, 599), (17, 423)]:
-        expected = torch.stack([torch.sin((j + 1) * div), torch.cos((j + 1) * div),
-                                torch.sin((i + 1) * div), torch.cos((i + 1) * div)], 1).flatten()
+        expected = torch.stack(
+            [
+                torch.sin((j + 1) * div),
+                torch.cos((j + 1) * div),
+                torch.sin((i + 1) * div),
+                torch.cos((i + 1) * div),
+            ],
+            1,
+        ).flatten()
         # Error model: float32 arguments up to 600 rad (ulp 6.1e-5, and the float32 div adds eps/2 relative:
         # ≤ 600·6e-8 ≈ 3.6e-5) move sin / cos by as much: ≲ 7e-5 ≤ 1e-4.
         torch.testing.assert_close(pe.pe[:, i, j].double(), expected, atol=1e-4, rtol=0)
@@ -196,8 +208,10 @@ def test_parameter_counts_and_init():
     n_transformer = sum(p.numel() for p in model.transformer.parameters())
     n_pathway = sum(p.numel() for n, p in model.named_parameters() if not n.startswith("transformer."))
     assert (n_transformer, n_pathway) == (68_352, 3_520)
-    assert all(sum(p.numel() for p in layer.parameters()) == 8_544
-               for layer in [*model.transformer.self_layers, *model.transformer.cross_layers])
+    assert all(
+        sum(p.numel() for p in layer.parameters()) == 8_544
+        for layer in [*model.transformer.self_layers, *model.transformer.cross_layers]
+    )
     for name, p in model.transformer.named_parameters():
         if p.dim() > 1:  # Xavier-uniform bound sqrt(6 / (fan_in + fan_out))
             bound = math.sqrt(6.0 / sum(p.shape))
@@ -222,7 +236,7 @@ def test_reference_keys_match_official_state_dict():
     for line in STATE_DICT_FILE.read_text().splitlines():
         if line.startswith(prefix):
             key, shape = line.split(" ", 1)
-            shapes[key[len(prefix):]] = tuple(int(s) for s in shape.strip("() ").split(",") if s.strip())
+            shapes[key[len(prefix) :]] = tuple(int(s) for s in shape.strip("() ").split(",") if s.strip())
     model = FMTWithPathway()
     keys = model.reference_keys()
     assert sorted(keys.values()) == sorted(shapes)

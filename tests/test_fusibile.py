@@ -32,14 +32,19 @@ def texture(img, u, v):
     x0, y0 = math.floor(u), math.floor(v)
     a, b = u - x0, v - y0
     out = np.zeros(img.shape[2])
-    for x, y, wt in ((x0, y0, (1 - a) * (1 - b)), (x0 + 1, y0, a * (1 - b)), (x0, y0 + 1, (1 - a) * b),
-                     (x0 + 1, y0 + 1, a * b)):
+    for x, y, wt in (
+        (x0, y0, (1 - a) * (1 - b)),
+        (x0 + 1, y0, a * (1 - b)),
+        (x0, y0 + 1, (1 - a) * b),
+        (x0 + 1, y0 + 1, a * b),
+    ):
         out += wt * img[min(max(y, 0), h - 1), min(max(x, 0), w - 1)]
     return out
 
 
-def naive_fusibile(D, conf, images, K, E, *, prob_threshold, disp_thresh, num_consistent, normal_thresh,
-                   depth_min, depth_max):
+def naive_fusibile(
+    D, conf, images, K, E, *, prob_threshold, disp_thresh, num_consistent, normal_thresh, depth_min, depth_max
+):
     """fusibile's kernel pixel by pixel in float64, on the wrapper's inputs (prob-filtered depth, fake
     normals, P = K·E[:3]). Returns ``{(view, pixel): (point, colour)}`` and the smallest distance of any
     decision's value from its threshold (disparity, image bounds, the truncation to a pixel)."""
@@ -78,8 +83,9 @@ def naive_fusibile(D, conf, images, K, E, *, prob_threshold, disp_thresh, num_co
                     angle = 0.0 if dot > 1 else math.acos(dot)  # CUDA's acosf(>1) is NaN → 0
                     if not (diff < disp_thresh and angle < math.radians(normal_thresh)):
                         continue
-                    margin = min(margin, u - math.floor(u), math.ceil(u) - u, vv - math.floor(vv),
-                                 math.ceil(vv) - vv)
+                    margin = min(
+                        margin, u - math.floor(u), math.ceil(u) - u, vv - math.floor(vv), math.ceil(vv) - vv
+                    )
                     acc += M_inv[s] @ (d_s * np.array([int(u), int(vv), 1.0]) - P[s, :, 3])
                     n += 1
                 if n >= num_consistent:
@@ -114,10 +120,15 @@ def plane_scene(seed, v=4, h=12, w=16, noise=2e-4):
 def ours(D, conf, images, K, E, dtype=torch.float64, **params):
     """``{(view, pixel): (point, colour)}`` of fusibile_scene + fusibile_view."""
     params = {**FUSIBILE_DEFAULTS["dtu"], **params}
-    scene = fusibile_scene(torch.from_numpy(D).to(dtype), torch.from_numpy(conf), torch.from_numpy(images),
-                           torch.from_numpy(K), torch.from_numpy(E),
-                           prob_threshold=params.pop("prob_threshold"),
-                           normal_thresh=params.pop("normal_thresh"))
+    scene = fusibile_scene(
+        torch.from_numpy(D).to(dtype),
+        torch.from_numpy(conf),
+        torch.from_numpy(images),
+        torch.from_numpy(K),
+        torch.from_numpy(E),
+        prob_threshold=params.pop("prob_threshold"),
+        normal_thresh=params.pop("normal_thresh"),
+    )
     out = {}
     for r in range(len(D)):
         kept, points, colours = fusibile_view(scene, r, band=37, **params)  # several bands per view
@@ -178,9 +189,15 @@ def test_edge_cases():
 
     # A view without overlap (looking away) adds nothing: the same cloud.
     far = np.concatenate((E, look_at(np.array([0, 0, 0.5]), np.array([0, 0, -10.0]))[None]))
-    with_far = ours(np.concatenate((D, D[:1])), np.concatenate((conf, conf[:1])),
-                    np.concatenate((images, images[:1])), np.concatenate((K, K[:1])), far,
-                    disp_thresh=0.004, num_consistent=1)
+    with_far = ours(
+        np.concatenate((D, D[:1])),
+        np.concatenate((conf, conf[:1])),
+        np.concatenate((images, images[:1])),
+        np.concatenate((K, K[:1])),
+        far,
+        disp_thresh=0.004,
+        num_consistent=1,
+    )
     assert with_far.keys() == base.keys()
     for key, (point, _) in base.items():
         np.testing.assert_allclose(with_far[key][0], point, rtol=0, atol=1e-12)  # same terms, same order
@@ -195,8 +212,6 @@ def test_edge_cases():
 
 # ------------------------------------------------------------------------------------------------------------
 # ground-truth depth of a synthetic DTU test scan
-
-
 
 
 def test_gt_depth_fuses_to_gt_surface(gt_scan):
@@ -218,8 +233,10 @@ def test_gt_depth_fuses_to_gt_surface(gt_scan):
     assert inside.mean() > 0.99 and same.mean() > 0.5
 
     mesh = o3d.t.geometry.RaycastingScene()
-    mesh.add_triangles(o3d.core.Tensor(gt_scan["scene"].vertices.astype(np.float32)),
-                       o3d.core.Tensor(gt_scan["scene"].triangles.astype(np.uint32)))
+    mesh.add_triangles(
+        o3d.core.Tensor(gt_scan["scene"].vertices.astype(np.float32)),
+        o3d.core.Tensor(gt_scan["scene"].triangles.astype(np.uint32)),
+    )
     to_mesh = mesh.compute_distance(o3d.core.Tensor(cloud.points)).numpy()
     assert np.median(to_mesh) < 0.5 and np.percentile(to_mesh, 95) < 2 * GT_SPACING_MM
 
@@ -240,24 +257,49 @@ def small_scan(gt_scan, tmp_path):
 def test_cli_defaults_and_output(small_scan, capsys):
     cli([str(small_scan), "--method", "fusibile", "--device", "cpu", "--quiet"])
     out = small_scan.parent / "fusibile_fusion" / "mvsnet001_l3.ply"
-    cloud = fuse_scene(small_scan, "fusibile", "cpu", progress=False, prob_threshold=0.0, disp_thresh=0.09,
-                       num_consistent=2, normal_thresh=360.0)
+    cloud = fuse_scene(
+        small_scan,
+        "fusibile",
+        "cpu",
+        progress=False,
+        prob_threshold=0.0,
+        disp_thresh=0.09,
+        num_consistent=2,
+        normal_thresh=360.0,
+    )
     assert len(o3d.io.read_point_cloud(str(out)).points) == len(cloud.points) > 0
     assert f"{len(cloud.points)} points" in capsys.readouterr().out
     assert not list(out.parent.glob(".*tmp"))  # written through a temporary file, then renamed
 
     strict = small_scan.parent / "strict.ply"
-    cli([str(small_scan), "--method", "fusibile", "--out", str(strict), "--disp-threshold", "0.02",
-         "--num-consistent", "4", "--device", "cpu", "--quiet"])
+    cli(
+        [
+            str(small_scan),
+            "--method",
+            "fusibile",
+            "--out",
+            str(strict),
+            "--disp-threshold",
+            "0.02",
+            "--num-consistent",
+            "4",
+            "--device",
+            "cpu",
+            "--quiet",
+        ]
+    )
     assert 0 < len(o3d.io.read_point_cloud(str(strict)).points) < len(cloud.points)
 
 
-@pytest.mark.parametrize("damage, message", [
-    ("missing", r"images/00000003\.jpg: missing"),
-    ("truncated", r"confidence/00000003\.pfm"),
-    ("nan", r"confidence/00000003\.pfm: 1 non-finite confidence values"),
-    ("nan_depth", r"depth_est/00000003\.pfm"),
-])
+@pytest.mark.parametrize(
+    "damage, message",
+    [
+        ("missing", r"images/00000003\.jpg: missing"),
+        ("truncated", r"confidence/00000003\.pfm"),
+        ("nan", r"confidence/00000003\.pfm: 1 non-finite confidence values"),
+        ("nan_depth", r"depth_est/00000003\.pfm"),
+    ],
+)
 def test_bad_input_is_one_line_naming_the_file(small_scan, capsys, damage, message):
     out = small_scan.parent / "out.ply"
     if damage == "missing":
@@ -290,4 +332,3 @@ def test_source_only_views_and_unknown_parameters(small_scan):
     write_pfm(small_scan / "depth_est" / "00000001.pfm", np.ones((150, 200), np.float32))
     with pytest.raises(MVSFormatError, match=r"depth_est/00000001\.pfm: the depth map is 200x150"):
         fuse_scene(small_scan, "fusibile", "cpu", progress=False)
-

@@ -63,8 +63,12 @@ def bilinear(img, u, v):
     h, w = img.shape
     x0, y0 = int(np.floor(u)), int(np.floor(v))
     total = 0.0
-    for x, y, wt in ((x0, y0, (x0 + 1 - u) * (y0 + 1 - v)), (x0 + 1, y0, (u - x0) * (y0 + 1 - v)),
-                     (x0, y0 + 1, (x0 + 1 - u) * (v - y0)), (x0 + 1, y0 + 1, (u - x0) * (v - y0))):
+    for x, y, wt in (
+        (x0, y0, (x0 + 1 - u) * (y0 + 1 - v)),
+        (x0 + 1, y0, (u - x0) * (y0 + 1 - v)),
+        (x0, y0 + 1, (x0 + 1 - u) * (v - y0)),
+        (x0 + 1, y0 + 1, (u - x0) * (v - y0)),
+    ):
         if 0 <= x < w and 0 <= y < h:
             total += wt * img[y, x]
     return total
@@ -103,8 +107,14 @@ def naive_reproject(K, E_ref, E_src, d_ref, d_src):
 def as_batch(K, E, D, dtype=torch.float64):
     s = len(E) - 1
     K_t = torch.from_numpy(K)
-    return (torch.from_numpy(D[:1]).to(dtype), K_t[None], torch.from_numpy(E[:1]),
-            torch.from_numpy(D[None, 1:]).to(dtype), K_t.expand(1, s, 3, 3), torch.from_numpy(E[None, 1:]))
+    return (
+        torch.from_numpy(D[:1]).to(dtype),
+        K_t[None],
+        torch.from_numpy(E[:1]),
+        torch.from_numpy(D[None, 1:]).to(dtype),
+        K_t.expand(1, s, 3, 3),
+        torch.from_numpy(E[None, 1:]),
+    )
 
 
 @pytest.mark.float_sensitive
@@ -257,8 +267,6 @@ def test_normal_rule_matches_literal():
 # ground-truth depth of a synthetic DTU test scan
 
 
-
-
 def assert_covers_stl(points, root):
     """Points on the scan's STL ground truth (median distance below its spacing) and covering > 80 % of it,
     inside the evaluation's observed volume as the DTU scorer counts."""
@@ -297,8 +305,10 @@ def test_gt_depth_fuses_to_gt_surface(gt_scan, method):
 
     # On the true surface (distance to the mesh), not just near it.
     mesh = o3d.t.geometry.RaycastingScene()
-    mesh.add_triangles(o3d.core.Tensor(gt_scan["scene"].vertices.astype(np.float32)),
-                       o3d.core.Tensor(gt_scan["scene"].triangles.astype(np.uint32)))
+    mesh.add_triangles(
+        o3d.core.Tensor(gt_scan["scene"].vertices.astype(np.float32)),
+        o3d.core.Tensor(gt_scan["scene"].triangles.astype(np.uint32)),
+    )
     to_mesh = mesh.compute_distance(o3d.core.Tensor(cloud.points)).numpy()
     assert np.median(to_mesh) < 0.01 and np.percentile(to_mesh, 95) < 0.1
 
@@ -354,8 +364,10 @@ def test_fuse_scene_matches_dense_filter(small_scan, method):
     for ref, sources in pairs.items():
         src = [s for s, _ in sources]
         K, E = (torch.from_numpy(getattr(cams[ref], a))[None] for a in ("intrinsic", "extrinsic"))
-        sK, sE = (torch.from_numpy(np.stack([getattr(cams[s], a) for s in src]))[None]
-                  for a in ("intrinsic", "extrinsic"))
+        sK, sE = (
+            torch.from_numpy(np.stack([getattr(cams[s], a) for s in src]))[None]
+            for a in ("intrinsic", "extrinsic")
+        )
         src_depths = torch.cat([depths[s] for s in src])[None]
         rp = reproject(depths[ref], K, E, src_depths, sK, sE)
         # Inputs with no value within float error of a threshold: confidence 0 (never reprojected, never kept
@@ -422,8 +434,11 @@ def real_scan(tmp_path):
         pytest.skip(f"real MVSNet predictions not found ({REAL.name} in shared/real)")
     folder = tmp_path / "scan1"
     for v in range(3):
-        names = {"_init.pfm": f"depth_est/{v:08d}.pfm", "_prob.pfm": f"confidence/{v:08d}.pfm",
-                 ".txt": f"cams/{v:08d}_cam.txt"}
+        names = {
+            "_init.pfm": f"depth_est/{v:08d}.pfm",
+            "_prob.pfm": f"confidence/{v:08d}.pfm",
+            ".txt": f"cams/{v:08d}_cam.txt",
+        }
         for suffix, dst in names.items():
             (folder / dst).parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(REAL / f"{v:08d}{suffix}", folder / dst)
@@ -432,8 +447,9 @@ def real_scan(tmp_path):
     return folder
 
 
-@pytest.mark.parametrize("method, params", [("normal", {"conf": 0.5, "thres_view": 2}),
-                                            ("dynamic", {"thres_view": 2})])
+@pytest.mark.parametrize(
+    "method, params", [("normal", {"conf": 0.5, "thres_view": 2}), ("dynamic", {"thres_view": 2})]
+)
 def test_real_predictions_fuse_consistently(real_scan, method, params):
     cloud = fuse_scene(real_scan, method, "cpu", progress=False, **params)
     assert all(n > 1000 for n in cloud.kept.values()), cloud.kept
@@ -525,11 +541,13 @@ def test_gipuma_layout_reads_back(small_scan, tmp_path):
 def test_gipuma_runs_configured_fusibile(gt_scan, tmp_path, monkeypatch):
     """A stand-in executable records its arguments and writes fusibile's output file."""
     fake = tmp_path / "fusibile"
-    fake.write_text(f"#!{sys.executable}\nimport sys, pathlib\n"
-                    "work = pathlib.Path(sys.argv[2])\n"
-                    "(work / 'args.txt').write_text('\\n'.join(sys.argv[1:]))\n"
-                    "out = work / 'consistencyCheck-20240101-000000'\n"
-                    "out.mkdir()\n(out / 'final3d_model.ply').write_text('ply')\n")
+    fake.write_text(
+        f"#!{sys.executable}\nimport sys, pathlib\n"
+        "work = pathlib.Path(sys.argv[2])\n"
+        "(work / 'args.txt').write_text('\\n'.join(sys.argv[1:]))\n"
+        "out = work / 'consistencyCheck-20240101-000000'\n"
+        "out.mkdir()\n(out / 'final3d_model.ply').write_text('ply')\n"
+    )
     fake.chmod(0o755)
     out = tmp_path / "fused" / "mvsnet001_l3.ply"
     work = tmp_path / "gipuma"
@@ -560,8 +578,22 @@ def small_scan(gt_scan, tmp_path):
 
 def test_cli_writes_the_cloud(small_scan, tmp_path, capsys, monkeypatch):
     out = tmp_path / "cli.ply"
-    cli([str(small_scan), "--method", "normal", "--out", str(out), "--conf", "0.5", "--thres-view", "3",
-         "--device", "cpu", "--quiet"])
+    cli(
+        [
+            str(small_scan),
+            "--method",
+            "normal",
+            "--out",
+            str(out),
+            "--conf",
+            "0.5",
+            "--thres-view",
+            "3",
+            "--device",
+            "cpu",
+            "--quiet",
+        ]
+    )
     cloud = fuse_scene(small_scan, "normal", "cpu", conf=0.5, thres_view=3, progress=False)
     assert len(o3d.io.read_point_cloud(str(out)).points) == len(cloud.points) > 0
     assert f"{len(cloud.points)} points" in capsys.readouterr().out

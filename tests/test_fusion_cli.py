@@ -70,10 +70,11 @@ def test_failed_scene_is_named_and_the_others_are_fused(root, tmp_path, capsys):
 def test_bad_command_lines_fail_before_any_fusion(root, tmp_path, capsys):
     shutil.copytree(root / "scan1", tmp_path / "other" / "scan1")
     for args, message in (
-            ([str(root), "--out", str(tmp_path / "one.ply")], "--out names one file but 2 scenes are given"),
-            ([str(root), str(tmp_path / "other"), "--out-dir", str(tmp_path / "all")], "would both write"),
-            ([str(tmp_path / "missing")], "missing: no such folder"),
-            ([str(tmp_path / "other" / "scan1" / "cams")], "not a scene folder")):
+        ([str(root), "--out", str(tmp_path / "one.ply")], "--out names one file but 2 scenes are given"),
+        ([str(root), str(tmp_path / "other"), "--out-dir", str(tmp_path / "all")], "would both write"),
+        ([str(tmp_path / "missing")], "missing: no such folder"),
+        ([str(tmp_path / "other" / "scan1" / "cams")], "not a scene folder"),
+    ):
         with pytest.raises(SystemExit) as exit_info:
             cli([*args, *ARGS, "--quiet"])
         assert exit_info.value.code == 1 and message in capsys.readouterr().err, args

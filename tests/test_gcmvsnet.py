@@ -80,8 +80,9 @@ def naive_bilinear_upsample(img: np.ndarray, out_h: int, out_w: int) -> np.ndarr
             sx = max((x + 0.5) * w / out_w - 0.5, 0.0)
             x0 = int(math.floor(sx))
             x1, lx = min(x0 + 1, w - 1), sx - x0
-            out[y, x] = ((1 - ly) * ((1 - lx) * img[y0, x0] + lx * img[y0, x1])
-                         + ly * ((1 - lx) * img[y1, x0] + lx * img[y1, x1]))
+            out[y, x] = (1 - ly) * ((1 - lx) * img[y0, x0] + lx * img[y0, x1]) + ly * (
+                (1 - lx) * img[y1, x0] + lx * img[y1, x1]
+            )
     return out
 
 
@@ -119,7 +120,7 @@ def test_local_hypotheses_detach_do_not_clamp_and_accept_per_sample_ranges():
     assert hyp.min() < 425.0 - 50  # below the file range: no clamping
     per = local_hypotheses(prev, 32, torch.tensor([10.0, 20.0]), (8, 8), (4, 4))
     for b, half in enumerate((10.0, 20.0)):
-        assert torch.equal(per[b], local_hypotheses(prev[b:b + 1], 32, half, (8, 8), (4, 4))[0])
+        assert torch.equal(per[b], local_hypotheses(prev[b : b + 1], 32, half, (8, 8), (4, 4))[0])
 
 
 def test_local_hypotheses_follow_the_reference_float32_order_bit_for_bit():
@@ -197,8 +198,12 @@ def tiny_batch(b: int = 2, n: int = 3, h: int = 32, w: int = 64, extra_views: in
     e = torch.eye(4).repeat(b, v, 1, 1)
     e[:, :, 0, 3] = 40.0 * torch.arange(v) * (-1.0) ** torch.arange(v)
     dv = torch.stack([dtu_depth_values(start=425.0 + 50 * i)[0] for i in range(b)])
-    return {"imgs": torch.rand(b, v, 3, h, w, generator=gen)[:, :n], "intrinsics": k, "extrinsics": e,
-            "depth_values": dv}
+    return {
+        "imgs": torch.rand(b, v, 3, h, w, generator=gen)[:, :n],
+        "intrinsics": k,
+        "extrinsics": e,
+        "depth_values": dv,
+    }
 
 
 @pytest.fixture(scope="module")
@@ -260,8 +265,9 @@ def test_gradients_reach_every_parameter(model):
     model.zero_grad()
     out = model(tiny_batch(b=1, seed=1))
     gen = torch.Generator().manual_seed(0)
-    loss = sum((o["prob_volume"] * torch.rand(o["prob_volume"].shape, generator=gen)).sum()
-               for o in out.values())
+    loss = sum(
+        (o["prob_volume"] * torch.rand(o["prob_volume"].shape, generator=gen)).sum() for o in out.values()
+    )
     loss.backward()
     missing = [n for n, p in model.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]
     assert not missing
@@ -319,8 +325,10 @@ def _check_amp_outputs(out):
 
 def test_cpu_bfloat16_autocast(model):
     batch = tiny_batch(b=1, seed=3)
-    projs = [projection_matrix(scale_intrinsics(batch["intrinsics"], 1 / s), batch["extrinsics"])
-             for s in (4, 2, 1)]
+    projs = [
+        projection_matrix(scale_intrinsics(batch["intrinsics"], 1 / s), batch["extrinsics"])
+        for s in (4, 2, 1)
+    ]
     with torch.no_grad():
         views = model.features(batch["imgs"])
         with torch.autocast("cpu", dtype=torch.bfloat16):
@@ -357,8 +365,9 @@ def test_cuda_matches_cpu(model):
         cpu = model(batch)
         gpu = copy.deepcopy(model).cuda()({k: v.cuda() for k, v in batch.items()})
     for stage in cpu:
-        torch.testing.assert_close(gpu[stage]["prob_volume"].cpu(), cpu[stage]["prob_volume"],
-                                   rtol=0, atol=1e-3)
+        torch.testing.assert_close(
+            gpu[stage]["prob_volume"].cpu(), cpu[stage]["prob_volume"], rtol=0, atol=1e-3
+        )
         assert (gpu[stage]["depth"].cpu() == cpu[stage]["depth"]).float().mean() > 0.99
 
 

@@ -11,8 +11,9 @@ from benchmarks import gpu_check
 def test_quick_cpu_dry_run_fills_every_section(tmp_path):
     out = tmp_path / "gpu_check.json"
     # the tests section on one small file: its CUDA tests are selected and (no CUDA here) skipped
-    status = gpu_check.main(["--device", "cpu", "--quick", "--out", str(out),
-                             "--pytest-args", "tests/test_geometry.py -k cuda"])
+    status = gpu_check.main(
+        ["--device", "cpu", "--quick", "--out", str(out), "--pytest-args", "tests/test_geometry.py -k cuda"]
+    )
     record = json.loads(out.read_text())
     failed = {k: v.get("error") for k, v in record.items() if isinstance(v, dict) and v.get("ok") is False}
     assert status == 0 and not failed, failed

@@ -20,13 +20,16 @@ from gcmvs.data.testsets import MVSTestDataset, inference_hypotheses, mvs_input_
 REAL = Path(__file__).resolve().parents[2] / "shared" / "real" / "colmap_object_8views"
 
 
-@pytest.mark.parametrize(("size", "limit", "expected"), [
-    ((1200, 1600), (864, 1152), (864, 1152)),   # DTU: scale 0.72
-    ((1591, 2400), (864, 1152), (736, 1152)),   # too wide after the height scale: the width decides
-    ((1080, 1920), None, (1056, 1920)),         # Tanks and Temples: native, floored to multiples of 32
-    ((1080, 2048), None, (1056, 2048)),
-    ((300, 400), (864, 1152), (288, 384)),      # small: only floored
-])
+@pytest.mark.parametrize(
+    ("size", "limit", "expected"),
+    [
+        ((1200, 1600), (864, 1152), (864, 1152)),  # DTU: scale 0.72
+        ((1591, 2400), (864, 1152), (736, 1152)),  # too wide after the height scale: the width decides
+        ((1080, 1920), None, (1056, 1920)),  # Tanks and Temples: native, floored to multiples of 32
+        ((1080, 2048), None, (1056, 2048)),
+        ((300, 400), (864, 1152), (288, 384)),  # small: only floored
+    ],
+)
 def test_input_size_rule(size, limit, expected):
     assert mvs_input_size(*size, limit) == expected
 
@@ -61,8 +64,11 @@ def run_test(overrides: list[str], out: Path):
     from gcmvs.test import run
 
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        cfg = compose("test", overrides=[*overrides, f"out_dir={out}", "num_workers=0",
-                                         "cascade.ndepths=[16,8,8]"], return_hydra_config=True)
+        cfg = compose(
+            "test",
+            overrides=[*overrides, f"out_dir={out}", "num_workers=0", "cascade.ndepths=[16,8,8]"],
+            return_hydra_config=True,
+        )
     with open_dict(cfg):
         cfg.hydra.runtime.output_dir, cfg.hydra.runtime.cwd = str(out), str(out.parent)
     HydraConfig.instance().set_config(cfg)
@@ -73,8 +79,13 @@ def run_test(overrides: list[str], out: Path):
 
 def test_dtu_test_outputs_resume_and_overwrite(scan, random_weights, tmp_path):
     out = tmp_path / "out"
-    args = [f"scenes.root={scan}", "scenes.scenes=[scan1]", f"ckpt_path={random_weights}",
-            "scenes.max_size=[96,128]", "batch_size=2"]
+    args = [
+        f"scenes.root={scan}",
+        "scenes.scenes=[scan1]",
+        f"ckpt_path={random_weights}",
+        "scenes.max_size=[96,128]",
+        "batch_size=2",
+    ]
     run_test(args, out)
     folder = out / "scan1"
     file_cam = read_cam(scan / "scan1" / "cams" / "00000002_cam.txt")
@@ -113,28 +124,56 @@ def test_missing_scene_names_the_folder(scan):
 def test_real_colmap_capture_runs_through_inference(random_weights, tmp_path):
     root = tmp_path / "custom"
     shutil.copytree(REAL, root / "object")
-    data = MVSTestDataset(root, None, num_views=3, max_size=(96, 160), cam_dir="cams", image_dirs=["images"],
-                          depth_line="auto", range_rule="auto")
+    data = MVSTestDataset(
+        root,
+        None,
+        num_views=3,
+        max_size=(96, 160),
+        cam_dir="cams",
+        image_dirs=["images"],
+        depth_line="auto",
+        range_rule="auto",
+    )
     assert data.scenes == ["object"] and len(data) == 8
     sample = data[0]
     assert sample["imgs"].shape == (3, 3, 96, 128) and sample["view_ids"].tolist()[0] == 0
-    run_test(["scenes=custom", f"scenes.root={root}", f"ckpt_path={random_weights}",
-              "scenes.max_size=[96,160]",
-              "scenes.num_views=3"], tmp_path / "out")
+    run_test(
+        [
+            "scenes=custom",
+            f"scenes.root={root}",
+            f"ckpt_path={random_weights}",
+            "scenes.max_size=[96,160]",
+            "scenes.num_views=3",
+        ],
+        tmp_path / "out",
+    )
     lo, hi = 4.336407, 8.482101  # view 0's range (cams/00000000_cam.txt)
     depth = read_pfm(tmp_path / "out" / "object" / "depth_est" / "00000000.pfm")
     assert depth.shape == (96, 128) and np.isfinite(depth).all()
     assert lo * 0.5 < np.median(depth) < hi * 2
-    assert sorted(int(p.stem) for p in (tmp_path / "out" / "object" / "depth_est").glob("*.pfm")) == \
-        [0, 1, 11, 27, 28, 30, 33, 34]
+    assert sorted(int(p.stem) for p in (tmp_path / "out" / "object" / "depth_est").glob("*.pfm")) == [
+        0,
+        1,
+        11,
+        27,
+        28,
+        30,
+        33,
+        34,
+    ]
 
 
 def test_cli_names_what_is_missing(tmp_path):
     import subprocess
     import sys
 
-    proc = subprocess.run([sys.executable, "-m", "gcmvs.test", f"hydra.run.dir={tmp_path / 'run'}"],
-                          cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "gcmvs.test", f"hydra.run.dir={tmp_path / 'run'}"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 1
     assert "gcmvs.test: error: ckpt_path, scenes.root: mandatory value not set" in proc.stderr
     assert "Traceback" not in proc.stderr
@@ -146,9 +185,19 @@ def test_blendedmvs_scenes_through_inference_and_scoring(random_weights, tmp_pat
     import sys
 
     root = synthetic_roots["blendedmvs"]
-    data = MVSTestDataset(root, "validation_list.txt", num_views=3, num_depth=128, interval_scale=1.0,
-                          max_size=None, cam_dir="cams", image_dirs=["blended_images"], depth_line="min_max",
-                          range_rule="tnt", pair_file="cams/pair.txt")
+    data = MVSTestDataset(
+        root,
+        "validation_list.txt",
+        num_views=3,
+        num_depth=128,
+        interval_scale=1.0,
+        max_size=None,
+        cam_dir="cams",
+        image_dirs=["blended_images"],
+        depth_line="min_max",
+        range_rule="tnt",
+        pair_file="cams/pair.txt",
+    )
     scene = data.scenes[0]
     assert len(data) == 16 and data[0]["imgs"].shape == (3, 3, 128, 160)
     cam = data.cameras[scene][data.samples[0][1]]
@@ -156,10 +205,22 @@ def test_blendedmvs_scenes_through_inference_and_scoring(random_weights, tmp_pat
     assert values[0] == np.float32(cam.depth_min)
     assert values[1] - values[0] == pytest.approx((cam.depth_max - cam.depth_min) / 128, rel=1e-4)
 
-    run_test(["scenes=blendedmvs", f"scenes.root={root}", f"ckpt_path={random_weights}",
-              "scenes.num_views=3"], tmp_path / "pred")
-    command = [sys.executable, "-m", "gcmvs.evaluate", "blendedmvs", "--pred", str(tmp_path / "pred"),
-               "--root", str(root), "--out", str(tmp_path / "scores")]
+    run_test(
+        ["scenes=blendedmvs", f"scenes.root={root}", f"ckpt_path={random_weights}", "scenes.num_views=3"],
+        tmp_path / "pred",
+    )
+    command = [
+        sys.executable,
+        "-m",
+        "gcmvs.evaluate",
+        "blendedmvs",
+        "--pred",
+        str(tmp_path / "pred"),
+        "--root",
+        str(root),
+        "--out",
+        str(tmp_path / "scores"),
+    ]
     proc = subprocess.run(command, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     scores = json.loads((tmp_path / "scores" / "blendedmvs_scores.json").read_text())
@@ -170,12 +231,22 @@ def test_blendedmvs_scenes_through_inference_and_scoring(random_weights, tmp_pat
 
 def test_synthetic_preset_generates_the_same_scans_with_their_ground_truth(scan, random_weights, tmp_path):
     out = tmp_path / "out"
-    run_test(["scenes=synthetic", f"paths.cache_dir={tmp_path / 'cache'}", "scenes.num_scenes=1",
-              "scenes.views=4", f"ckpt_path={random_weights}", "scenes.max_size=[96,128]"], out)
+    run_test(
+        [
+            "scenes=synthetic",
+            f"paths.cache_dir={tmp_path / 'cache'}",
+            "scenes.num_scenes=1",
+            "scenes.views=4",
+            f"ckpt_path={random_weights}",
+            "scenes.max_size=[96,128]",
+        ],
+        out,
+    )
     generated = next((tmp_path / "cache").glob("dtu_test_*"))
     assert (generated / "Points" / "stl" / "stl001_total.ply").is_file()  # scorable with evaluate dtu
     for v in range(4):  # the settings of the `scan` fixture: the same rig
-        ours, fixture = (read_cam(root / "cams" / f"{v:08d}_cam.txt")
-                         for root in (generated / "scan1", scan / "scan1"))
+        ours, fixture = (
+            read_cam(root / "cams" / f"{v:08d}_cam.txt") for root in (generated / "scan1", scan / "scan1")
+        )
         np.testing.assert_array_equal(ours.extrinsic, fixture.extrinsic)
         assert read_pfm(out / "scan1" / "depth_est" / f"{v:08d}.pfm").shape == (96, 128)

@@ -59,8 +59,13 @@ def _camera(rng: np.random.Generator, **depth) -> Camera:
     extrinsic = np.eye(4)
     extrinsic[:3, :3] = _rotation(rng)
     extrinsic[:3, 3] = rng.normal(scale=300, size=3)
-    intrinsic = np.array([[rng.uniform(100, 3000), 0.3, rng.uniform(10, 900)],
-                          [0.0, rng.uniform(100, 3000), rng.uniform(10, 900)], [0.0, 0.0, 1.0]])
+    intrinsic = np.array(
+        [
+            [rng.uniform(100, 3000), 0.3, rng.uniform(10, 900)],
+            [0.0, rng.uniform(100, 3000), rng.uniform(10, 900)],
+            [0.0, 0.0, 1.0],
+        ]
+    )
     return Camera(extrinsic, intrinsic, **depth)
 
 
@@ -108,7 +113,7 @@ def test_write_pfm_is_byte_identical_to_hand_built_little_endian(tmp_path, shape
     assert written == _hand_pfm(array, little_endian=True)
     header = len(f"{'PF' if len(shape) == 3 else 'Pf'}\n{shape[1]} {shape[0]}\n-1.0\n")
     first_value = np.atleast_1d(array[-1, 0])[0]
-    assert written[header:header + 4] == struct.pack("<f", first_value)  # bottom row first
+    assert written[header : header + 4] == struct.pack("<f", first_value)  # bottom row first
 
 
 @pytest.mark.parametrize("little_endian", [True, False])
@@ -147,19 +152,24 @@ def test_write_pfm_rejects_bad_arrays(tmp_path):
 _GOOD_RASTER = np.zeros(6, "<f4").tobytes()
 
 
-@pytest.mark.parametrize(("content", "match"), [
-    (b"", "empty file"),
-    (b"P5\n3 2\n255\n" + bytes(6), "bad PFM header: expected 'PF' or 'Pf'"),
-    (b"PFX\n3 2\n-1\n" + _GOOD_RASTER, "bad PFM header"),
-    (b"Pf\n3.5 2\n-1\n" + _GOOD_RASTER, "line 2: bad PFM header: width must be a positive integer"),
-    (b"Pf\n3 0\n-1\n" + _GOOD_RASTER, "height must be a positive integer"),
-    (b"Pf\n3 2\n0\n" + _GOOD_RASTER, "line 3: bad PFM header: scale must be a non-zero number"),
-    (b"Pf\n3 2\nabc\n" + _GOOD_RASTER, "scale must be a non-zero number"),
-    (b"Pf\n3 2\n-1\n" + _GOOD_RASTER[:-5], "truncated: header says 3x2x1 float32 = 24 bytes of data, file "
-                                            "has 19"),
-    (b"PF\n3 2\n-1\n" + _GOOD_RASTER, "truncated: header says 3x2x3 float32 = 72 bytes"),
-    (b"Pf\n3 2\n-1\n" + _GOOD_RASTER + b"\0\0\0\0", "too long"),
-])
+@pytest.mark.parametrize(
+    ("content", "match"),
+    [
+        (b"", "empty file"),
+        (b"P5\n3 2\n255\n" + bytes(6), "bad PFM header: expected 'PF' or 'Pf'"),
+        (b"PFX\n3 2\n-1\n" + _GOOD_RASTER, "bad PFM header"),
+        (b"Pf\n3.5 2\n-1\n" + _GOOD_RASTER, "line 2: bad PFM header: width must be a positive integer"),
+        (b"Pf\n3 0\n-1\n" + _GOOD_RASTER, "height must be a positive integer"),
+        (b"Pf\n3 2\n0\n" + _GOOD_RASTER, "line 3: bad PFM header: scale must be a non-zero number"),
+        (b"Pf\n3 2\nabc\n" + _GOOD_RASTER, "scale must be a non-zero number"),
+        (
+            b"Pf\n3 2\n-1\n" + _GOOD_RASTER[:-5],
+            "truncated: header says 3x2x1 float32 = 24 bytes of data, file has 19",
+        ),
+        (b"PF\n3 2\n-1\n" + _GOOD_RASTER, "truncated: header says 3x2x3 float32 = 72 bytes"),
+        (b"Pf\n3 2\n-1\n" + _GOOD_RASTER + b"\0\0\0\0", "too long"),
+    ],
+)
 def test_read_pfm_malformed(tmp_path, content, match):
     path = tmp_path / "bad.pfm"
     path.write_bytes(content)
@@ -190,12 +200,15 @@ def test_read_depth_validation(tmp_path):
 
 
 # --- cam.txt
-@pytest.mark.parametrize("depth", [
-    {"depth_min": 425.0, "depth_interval": 2.5},
-    {"depth_min": 425.0, "depth_interval": 2.5, "depth_num": 192},
-    {"depth_min": 0.123456789012345, "depth_interval": 1e-3, "depth_num": 128, "depth_max": 0.251},
-    {"depth_min": 4.336407, "depth_max": 8.482101},
-])
+@pytest.mark.parametrize(
+    "depth",
+    [
+        {"depth_min": 425.0, "depth_interval": 2.5},
+        {"depth_min": 425.0, "depth_interval": 2.5, "depth_num": 192},
+        {"depth_min": 0.123456789012345, "depth_interval": 1e-3, "depth_num": 128, "depth_max": 0.251},
+        {"depth_min": 4.336407, "depth_max": 8.482101},
+    ],
+)
 def test_cam_round_trip_is_exact(tmp_path, depth):
     camera = _camera(np.random.default_rng(2), **depth)
     path = tmp_path / "00000003_cam.txt"
@@ -211,39 +224,49 @@ def test_cam_round_trip_is_exact(tmp_path, depth):
 
 def test_write_cam_layout_matches_positional_readers(tmp_path):
     """The reference loaders read cam.txt by line number: 1-4 extrinsic, 7-9 K, 11 depth (0-based)."""
-    camera = _camera(np.random.default_rng(3), depth_min=425.0, depth_interval=2.5, depth_num=192,
-                     depth_max=905.0)
+    camera = _camera(
+        np.random.default_rng(3), depth_min=425.0, depth_interval=2.5, depth_num=192, depth_max=905.0
+    )
     write_cam(tmp_path / "c.txt", camera)
     text = (tmp_path / "c.txt").read_text()
     lines = text.split("\n")
     assert text.endswith("\n") and len(lines) == 13 and lines[12] == ""
     assert lines[0] == "extrinsic" and lines[5] == "" and lines[6] == "intrinsic" and lines[10] == ""
-    np.testing.assert_array_equal(np.array([[float(v) for v in row.split()] for row in lines[1:5]]),
-                                  camera.extrinsic)
-    np.testing.assert_array_equal(np.array([[float(v) for v in row.split()] for row in lines[7:10]]),
-                                  camera.intrinsic)
+    np.testing.assert_array_equal(
+        np.array([[float(v) for v in row.split()] for row in lines[1:5]]), camera.extrinsic
+    )
+    np.testing.assert_array_equal(
+        np.array([[float(v) for v in row.split()] for row in lines[7:10]]), camera.intrinsic
+    )
     assert lines[11] == "425.0 2.5 192 905.0"
 
 
 def test_write_cam_rejects_unwritable_depth(tmp_path):
     rng = np.random.default_rng(4)
-    for depth in ({}, {"depth_min": 1.0}, {"depth_min": 1.0, "depth_max": 2.0, "depth_num": 5},
-                  {"depth_min": 1.0, "depth_interval": 0.1, "depth_max": 2.0}):
+    for depth in (
+        {},
+        {"depth_min": 1.0},
+        {"depth_min": 1.0, "depth_max": 2.0, "depth_num": 5},
+        {"depth_min": 1.0, "depth_interval": 0.1, "depth_max": 2.0},
+    ):
         with pytest.raises(ValueError, match="c.txt"):
             write_cam(tmp_path / "c.txt", _camera(rng, **depth))
     with pytest.raises(ValueError, match="4x4 extrinsic"):
         Camera(np.eye(4)[:3], np.eye(3))
 
 
-@pytest.mark.parametrize(("line", "mode", "expected"), [
-    ("425.0 2.5", "auto", (425.0, 2.5, None, None)),
-    ("4.336407 8.482101", "auto", (4.336407, None, None, 8.482101)),
-    ("0.1 0.5", "auto", (0.1, None, None, 0.5)),  # the documented ambiguity of "auto"
-    ("0.1 0.5", "min_interval", (0.1, 0.5, None, None)),
-    ("425.0 2.5", "min_max", None),  # max < min
-    ("425 2.5 192", "min_max", (425.0, 2.5, 192, None)),  # 3 or 4 numbers are never ambiguous
-    ("425.0 2.0 256.0 1065.0", "auto", (425.0, 2.0, 256, 1065.0)),
-])
+@pytest.mark.parametrize(
+    ("line", "mode", "expected"),
+    [
+        ("425.0 2.5", "auto", (425.0, 2.5, None, None)),
+        ("4.336407 8.482101", "auto", (4.336407, None, None, 8.482101)),
+        ("0.1 0.5", "auto", (0.1, None, None, 0.5)),  # the documented ambiguity of "auto"
+        ("0.1 0.5", "min_interval", (0.1, 0.5, None, None)),
+        ("425.0 2.5", "min_max", None),  # max < min
+        ("425 2.5 192", "min_max", (425.0, 2.5, 192, None)),  # 3 or 4 numbers are never ambiguous
+        ("425.0 2.0 256.0 1065.0", "auto", (425.0, 2.0, 256, 1065.0)),
+    ],
+)
 def test_read_cam_depth_line_modes(tmp_path, line, mode, expected):
     path = tmp_path / "c.txt"
     path.write_text(CAM_TEXT.format(depth=line))
@@ -271,34 +294,40 @@ def _cam_with(lines_to_replace: dict[int, str | None], depth: str = "425 2.5") -
     return "\n".join(line for line in lines if line is not None)
 
 
-@pytest.mark.parametrize(("text", "match"), [
-    ("", "empty file"),
-    ("\n  \n", "empty file (only whitespace)"),
-    ("extrinsic\n1 0 0 0\n0 1 0 0\n", "truncated: file ends after line 3, expected extrinsic row 3 of 4"),
-    (_cam_with({12: None, 11: None}), "truncated: file ends after line 10, expected the depth line"),
-    (_cam_with({2: "0 1 zero -20"}), "line 3: non-numeric entry 'zero' in extrinsic row 2 of 4"),
-    (_cam_with({2: "0 1 nan -20"}), "line 3: non-finite entry 'nan'"),
-    (_cam_with({4: None}), "line 6: found 'intrinsic' after 3 extrinsic row(s): the extrinsic must be 4x4"),
-    (_cam_with({2: "0 1 0"}), "line 3: expected 4 numbers in extrinsic row 2 of 4, got 3"),
-    (_cam_with({4: "0 0 0.5 1"}), "line 5: last extrinsic row must be '0 0 0 1'"),
-    (_cam_with({1: "2 0 0 10"}), "line 2: extrinsic rotation block (rows 1-3, columns 1-3) is not a rot"),
-    (_cam_with({1: "-1 0 0 10"}), "is not a rotation"),  # a reflection
-    (_cam_with({0: "extrinsics"}), "line 1: expected 'extrinsic', got 'extrinsics'"),
-    (_cam_with({9: "0 0 2"}), "line 10: last intrinsic row must be '0 0 1'"),
-    (_cam_with({7: "0 0 80"}), "line 8: intrinsic must be upper triangular with fx > 0 and fy > 0"),
-    (_cam_with({8: "0 -110 64"}), "fx > 0 and fy > 0"),
-    (_cam_with({8: "3 110 64"}), "upper triangular"),
-    (_cam_with({8: "0 110 64 1"}), "line 9: expected 3 numbers in intrinsic row 2 of 3, got 4"),
-    (_cam_with({}, depth="-425 2.5"), "line 12: depth line: depth_min must be > 0, got -425"),
-    (_cam_with({}, depth="0 2.5"), "depth_min must be > 0, got 0"),
-    (_cam_with({}, depth="425 0"), "depth line: depth_interval must be > 0, got 0"),
-    (_cam_with({}, depth="425 2.5 192 400"), "depth_max (400) must be > depth_min (425)"),
-    (_cam_with({}, depth="425 2.5 19.5"), "number of depths must be a positive integer, got 19.5"),
-    (_cam_with({}, depth="425 2.5 0 900"), "number of depths must be a positive integer, got 0"),
-    (_cam_with({}, depth="425"), "line 12: depth line must hold 2 to 4 numbers"),
-    (_cam_with({}, depth="425 2.5 192 900 7"), "depth line must hold 2 to 4 numbers"),
-    (_cam_with({}, depth="425 2.5\n7"), "line 13: unexpected content after the depth line: '7'"),
-])
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("", "empty file"),
+        ("\n  \n", "empty file (only whitespace)"),
+        ("extrinsic\n1 0 0 0\n0 1 0 0\n", "truncated: file ends after line 3, expected extrinsic row 3 of 4"),
+        (_cam_with({12: None, 11: None}), "truncated: file ends after line 10, expected the depth line"),
+        (_cam_with({2: "0 1 zero -20"}), "line 3: non-numeric entry 'zero' in extrinsic row 2 of 4"),
+        (_cam_with({2: "0 1 nan -20"}), "line 3: non-finite entry 'nan'"),
+        (
+            _cam_with({4: None}),
+            "line 6: found 'intrinsic' after 3 extrinsic row(s): the extrinsic must be 4x4",
+        ),
+        (_cam_with({2: "0 1 0"}), "line 3: expected 4 numbers in extrinsic row 2 of 4, got 3"),
+        (_cam_with({4: "0 0 0.5 1"}), "line 5: last extrinsic row must be '0 0 0 1'"),
+        (_cam_with({1: "2 0 0 10"}), "line 2: extrinsic rotation block (rows 1-3, columns 1-3) is not a rot"),
+        (_cam_with({1: "-1 0 0 10"}), "is not a rotation"),  # a reflection
+        (_cam_with({0: "extrinsics"}), "line 1: expected 'extrinsic', got 'extrinsics'"),
+        (_cam_with({9: "0 0 2"}), "line 10: last intrinsic row must be '0 0 1'"),
+        (_cam_with({7: "0 0 80"}), "line 8: intrinsic must be upper triangular with fx > 0 and fy > 0"),
+        (_cam_with({8: "0 -110 64"}), "fx > 0 and fy > 0"),
+        (_cam_with({8: "3 110 64"}), "upper triangular"),
+        (_cam_with({8: "0 110 64 1"}), "line 9: expected 3 numbers in intrinsic row 2 of 3, got 4"),
+        (_cam_with({}, depth="-425 2.5"), "line 12: depth line: depth_min must be > 0, got -425"),
+        (_cam_with({}, depth="0 2.5"), "depth_min must be > 0, got 0"),
+        (_cam_with({}, depth="425 0"), "depth line: depth_interval must be > 0, got 0"),
+        (_cam_with({}, depth="425 2.5 192 400"), "depth_max (400) must be > depth_min (425)"),
+        (_cam_with({}, depth="425 2.5 19.5"), "number of depths must be a positive integer, got 19.5"),
+        (_cam_with({}, depth="425 2.5 0 900"), "number of depths must be a positive integer, got 0"),
+        (_cam_with({}, depth="425"), "line 12: depth line must hold 2 to 4 numbers"),
+        (_cam_with({}, depth="425 2.5 192 900 7"), "depth line must hold 2 to 4 numbers"),
+        (_cam_with({}, depth="425 2.5\n7"), "line 13: unexpected content after the depth line: '7'"),
+    ],
+)
 def test_read_cam_malformed(tmp_path, text, match):
     path = tmp_path / "00000007_cam.txt"
     path.write_text(text)
@@ -326,26 +355,32 @@ def test_pair_round_trip_and_layout(tmp_path):
 def test_read_pair_quirks(tmp_path):
     text = "3  \n10\n4 11 2283.53 3 1000 27 5.0 1 0.5   \n\n3\n1 10 7\n27\n0"  # no final newline
     (tmp_path / "pair.txt").write_text(text.replace("\n", "\r\n"))
-    assert read_pair(tmp_path / "pair.txt") == {10: [(11, 2283.53), (3, 1000.0), (27, 5.0), (1, 0.5)],
-                                                3: [(10, 7.0)], 27: []}
+    assert read_pair(tmp_path / "pair.txt") == {
+        10: [(11, 2283.53), (3, 1000.0), (27, 5.0), (1, 0.5)],
+        3: [(10, 7.0)],
+        27: [],
+    }
 
 
-@pytest.mark.parametrize(("text", "match"), [
-    ("", "empty file"),
-    ("two\n0\n1 1 1.0\n", "line 1: expected an integer number of views on the first line, got 'two'"),
-    ("3\n0\n1 1 1.0\n1\n1 0 1.0\n", "truncated: file ends after line 5, expected view 3 of 3"),
-    ("1\n0\n1 1 1.0\n1\n1 0 1.0\n", "line 4: first line says 1 views, but more lines follow: '1'"),
-    ("2\n0\n1\n1 0 1.0\n", "line 3: view 0: count says 1 sources, expected 3 numbers on the line, got 1"),
-    ("2\n0 1\n1 1 1.0\n1\n1 0 1.0\n", "line 2: expected a single reference view id, got '0 1'"),
-    ("2\nx\n1 1 1.0\n1\n1 0 1.0\n", "line 2: expected an integer reference view id, got 'x'"),
-    ("2\n0\n1 a 1.0\n1\n1 0 1.0\n", "line 3: expected an integer source view id for view 0, got 'a'"),
-    ("2\n0\n1 1 high\n1\n1 0 1.0\n", "line 3: non-numeric entry 'high' in the source scores of view 0"),
-    ("2\n0\n2 1 1.0 3\n1\n1 0 1.0\n", "count says 2 sources, expected 5 numbers on the line, got 4"),
-    ("2\n0\n1 1 1.0\n0\n1 1 1.0\n", "line 4: duplicate reference view 0 (first listed on line 2)"),
-    ("1\n0\n2 0 1.0 1 2.0\n", "line 3: view 0 lists itself as a source"),
-    ("1\n0\n2 1 1.0 1 2.0\n", "view 0 lists a source more than once"),
-    ("1\n-4\n0\n", "expected a non-negative reference view id, got -4"),
-])
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("", "empty file"),
+        ("two\n0\n1 1 1.0\n", "line 1: expected an integer number of views on the first line, got 'two'"),
+        ("3\n0\n1 1 1.0\n1\n1 0 1.0\n", "truncated: file ends after line 5, expected view 3 of 3"),
+        ("1\n0\n1 1 1.0\n1\n1 0 1.0\n", "line 4: first line says 1 views, but more lines follow: '1'"),
+        ("2\n0\n1\n1 0 1.0\n", "line 3: view 0: count says 1 sources, expected 3 numbers on the line, got 1"),
+        ("2\n0 1\n1 1 1.0\n1\n1 0 1.0\n", "line 2: expected a single reference view id, got '0 1'"),
+        ("2\nx\n1 1 1.0\n1\n1 0 1.0\n", "line 2: expected an integer reference view id, got 'x'"),
+        ("2\n0\n1 a 1.0\n1\n1 0 1.0\n", "line 3: expected an integer source view id for view 0, got 'a'"),
+        ("2\n0\n1 1 high\n1\n1 0 1.0\n", "line 3: non-numeric entry 'high' in the source scores of view 0"),
+        ("2\n0\n2 1 1.0 3\n1\n1 0 1.0\n", "count says 2 sources, expected 5 numbers on the line, got 4"),
+        ("2\n0\n1 1 1.0\n0\n1 1 1.0\n", "line 4: duplicate reference view 0 (first listed on line 2)"),
+        ("1\n0\n2 0 1.0 1 2.0\n", "line 3: view 0 lists itself as a source"),
+        ("1\n0\n2 1 1.0 1 2.0\n", "view 0 lists a source more than once"),
+        ("1\n-4\n0\n", "expected a non-negative reference view id, got -4"),
+    ],
+)
 def test_read_pair_malformed(tmp_path, text, match):
     path = tmp_path / "pair.txt"
     path.write_text(text)
@@ -357,8 +392,10 @@ def test_check_pair_views(tmp_path):
     check_pair_views(pairs, [0, 1, 7], tmp_path / "pair.txt")
     with pytest.raises(MVSFormatError) as info:
         check_pair_views(pairs, {0, 1}, tmp_path / "pair.txt", image_dir="scan1/images")
-    assert str(info.value) == (f"{tmp_path / 'pair.txt'}: 1 listed view id(s) have no image file in "
-                               f"scan1/images: 7 (view 7 is used by reference view 0)")
+    assert str(info.value) == (
+        f"{tmp_path / 'pair.txt'}: 1 listed view id(s) have no image file in "
+        f"scan1/images: 7 (view 7 is used by reference view 0)"
+    )
     with pytest.raises(MVSFormatError, match="2 listed view id.* 0, 7 "):
         check_pair_views(pairs, {1}, tmp_path / "pair.txt")
 
@@ -409,8 +446,9 @@ _XYZ = "property float x\nproperty float y\nproperty float z\n"
 
 def _ply(path: Path, fmt: str, count: int, properties: str, body: bytes, extra: str = "") -> Path:
     """A PLY file written by hand: header (``count`` vertices, then ``extra`` header lines), then ``body``."""
-    header = (f"ply\nformat {fmt} 1.0\ncomment by hand\nelement vertex {count}\n{properties}{extra}"
-              f"end_header\n")
+    header = (
+        f"ply\nformat {fmt} 1.0\ncomment by hand\nelement vertex {count}\n{properties}{extra}end_header\n"
+    )
     path.write_bytes(header.encode() + body)
     return path
 
@@ -464,12 +502,19 @@ def _binary_xyz(points) -> bytes:
 @pytest.mark.parametrize("cut", ["mid-record", "record boundary", "header only", "one byte more"])
 def test_ply_truncated_or_overlong_binary_is_refused(tmp_path, cut):
     body = _binary_xyz(np.ones((100, 3)))
-    body = {"mid-record": body[:-5], "record boundary": body[:-12], "header only": b"",
-            "one byte more": body + b"\0"}[cut]
+    body = {
+        "mid-record": body[:-5],
+        "record boundary": body[:-12],
+        "header only": b"",
+        "one byte more": body + b"\0",
+    }[cut]
     path = _ply(tmp_path / "cut.ply", "binary_little_endian", 100, _XYZ, body)
     size = path.stat().st_size
-    with pytest.raises(MVSFormatError, match=rf"cut\.ply: point cloud: {size} bytes, but its header declares "
-                                             rf"100 vertices of 12 bytes .*truncated or corrupt"):
+    with pytest.raises(
+        MVSFormatError,
+        match=rf"cut\.ply: point cloud: {size} bytes, but its header declares "
+        rf"100 vertices of 12 bytes .*truncated or corrupt",
+    ):
         read_ply_points(path)
 
 
@@ -480,8 +525,11 @@ def test_ply_header_count_larger_than_body_is_refused(tmp_path):
         read_ply_points(path)
     lines = b"".join(b"%d 2.5 3\n" % i for i in range(8))
     path = _ply(tmp_path / "text.ply", "ascii", 10, _XYZ, lines)
-    with pytest.raises(MVSFormatError, match=r"text\.ply: point cloud: truncated: its header declares 10 "
-                                             r"vertices, the file holds 8"):
+    with pytest.raises(
+        MVSFormatError,
+        match=r"text\.ply: point cloud: truncated: its header declares 10 "
+        r"vertices, the file holds 8",
+    ):
         read_ply_points(path, "point cloud")
     # cut inside a line: the last vertex has two numbers
     path = _ply(tmp_path / "cut.ply", "ascii", 8, _XYZ, lines[:-3])
@@ -497,8 +545,11 @@ def test_ply_non_finite_coordinates_are_refused(tmp_path, value):
     points = np.ones((50, 3))
     points[17, 1] = value
     path = _ply(tmp_path / "bin.ply", "binary_little_endian", 50, _XYZ, _binary_xyz(points))
-    with pytest.raises(MVSFormatError, match=r"bin\.ply: point cloud: 1 of 50 vertices have NaN or infinite "
-                                             r"coordinates \(the first is vertex 17\)"):
+    with pytest.raises(
+        MVSFormatError,
+        match=r"bin\.ply: point cloud: 1 of 50 vertices have NaN or infinite "
+        r"coordinates \(the first is vertex 17\)",
+    ):
         read_ply_points(path)
     text = "".join(f"{x} {y} {z}\n" for x, y, z in points).encode()  # 'nan', 'inf', '-inf'
     path = _ply(tmp_path / "text.ply", "ascii", 50, _XYZ, text)
@@ -506,25 +557,53 @@ def test_ply_non_finite_coordinates_are_refused(tmp_path, value):
         read_ply_points(path)
 
 
-@pytest.mark.parametrize(("head", "line", "match"), [
-    (b"solid ascii\n", None, "not a PLY file"),
-    (b"ply\nformat binary_little_endian 1.0\nelement vertex 3\n" + bytes(range(256)) * 300,
-     None, "no 'end_header' line"),
-    (b"ply\nformat binary_little_endian 1.0\nelement vertex abc\nend_header\n", 3,
-     "unexpected PLY header line 'element vertex abc'"),
-    (b"ply\nformat binary_little_endian 1.0\nelement vertex 2\nproperty half x\nend_header\n",
-     4, "bad PLY property line 'property half x'"),
-    (b"ply\nformat binary_middle_endian 1.0\nelement vertex 1\nend_header\n", 2, "unexpected"),
-    (b"ply\nelement vertex 1\n" + _XYZ.encode() + b"end_header\n" + bytes(12), None, "no 'format' line"),
-    (b"ply\n\x93\xff\x00garbage\nend_header\n", 2, "unexpected PLY header line"),
-    (b"ply\nformat ascii 1.0\nelement vertex 0\n" + _XYZ.encode() + b"end_header\n", None, "has no points"),
-    (b"ply\nformat ascii 1.0\nelement face 1\nproperty list uchar int v\nend_header\n3 0 1 2\n",
-     None, "has no points"),
-    (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nend_header\n1 2\n",
-     None, "no x, y, z number properties"),
-    (b"ply\nformat binary_little_endian 1.0\nelement vertex 1\n" + _XYZ.encode()
-     + b"property list uchar int n\nend_header\n" + bytes(14), None, "list properties"),
-])
+@pytest.mark.parametrize(
+    ("head", "line", "match"),
+    [
+        (b"solid ascii\n", None, "not a PLY file"),
+        (
+            b"ply\nformat binary_little_endian 1.0\nelement vertex 3\n" + bytes(range(256)) * 300,
+            None,
+            "no 'end_header' line",
+        ),
+        (
+            b"ply\nformat binary_little_endian 1.0\nelement vertex abc\nend_header\n",
+            3,
+            "unexpected PLY header line 'element vertex abc'",
+        ),
+        (
+            b"ply\nformat binary_little_endian 1.0\nelement vertex 2\nproperty half x\nend_header\n",
+            4,
+            "bad PLY property line 'property half x'",
+        ),
+        (b"ply\nformat binary_middle_endian 1.0\nelement vertex 1\nend_header\n", 2, "unexpected"),
+        (b"ply\nelement vertex 1\n" + _XYZ.encode() + b"end_header\n" + bytes(12), None, "no 'format' line"),
+        (b"ply\n\x93\xff\x00garbage\nend_header\n", 2, "unexpected PLY header line"),
+        (
+            b"ply\nformat ascii 1.0\nelement vertex 0\n" + _XYZ.encode() + b"end_header\n",
+            None,
+            "has no points",
+        ),
+        (
+            b"ply\nformat ascii 1.0\nelement face 1\nproperty list uchar int v\nend_header\n3 0 1 2\n",
+            None,
+            "has no points",
+        ),
+        (
+            b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nend_header\n1 2\n",
+            None,
+            "no x, y, z number properties",
+        ),
+        (
+            b"ply\nformat binary_little_endian 1.0\nelement vertex 1\n"
+            + _XYZ.encode()
+            + b"property list uchar int n\nend_header\n"
+            + bytes(14),
+            None,
+            "list properties",
+        ),
+    ],
+)
 def test_ply_bad_header_is_refused(tmp_path, head, line, match):
     path = tmp_path / "bad.ply"
     path.write_bytes(head)
@@ -543,11 +622,12 @@ def test_writers_are_atomic_and_leave_no_temporaries(tmp_path, monkeypatch):
         raise OSError("disk full")
 
     monkeypatch.setattr(io.os, "replace", crash)
-    for write, path, data in ((write_pfm, "d.pfm", np.zeros((2, 2))),
-                              (write_pair, "pair.txt", {0: []}),
-                              (write_image, "i.png", np.zeros((2, 2), np.uint8)),
-                              (write_cam, "c.txt", _camera(np.random.default_rng(6), depth_min=1.0,
-                                                            depth_interval=0.1))):
+    for write, path, data in (
+        (write_pfm, "d.pfm", np.zeros((2, 2))),
+        (write_pair, "pair.txt", {0: []}),
+        (write_image, "i.png", np.zeros((2, 2), np.uint8)),
+        (write_cam, "c.txt", _camera(np.random.default_rng(6), depth_min=1.0, depth_interval=0.1)),
+    ):
         with pytest.raises(OSError, match="disk full"):
             write(tmp_path / path, data)
     assert read_pfm(tmp_path / "d.pfm")[0, 0] == 2.0  # the old file is intact

@@ -21,8 +21,14 @@ pytestmark = pytest.mark.slow
 KILLED = -signal.SIGKILL
 VIEWS = 4
 # gcmvs.test at a tiny size: 64 x 64 network input, 2 views, 8 planes per stage
-TEST_ARGS = ["scenes.scenes=[scan1]", "scenes.num_views=2", "scenes.max_size=[64,96]",
-             "cascade.ndepths=[8,8,8]", "num_workers=0", "device=cpu"]
+TEST_ARGS = [
+    "scenes.scenes=[scan1]",
+    "scenes.num_views=2",
+    "scenes.max_size=[64,96]",
+    "cascade.ndepths=[8,8,8]",
+    "num_workers=0",
+    "device=cpu",
+]
 HYDRA_OWN = {"config.yaml", "hydra.yaml", "overrides.yaml", "multirun.yaml"}  # Hydra's records, not ours
 
 
@@ -65,8 +71,9 @@ def test_killed_inference_leaves_whole_views_and_resumes(scan, random_weights, t
     out, log = tmp_path / "depth", tmp_path / "writes.txt"
     args = [f"scenes.root={scan}", f"ckpt_path={random_weights}", f"out_dir={out}", *TEST_ARGS]
     # killed while writing view 1: after its depth and confidence maps, at its depth preview
-    proc = run_module("gcmvs.test", args, tmp_path, kill_at=r"depth_est/\.00000001\.png\.", watch=out,
-                      log=log)
+    proc = run_module(
+        "gcmvs.test", args, tmp_path, kill_at=r"depth_est/\.00000001\.png\.", watch=out, log=log
+    )
     assert proc.returncode == KILLED, proc.stderr[-2000:]
     folder = out / "scan1"
     assert (folder / "depth_est" / "00000001.pfm").is_file()
@@ -80,8 +87,12 @@ def test_killed_inference_leaves_whole_views_and_resumes(scan, random_weights, t
     assert again.returncode == 0, again.stderr[-3000:]
     assert f"{VIEWS - 1} of {VIEWS} views to infer (1 already written)" in again.stdout + again.stderr
     for v in range(VIEWS):
-        for name in (f"depth_est/{v:08d}.pfm", f"confidence/{v:08d}.pfm", f"cams/{v:08d}_cam.txt",
-                     f"images/{v:08d}.jpg"):
+        for name in (
+            f"depth_est/{v:08d}.pfm",
+            f"confidence/{v:08d}.pfm",
+            f"cams/{v:08d}_cam.txt",
+            f"images/{v:08d}.jpg",
+        ):
             _check_readable(folder / name)
     assert read_pfm(folder / "depth_est" / "00000001.pfm").shape == (64, 64)  # 400x300 -> 64 x 85, floored
     _assert_atomic(log)
@@ -89,8 +100,20 @@ def test_killed_inference_leaves_whole_views_and_resumes(scan, random_weights, t
 
 def test_killed_fusion_leaves_no_cloud_and_reruns(scan, tmp_path):
     fused, log = tmp_path / "fused", tmp_path / "writes.txt"
-    args = [str(scan / "scan1"), "--method", "normal", "--out", str(fused / "mvsnet001_l3.ply"), "--device",
-            "cpu", "--quiet", "--thres-view", "2", "--conf", "0.5"]
+    args = [
+        str(scan / "scan1"),
+        "--method",
+        "normal",
+        "--out",
+        str(fused / "mvsnet001_l3.ply"),
+        "--device",
+        "cpu",
+        "--quiet",
+        "--thres-view",
+        "2",
+        "--conf",
+        "0.5",
+    ]
     proc = run_module("gcmvs.fusion", args, tmp_path, kill_at=r"mvsnet001_l3\.ply", watch=fused, log=log)
     assert proc.returncode == KILLED, proc.stderr[-2000:]
     assert not fused.exists() or _outputs(fused) == []  # no cloud that the scorer would read
@@ -124,14 +147,23 @@ def test_killed_scoring_leaves_whole_tables_and_reruns(scan, tmp_path):
 def test_killed_table_job_is_incomplete_then_finishes(scan, random_weights, tmp_path):
     runs, log = tmp_path / "table1", tmp_path / "writes.txt"
     tests = ",".join(f"'{a}'" for a in TEST_ARGS)
-    args = ["run", "table1", "--dir", str(runs), f"protocol.scenes_root={scan}",
-            f"protocol.gt_root={scan}", f"protocol.ckpt_path={random_weights}",
-            f"protocol.test_overrides=[{tests}]",
-            "protocol.fusion.method=normal", "++protocol.fusion.thres_view=0",
-            "++protocol.fusion.conf=0.0"]
+    args = [
+        "run",
+        "table1",
+        "--dir",
+        str(runs),
+        f"protocol.scenes_root={scan}",
+        f"protocol.gt_root={scan}",
+        f"protocol.ckpt_path={random_weights}",
+        f"protocol.test_overrides=[{tests}]",
+        "protocol.fusion.method=normal",
+        "++protocol.fusion.thres_view=0",
+        "++protocol.fusion.conf=0.0",
+    ]
     # killed in the job's scoring step: depth maps and cloud written, the score tables half done
-    proc = run_module("gcmvs.experiments", args, tmp_path, kill_at=r"/0/eval/\.dtu_scores\.md",
-                      watch=runs, log=log)
+    proc = run_module(
+        "gcmvs.experiments", args, tmp_path, kill_at=r"/0/eval/\.dtu_scores\.md", watch=runs, log=log
+    )
     assert proc.returncode == KILLED, proc.stdout[-2000:] + proc.stderr[-2000:]
     job = runs / "0"
     assert (job / "eval" / "fused" / "mvsnet001_l3.ply").is_file() and not (job / "eval.json").exists()

@@ -75,8 +75,9 @@ def test_ws_conv2d_and_conv3d_use_standardised_weight():
 @pytest.mark.parametrize("ws_per_output,dim", [(False, 0), (True, 1)])
 def test_ws_conv_transpose3d_standardises_per_input_channel_by_default(ws_per_output, dim):
     torch.manual_seed(2)
-    conv = WSConvTranspose3d(6, 4, 3, stride=2, padding=1, output_padding=1, bias=False,
-                             ws_per_output=ws_per_output).double()
+    conv = WSConvTranspose3d(
+        6, 4, 3, stride=2, padding=1, output_padding=1, bias=False, ws_per_output=ws_per_output
+    ).double()
     x = torch.randn(1, 6, 2, 3, 4, dtype=torch.float64)
     w = naive_standardize(conv.weight.detach(), dim)
     ref = F.conv_transpose3d(x, w, stride=2, padding=1, output_padding=1)
@@ -98,8 +99,10 @@ def test_gradient_flows_through_standardisation():
     torch.manual_seed(4)
     conv = WSConv3d(2, 4, 3, padding=1, bias=False).double()
     x = torch.randn(1, 2, 3, 4, 5, dtype=torch.float64)
-    assert torch.autograd.gradcheck(lambda w: F.conv3d(x, standardize_weight(w, 0), padding=1),
-                                    (conv.weight.detach().clone().requires_grad_(),))
+    assert torch.autograd.gradcheck(
+        lambda w: F.conv3d(x, standardize_weight(w, 0), padding=1),
+        (conv.weight.detach().clone().requires_grad_(),),
+    )
 
 
 def test_blocks_layout_and_behaviour():
@@ -134,8 +137,9 @@ def test_kaiming_uniform_init():
     assert torch.equal(block.gn.weight, torch.ones(32)) and torch.equal(block.gn.bias, torch.zeros(32))
 
 
-@pytest.mark.parametrize("stride,padding,dilation,planes",
-                         [(1, 1, 1, 8), (2, 1, 1, 8), (1, 2, 2, 9), (2, 0, 1, 7), (1, 1, 1, 1)])
+@pytest.mark.parametrize(
+    "stride,padding,dilation,planes", [(1, 1, 1, 8), (2, 1, 1, 8), (1, 2, 2, 9), (2, 0, 1, 7), (1, 1, 1, 1)]
+)
 def test_conv3d_float32_cpu_path_matches_float64(stride, padding, dilation, planes):
     """Conv3d's oneDNN path (one sample: two halves of the output planes as a batch, even or odd plane counts)
     gives the float64 convolution's output and gradients.

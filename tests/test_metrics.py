@@ -16,8 +16,14 @@ from gcmvs.metrics import DepthErrorMetric, IntervalErrorMetric
 
 DTU_THRESHOLDS = (2.0, 4.0, 8.0, 14.0, 20.0)
 BLENDED_THRESHOLDS = (1.0, 3.0)
-DTU_KEYS = ["abs_err_mm", "pct_err_above_2mm", "pct_err_above_4mm", "pct_err_above_8mm",
-            "pct_err_above_14mm", "pct_err_above_20mm"]
+DTU_KEYS = [
+    "abs_err_mm",
+    "pct_err_above_2mm",
+    "pct_err_above_4mm",
+    "pct_err_above_8mm",
+    "pct_err_above_14mm",
+    "pct_err_above_20mm",
+]
 BLENDED_KEYS = ["epe_intervals", "e1_pct_above_1_interval", "e3_pct_above_3_intervals"]
 # (B, H, W) of the successive update calls: different batch and image sizes
 SIZES = [(3, 5, 7), (1, 4, 6), (2, 6, 5), (4, 3, 4)]
@@ -59,8 +65,10 @@ def naive(batches, thresholds, reduction, intervals=False):
     img_mean, img_over, n_img = 0.0, [0.0] * n_t, 0
     pix_err, pix_over, n_pix = 0.0, [0] * n_t, 0
     for pred, gt, mask, interval in batches:
-        pred, gt, mask, interval = (np.asarray(x.to(torch.float64) if x.is_floating_point() else x)
-                                    for x in (pred, gt, mask, interval))
+        pred, gt, mask, interval = (
+            np.asarray(x.to(torch.float64) if x.is_floating_point() else x)
+            for x in (pred, gt, mask, interval)
+        )
         for b in range(pred.shape[0]):
             errs = []
             for y in range(pred.shape[1]):
@@ -138,7 +146,8 @@ def test_ties_are_not_above_and_reductions_differ():
         m.update(pred, gt, mask)
     # per image: mean 27/4 and 14; > 2: 2/4 and 1; > 4: 1/4 and 1; > 8: 1/4, 1; > 14: 1/4, 0; > 20: 0, 0
     assert values(image.compute(), DTU_KEYS) == pytest.approx(
-        [(27 / 4 + 14) / 2, 75.0, 62.5, 62.5, 12.5, 0.0])
+        [(27 / 4 + 14) / 2, 75.0, 62.5, 62.5, 12.5, 0.0]
+    )
     assert values(pixel.compute(), DTU_KEYS) == pytest.approx([41 / 5, 60.0, 40.0, 40.0, 20.0, 0.0])
 
 
@@ -150,23 +159,28 @@ def test_interval_ties_and_scaling():
     m = IntervalErrorMetric()
     m.update(pred, gt, mask, interval)
     assert values(m.compute(), BLENDED_KEYS) == pytest.approx(
-        [(8 / 3 + 12.5 / 3) / 2, (2 / 3 + 2 / 3) / 2 * 100, (1 / 3 + 1 / 3) / 2 * 100])
+        [(8 / 3 + 12.5 / 3) / 2, (2 / 3 + 2 / 3) / 2 * 100, (1 / 3 + 1 / 3) / 2 * 100]
+    )
 
 
 @pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16])
 @pytest.mark.parametrize("reduction", ["image", "pixel"])
 def test_low_precision_inputs(dtype, reduction):
     # the reference sees the same rounded values: the metric must score them exactly, in float64
-    batches = [tuple(x.to(dtype).to(torch.float64) if x.is_floating_point() else x for x in batch)
-               for batch in make_batches(DTU_THRESHOLDS, seed=2, interval_ties=True)]
+    batches = [
+        tuple(x.to(dtype).to(torch.float64) if x.is_floating_point() else x for x in batch)
+        for batch in make_batches(DTU_THRESHOLDS, seed=2, interval_ties=True)
+    ]
     depth = DepthErrorMetric(reduction=reduction)
     depth_update(depth, batches, dtype)
-    assert values(depth.compute(), DTU_KEYS) == pytest.approx(naive(batches, DTU_THRESHOLDS, reduction),
-                                                             rel=1e-12, abs=1e-12)
+    assert values(depth.compute(), DTU_KEYS) == pytest.approx(
+        naive(batches, DTU_THRESHOLDS, reduction), rel=1e-12, abs=1e-12
+    )
     inter = IntervalErrorMetric(reduction=reduction)
     interval_update(inter, batches, dtype)
     assert values(inter.compute(), BLENDED_KEYS) == pytest.approx(
-        naive(batches, BLENDED_THRESHOLDS, reduction, intervals=True), rel=1e-12, abs=1e-12)
+        naive(batches, BLENDED_THRESHOLDS, reduction, intervals=True), rel=1e-12, abs=1e-12
+    )
     for m in (depth, inter):
         assert all(s.dtype == torch.float64 for s in m.metric_state.values())
 
@@ -224,15 +238,19 @@ def test_nan_when_nothing_scored(reduction):
 @pytest.mark.parametrize("kind", ["depth", "interval"])
 def test_states_are_sum_reduced(reduction, kind):
     batches = make_batches(BLENDED_THRESHOLDS, seed=4, interval_ties=True)
-    cls, update, keys = ((DepthErrorMetric, depth_update, DTU_KEYS) if kind == "depth"
-                         else (IntervalErrorMetric, interval_update, BLENDED_KEYS))
+    cls, update, keys = (
+        (DepthErrorMetric, depth_update, DTU_KEYS)
+        if kind == "depth"
+        else (IntervalErrorMetric, interval_update, BLENDED_KEYS)
+    )
     full, m1, m2, ddp = (cls(reduction=reduction) for _ in range(4))
     update(full, batches)
     update(m1, batches[:2])  # the empty image is on this "rank"
     update(m2, batches[2:])
     expected = values(full.compute(), keys)
-    assert expected == pytest.approx(naive(batches, full.thresholds, reduction, intervals=kind == "interval"),
-                                     rel=1e-12)
+    assert expected == pytest.approx(
+        naive(batches, full.thresholds, reduction, intervals=kind == "interval"), rel=1e-12
+    )
     # what a DDP sync does: gather each state from the ranks, stack, apply the state's reduction
     for name in ddp.metric_state:
         stacked = torch.stack([getattr(m1, name), getattr(m2, name)])
@@ -250,8 +268,9 @@ def test_forward_returns_batch_values_and_accumulates():
     for i, (pred, gt, mask, _) in enumerate(batches):
         batch_out = m(pred, gt, mask)
         # batch 1 holds only the empty image: NaN for that batch, nothing added to the running sums
-        assert values(batch_out, DTU_KEYS) == pytest.approx(naive([batches[i]], DTU_THRESHOLDS, "image"),
-                                                            rel=1e-12, nan_ok=True)
+        assert values(batch_out, DTU_KEYS) == pytest.approx(
+            naive([batches[i]], DTU_THRESHOLDS, "image"), rel=1e-12, nan_ok=True
+        )
         assert all(math.isnan(v) for v in values(batch_out, DTU_KEYS)) == (i == 1)
     assert values(m.compute(), DTU_KEYS) == pytest.approx(naive(batches, DTU_THRESHOLDS, "image"), rel=1e-12)
 
@@ -267,24 +286,30 @@ def test_attributes_states_and_keys():
     custom = DepthErrorMetric(thresholds=(0.5, 10), unit="m", reduction="pixel")
     gt = torch.zeros(1, 1, 2)
     custom.update(gt + torch.tensor([[[1.0, 20.0]]]), gt, torch.ones(1, 1, 2, dtype=torch.bool))
-    assert custom.compute() == {"abs_err_m": pytest.approx(10.5), "pct_err_above_0.5m": pytest.approx(100.0),
-                                "pct_err_above_10m": pytest.approx(50.0)}
+    assert custom.compute() == {
+        "abs_err_m": pytest.approx(10.5),
+        "pct_err_above_0.5m": pytest.approx(100.0),
+        "pct_err_above_10m": pytest.approx(50.0),
+    }
     one = IntervalErrorMetric(thresholds=(1, 2.5))
     one.update(gt + 2, gt, torch.ones(1, 1, 2, dtype=torch.bool), torch.ones(1))
     assert list(one.compute()) == ["epe_intervals", "e1_pct_above_1_interval", "e2.5_pct_above_2.5_intervals"]
 
 
-@pytest.mark.parametrize("make, match", [
-    (lambda: DepthErrorMetric(thresholds=()), "DepthErrorMetric: thresholds must not be empty"),
-    (lambda: DepthErrorMetric(thresholds=(2.0, -1.0)), "DepthErrorMetric: thresholds must be positive"),
-    (lambda: IntervalErrorMetric(thresholds=(0.0,)), "IntervalErrorMetric: thresholds must be positive"),
-    (lambda: DepthErrorMetric(thresholds=(math.nan,)), "thresholds must be positive and finite"),
-    (lambda: DepthErrorMetric(thresholds=2.0), "DepthErrorMetric: thresholds must be a sequence"),
-    (lambda: DepthErrorMetric(thresholds=(2, 2.0)), "DepthErrorMetric: thresholds must be distinct"),
-    (lambda: DepthErrorMetric(reduction="mean"), "DepthErrorMetric: reduction must be one of"),
-    (lambda: IntervalErrorMetric(reduction="sum"), "IntervalErrorMetric: reduction must be one of"),
-    (lambda: DepthErrorMetric(unit=""), "DepthErrorMetric: unit must be a non-empty string"),
-])
+@pytest.mark.parametrize(
+    "make, match",
+    [
+        (lambda: DepthErrorMetric(thresholds=()), "DepthErrorMetric: thresholds must not be empty"),
+        (lambda: DepthErrorMetric(thresholds=(2.0, -1.0)), "DepthErrorMetric: thresholds must be positive"),
+        (lambda: IntervalErrorMetric(thresholds=(0.0,)), "IntervalErrorMetric: thresholds must be positive"),
+        (lambda: DepthErrorMetric(thresholds=(math.nan,)), "thresholds must be positive and finite"),
+        (lambda: DepthErrorMetric(thresholds=2.0), "DepthErrorMetric: thresholds must be a sequence"),
+        (lambda: DepthErrorMetric(thresholds=(2, 2.0)), "DepthErrorMetric: thresholds must be distinct"),
+        (lambda: DepthErrorMetric(reduction="mean"), "DepthErrorMetric: reduction must be one of"),
+        (lambda: IntervalErrorMetric(reduction="sum"), "IntervalErrorMetric: reduction must be one of"),
+        (lambda: DepthErrorMetric(unit=""), "DepthErrorMetric: unit must be a non-empty string"),
+    ],
+)
 def test_bad_constructor_args(make, match):
     with pytest.raises(ValueError, match=match):
         make()
@@ -294,15 +319,18 @@ X = torch.ones(2, 3, 4)
 M = torch.ones(2, 3, 4, dtype=torch.bool)
 
 
-@pytest.mark.parametrize("args, match", [
-    ((X, torch.ones(2, 3, 5), M), r"pred \(2, 3, 4\), gt \(2, 3, 5\) and mask \(2, 3, 4\) must have"),
-    ((X, X, M[:1]), "must have the same shape"),
-    ((X[0], X[0], M[0]), r"pred must be \[B, H, W\], got shape \(3, 4\)"),
-    ((X, X, M.float()), "mask must be bool, got torch.float32"),
-    ((X.long(), X, M), "pred must be floating point"),
-    ((X, X.int(), M), "gt must be floating point"),
-    ((X.numpy(), X, M), "pred must be a tensor"),
-])
+@pytest.mark.parametrize(
+    "args, match",
+    [
+        ((X, torch.ones(2, 3, 5), M), r"pred \(2, 3, 4\), gt \(2, 3, 5\) and mask \(2, 3, 4\) must have"),
+        ((X, X, M[:1]), "must have the same shape"),
+        ((X[0], X[0], M[0]), r"pred must be \[B, H, W\], got shape \(3, 4\)"),
+        ((X, X, M.float()), "mask must be bool, got torch.float32"),
+        ((X.long(), X, M), "pred must be floating point"),
+        ((X, X.int(), M), "gt must be floating point"),
+        ((X.numpy(), X, M), "pred must be a tensor"),
+    ],
+)
 def test_bad_update_inputs(args, match):
     with pytest.raises(ValueError, match="DepthErrorMetric: .*" + match):
         DepthErrorMetric().update(*args)
@@ -310,13 +338,16 @@ def test_bad_update_inputs(args, match):
         IntervalErrorMetric().update(*args, torch.ones(2))
 
 
-@pytest.mark.parametrize("interval, match", [
-    (torch.ones(3), r"depth_interval must be \[B\] = \[2\], got shape \(3,\)"),
-    (torch.ones(2, 1), r"depth_interval must be \[B\] = \[2\], got shape \(2, 1\)"),
-    (torch.ones(()), r"depth_interval must be \[B\]"),
-    (torch.ones(2, dtype=torch.long), "depth_interval must be floating point"),
-    (1.0, "depth_interval must be a tensor"),
-])
+@pytest.mark.parametrize(
+    "interval, match",
+    [
+        (torch.ones(3), r"depth_interval must be \[B\] = \[2\], got shape \(3,\)"),
+        (torch.ones(2, 1), r"depth_interval must be \[B\] = \[2\], got shape \(2, 1\)"),
+        (torch.ones(()), r"depth_interval must be \[B\]"),
+        (torch.ones(2, dtype=torch.long), "depth_interval must be floating point"),
+        (1.0, "depth_interval must be a tensor"),
+    ],
+)
 def test_bad_depth_interval(interval, match):
     m = IntervalErrorMetric()
     with pytest.raises(ValueError, match="IntervalErrorMetric: " + match):

@@ -32,8 +32,13 @@ NOTEBOOKS = REPO / "notebooks"
 #: notebook -> the environment variable of its first cell
 INPUTS = {"ablations": "GCMVS_RESULTS", "convergence": "GCMVS_STUDIES", "inspect": "GCMVS_RUN_DIR"}
 # a light run config: N = 2, M = 2, 8 planes per stage, plain features (the notebook runs one forward pass)
-SMOKE = ["+experiment=smoke", "data.num_views_net=2", "gc.num_gc_views=2", "model.ndepths=[8,8,8]",
-         "model.feature=plain"]
+SMOKE = [
+    "+experiment=smoke",
+    "data.num_views_net=2",
+    "gc.num_gc_views=2",
+    "model.ndepths=[8,8,8]",
+    "model.feature=plain",
+]
 
 
 def _write_csv(path, header, lines):
@@ -46,8 +51,12 @@ def _execute(name: str, monkeypatch, **env) -> nbformat.NotebookNode:
     for key, value in env.items():
         monkeypatch.setenv(key, str(value))
     nb = nbformat.read(NOTEBOOKS / f"{name}.ipynb", as_version=4)
-    NotebookClient(nb, timeout=120, kernel_name="python3",  # seconds per cell
-                   resources={"metadata": {"path": str(REPO)}}).execute()
+    NotebookClient(
+        nb,
+        timeout=120,
+        kernel_name="python3",  # seconds per cell
+        resources={"metadata": {"path": str(REPO)}},
+    ).execute()
     code = [c for c in nb.cells if c.cell_type == "code"]
     assert all(c.execution_count is not None for c in code)
     assert not [o for c in code for o in c.outputs if o.output_type == "error"]
@@ -79,17 +88,23 @@ def test_every_notebook_is_stored():
 
 # --- executed notebooks
 def test_ablations_notebook_plots_every_table(tmp_path, monkeypatch):
-    lines = [("table1", "gc_mvsnet", 0, "ok", "acc", 91.5, 0.330, "mm", "lower", "true"),
-             ("table1", "gc_mvsnet", 0, "ok", "comp", 80.25, 0.260, "mm", "lower", "true"),
-             ("table1", "casmvsnet", 1, "failed", "acc", "", 0.325, "mm", "lower", "true"),
-             ("table1", "casmvsnet", 1, "failed", "comp", "", 0.385, "mm", "lower", "true")]
+    lines = [
+        ("table1", "gc_mvsnet", 0, "ok", "acc", 91.5, 0.330, "mm", "lower", "true"),
+        ("table1", "gc_mvsnet", 0, "ok", "comp", 80.25, 0.260, "mm", "lower", "true"),
+        ("table1", "casmvsnet", 1, "failed", "acc", "", 0.325, "mm", "lower", "true"),
+        ("table1", "casmvsnet", 1, "failed", "comp", "", 0.385, "mm", "lower", "true"),
+    ]
     _write_csv(tmp_path / "table1.csv", TABLE_HEADER, lines)
     (tmp_path / "table1.md").write_text("| row | acc |\n|---|---|\n| gc_mvsnet | 91.5 |\n")
-    no_paper = [("dir", f"ratio_{r}", i, "ok", "overall", 90 - i, "", "mm", "lower", "true")
-                for i, r in enumerate((1.6, 2.0))]
+    no_paper = [
+        ("dir", f"ratio_{r}", i, "ok", "overall", 90 - i, "", "mm", "lower", "true")
+        for i, r in enumerate((1.6, 2.0))
+    ]
     _write_csv(tmp_path / "dir.csv", TABLE_HEADER, no_paper)
-    real = [("table4", f"M={m}", i, "ok", "overall", 0.3 + i / 100, 0.32 - i / 100, "mm", "lower", "false")
-            for i, m in enumerate((4, 6, 8))]
+    real = [
+        ("table4", f"M={m}", i, "ok", "overall", 0.3 + i / 100, 0.32 - i / 100, "mm", "lower", "false")
+        for i, m in enumerate((4, 6, 8))
+    ]
     _write_csv(tmp_path / "table4.csv", TABLE_HEADER, real)
     (tmp_path / "table4").mkdir()  # the tiny runs' folders sit beside the collected files
     nb = _execute("ablations", monkeypatch, GCMVS_RESULTS=tmp_path)
@@ -100,10 +115,19 @@ def test_ablations_notebook_plots_every_table(tmp_path, monkeypatch):
 def test_convergence_notebook_plots_every_study(tmp_path, monkeypatch):
     rng = np.random.default_rng(0)
     metrics = ("val/abs_err_mm", "val/loss")
-    conv = [("convergence", v, s, step, m, rng.uniform(1, 9)) for v in ("gc", "no_gc") for s in (0, 1)
-            for step in (10, 20, 30) for m in metrics]
-    stab = [("stability", "gc", s, step, "val/abs_err_mm", rng.uniform(1, 9)) for s in (0, 1, 2)
-            for step in (10, 20) if (s, step) != (2, 20)]  # one seed stopped early
+    conv = [
+        ("convergence", v, s, step, m, rng.uniform(1, 9))
+        for v in ("gc", "no_gc")
+        for s in (0, 1)
+        for step in (10, 20, 30)
+        for m in metrics
+    ]
+    stab = [
+        ("stability", "gc", s, step, "val/abs_err_mm", rng.uniform(1, 9))
+        for s in (0, 1, 2)
+        for step in (10, 20)
+        if (s, step) != (2, 20)
+    ]  # one seed stopped early
     _write_csv(tmp_path / "convergence" / "curves.csv", CURVES_HEADER, conv)
     _write_csv(tmp_path / "stability" / "curves.csv", CURVES_HEADER, stab)
     nb = _execute("convergence", monkeypatch, GCMVS_STUDIES=tmp_path)
@@ -134,8 +158,11 @@ def run_folder(tmp_path_factory, synthetic_cache):
     stl = rng.uniform(-50, 50, (3000, 3)) * [1, 1, 0.2] + [0, 0, 600]
     write_ply(base / "gt" / "Points" / "stl" / "stl001_total.ply", stl, np.zeros((3000, 3), np.uint8))
     fused = stl[:800] + rng.normal(0, 1, (800, 3))
-    write_ply(run_dir / "reconstruction" / "fused" / "mvsnet001_l3.ply", fused,
-              rng.integers(0, 255, (800, 3), dtype=np.uint8))
+    write_ply(
+        run_dir / "reconstruction" / "fused" / "mvsnet001_l3.ply",
+        fused,
+        rng.integers(0, 255, (800, 3), dtype=np.uint8),
+    )
     return run_dir, base / "gt", synthetic_cache
 
 
@@ -190,15 +217,22 @@ def test_newest_run(tmp_path):
 
 
 def test_read_table_parses_and_names_bad_lines(tmp_path):
-    path = _write_csv(tmp_path / "t.csv", TABLE_HEADER, [("table4", "M=4", 0, "ok", "overall", 0.5, "", "mm",
-                                                          "lower", "false"),
-                                                         ("table4", "M=6", 1, "missing", "overall", "", 0.31,
-                                                          "mm", "lower", "true")])
+    path = _write_csv(
+        tmp_path / "t.csv",
+        TABLE_HEADER,
+        [
+            ("table4", "M=4", 0, "ok", "overall", 0.5, "", "mm", "lower", "false"),
+            ("table4", "M=6", 1, "missing", "overall", "", 0.31, "mm", "lower", "true"),
+        ],
+    )
     rows = read_table(path)
     assert [(r["value"], r["paper"], r["synthetic"], r["status"]) for r in rows] == [
-        (0.5, None, False, "ok"), (None, 0.31, True, "missing")]
-    bad = _write_csv(tmp_path / "bad.csv", TABLE_HEADER, [("t", "r", 0, "done", "m", 1, 1, "mm", "lower",
-                                                           "true")])
+        (0.5, None, False, "ok"),
+        (None, 0.31, True, "missing"),
+    ]
+    bad = _write_csv(
+        tmp_path / "bad.csv", TABLE_HEADER, [("t", "r", 0, "done", "m", 1, 1, "mm", "lower", "true")]
+    )
     with pytest.raises(ValueError, match=r"bad.csv, line 2: status must be one of ok, failed"):
         read_table(bad)
     header = _write_csv(tmp_path / "h.csv", TABLE_HEADER[:-1], [])
@@ -207,8 +241,11 @@ def test_read_table_parses_and_names_bad_lines(tmp_path):
 
 
 def test_read_curves_names_bad_numbers(tmp_path):
-    path = _write_csv(tmp_path / "c.csv", CURVES_HEADER, [("s", "v", 0, 10, "val/loss", 1.5),
-                                                          ("s", "v", 0, "x", "val/loss", 1.5)])
+    path = _write_csv(
+        tmp_path / "c.csv",
+        CURVES_HEADER,
+        [("s", "v", 0, 10, "val/loss", 1.5), ("s", "v", 0, "x", "val/loss", 1.5)],
+    )
     with pytest.raises(ValueError, match=r"c.csv, line 3: step must be an integer, got 'x'"):
         read_curves(path)
     with pytest.raises(FileNotFoundError, match="no such file"):
@@ -217,8 +254,13 @@ def test_read_curves_names_bad_numbers(tmp_path):
 
 def test_seed_bands_match_a_naive_reference(tmp_path):
     rng = np.random.default_rng(1)
-    lines = [("s", v, seed, step, m, rng.normal()) for v in ("a", "b") for seed in range(3)
-             for step in (5, 10, 15) for m in ("val/loss", "val/abs_err_mm")]
+    lines = [
+        ("s", v, seed, step, m, rng.normal())
+        for v in ("a", "b")
+        for seed in range(3)
+        for step in (5, 10, 15)
+        for m in ("val/loss", "val/abs_err_mm")
+    ]
     lines.append(("s", "a", 0, 5, "val/loss", 7.0))  # a resumed run logs step 5 again: the last one counts
     lines += [("s", "b", 3, 10, "val/loss", "nan"), ("s", "b", 4, 20, "val/loss", 2.5)]  # NaN; a lone seed
     bands = seed_bands(read_curves(_write_csv(tmp_path / "c.csv", CURVES_HEADER, lines)))

@@ -24,8 +24,24 @@ def out_size(size, k, stride, padding, dilation):
     return (size + 2 * padding - dilation * (k - 1) - 1) // stride + 1
 
 
-def make_case(*, b=2, cin=4, cout=6, h=11, w=10, k=(3, 3), stride=(1, 1), padding=(1, 1), dilation=(1, 1),
-              offset_groups=2, groups=2, mask=True, bias=True, dtype=torch.float64, seed=0):
+def make_case(
+    *,
+    b=2,
+    cin=4,
+    cout=6,
+    h=11,
+    w=10,
+    k=(3, 3),
+    stride=(1, 1),
+    padding=(1, 1),
+    dilation=(1, 1),
+    offset_groups=2,
+    groups=2,
+    mask=True,
+    bias=True,
+    dtype=torch.float64,
+    seed=0,
+):
     """Random tensors; offsets mix N(0, 2), integers (landing on pixel centres) and large values (±(H+2))."""
     g = torch.Generator().manual_seed(seed)
     ho = out_size(h, k[0], stride[0], padding[0], dilation[0])
@@ -49,8 +65,10 @@ def make_case(*, b=2, cin=4, cout=6, h=11, w=10, k=(3, 3), stride=(1, 1), paddin
 
 def run(fn, tensors, kwargs, grad_names=NAMES, device="cpu", seed=1):
     """Output and the gradients of `grad_names` for a fixed random output gradient."""
-    ts = {n: None if t is None else t.detach().to(device).requires_grad_(n in grad_names)
-          for n, t in tensors.items()}
+    ts = {
+        n: None if t is None else t.detach().to(device).requires_grad_(n in grad_names)
+        for n, t in tensors.items()
+    }
     out = fn(ts["input"], ts["offset"], ts["weight"], ts["bias"], mask=ts["mask"], **kwargs)
     if out.requires_grad:
         grad_out = torch.randn(out.shape, generator=torch.Generator().manual_seed(seed), dtype=out.dtype)
@@ -84,18 +102,32 @@ GEOMETRIES = list(itertools.product((1, 2), (3, 5), (0, 1, 2), (1, 2)))  # strid
 @pytest.mark.parametrize("stride,k,padding,dilation", GEOMETRIES)
 def test_matches_torchvision_float64(stride, k, padding, dilation):
     seed = stride * 100 + k * 10 + padding + dilation
-    tensors, kwargs = make_case(k=(k, k), stride=(stride, stride), padding=(padding, padding),
-                                dilation=(dilation, dilation), seed=seed)
+    tensors, kwargs = make_case(
+        k=(k, k),
+        stride=(stride, stride),
+        padding=(padding, padding),
+        dilation=(dilation, dilation),
+        seed=seed,
+    )
     assert_same(tensors, kwargs)
 
 
-@pytest.mark.parametrize("mask,bias,offset_groups,groups", [
-    (False, False, 1, 1), (True, False, 1, 1), (False, True, 2, 1), (True, True, 1, 2), (True, True, 4, 2),
-    (True, True, 2, 4), (False, True, 4, 4),
-])
+@pytest.mark.parametrize(
+    "mask,bias,offset_groups,groups",
+    [
+        (False, False, 1, 1),
+        (True, False, 1, 1),
+        (False, True, 2, 1),
+        (True, True, 1, 2),
+        (True, True, 4, 2),
+        (True, True, 2, 4),
+        (False, True, 4, 4),
+    ],
+)
 def test_matches_torchvision_mask_bias_groups(mask, bias, offset_groups, groups):
-    tensors, kwargs = make_case(cin=8, cout=8, mask=mask, bias=bias, offset_groups=offset_groups,
-                                groups=groups)
+    tensors, kwargs = make_case(
+        cin=8, cout=8, mask=mask, bias=bias, offset_groups=offset_groups, groups=groups
+    )
     assert_same(tensors, kwargs)
 
 
@@ -158,8 +190,9 @@ def naive_deform_conv2d(x, offset, weight, bias, mask, stride, padding, dilation
             xq = j * stride[1] - padding[1] + tx * dilation[1] + float(offset[n, ch + 1, i, j])
             y0, x0 = math.floor(y), math.floor(xq)
             ly, lx = y - y0, xq - x0
-            value = ((1 - ly) * ((1 - lx) * pixel(n, c, y0, x0) + lx * pixel(n, c, y0, x0 + 1))
-                     + ly * ((1 - lx) * pixel(n, c, y0 + 1, x0) + lx * pixel(n, c, y0 + 1, x0 + 1)))
+            value = (1 - ly) * ((1 - lx) * pixel(n, c, y0, x0) + lx * pixel(n, c, y0, x0 + 1)) + ly * (
+                (1 - lx) * pixel(n, c, y0 + 1, x0) + lx * pixel(n, c, y0 + 1, x0 + 1)
+            )
             if mask is not None:
                 value *= float(mask[n, g * kh * kw + tap, i, j])
             total += float(weight[o, c_local, ty, tx]) * value
@@ -168,8 +201,20 @@ def naive_deform_conv2d(x, offset, weight, bias, mask, stride, padding, dilation
 
 
 def test_matches_naive_reference():
-    tensors, kwargs = make_case(b=1, cin=4, cout=4, h=5, w=6, k=(3, 2), stride=(2, 1), padding=(1, 2),
-                                dilation=(1, 2), offset_groups=2, groups=2, seed=7)
+    tensors, kwargs = make_case(
+        b=1,
+        cin=4,
+        cout=4,
+        h=5,
+        w=6,
+        k=(3, 2),
+        stride=(2, 1),
+        padding=(1, 2),
+        dilation=(1, 2),
+        offset_groups=2,
+        groups=2,
+        seed=7,
+    )
     t = tensors
     out = deform_conv2d_gather(t["input"], t["offset"], t["weight"], t["bias"], mask=t["mask"], **kwargs)
     ref = naive_deform_conv2d(t["input"], t["offset"], t["weight"], t["bias"], t["mask"], **kwargs)
@@ -177,8 +222,17 @@ def test_matches_naive_reference():
 
 
 def test_zero_offsets_equal_grouped_conv2d():
-    tensors, kwargs = make_case(cin=6, cout=4, k=(3, 5), stride=(2, 1), padding=(1, 2), dilation=(2, 1),
-                                offset_groups=3, groups=2, mask=False)
+    tensors, kwargs = make_case(
+        cin=6,
+        cout=4,
+        k=(3, 5),
+        stride=(2, 1),
+        padding=(1, 2),
+        dilation=(2, 1),
+        offset_groups=3,
+        groups=2,
+        mask=False,
+    )
     t = tensors
     out = deform_conv2d_gather(t["input"], torch.zeros_like(t["offset"]), t["weight"], t["bias"], **kwargs)
     ref = F.conv2d(t["input"], t["weight"], t["bias"], groups=2, **kwargs)
@@ -187,8 +241,9 @@ def test_zero_offsets_equal_grouped_conv2d():
     zero = torch.zeros_like(t["offset"])
     mask = torch.full((zero.shape[0], zero.shape[1] // 2, *out.shape[2:]), 0.25, dtype=out.dtype)
     out = deform_conv2d_gather(t["input"], zero, t["weight"], None, mask=mask, **kwargs)
-    torch.testing.assert_close(out, 0.25 * F.conv2d(t["input"], t["weight"], groups=2, **kwargs), rtol=0,
-                               atol=1e-12)
+    torch.testing.assert_close(
+        out, 0.25 * F.conv2d(t["input"], t["weight"], groups=2, **kwargs), rtol=0, atol=1e-12
+    )
 
 
 def test_integer_shift_equals_conv2d_of_shifted_input():
@@ -198,8 +253,9 @@ def test_integer_shift_equals_conv2d_of_shifted_input():
     weight = torch.randn(4, 3, 3, 3, generator=g, dtype=torch.float64)
     offset = torch.tensor([1.0, -2.0], dtype=torch.float64).repeat(9).view(1, 18, 1, 1).expand(2, 18, 8, 9)
     shifted = F.pad(x, (3, 0, 0, 2))[..., :-1]  # shifted[u, v] = input[u, v - 3], zero outside
-    torch.testing.assert_close(deform_conv2d_gather(x, offset, weight, padding=1), F.conv2d(shifted, weight),
-                               rtol=0, atol=1e-12)
+    torch.testing.assert_close(
+        deform_conv2d_gather(x, offset, weight, padding=1), F.conv2d(shifted, weight), rtol=0, atol=1e-12
+    )
 
 
 @pytest.mark.parametrize("grad_names", [("offset",), ("mask",), ("input", "weight"), ("offset", "bias"), ()])
@@ -234,10 +290,12 @@ def test_backward_is_deterministic():
 
 
 def test_gradcheck():
-    tensors, kwargs = make_case(b=1, cin=2, cout=2, h=4, w=5, offset_groups=2, groups=2, stride=(2, 1),
-                                seed=5)
-    tensors["offset"] = 0.7 * torch.randn(tensors["offset"].shape, dtype=torch.float64,
-                                          generator=torch.Generator().manual_seed(6))
+    tensors, kwargs = make_case(
+        b=1, cin=2, cout=2, h=4, w=5, offset_groups=2, groups=2, stride=(2, 1), seed=5
+    )
+    tensors["offset"] = 0.7 * torch.randn(
+        tensors["offset"].shape, dtype=torch.float64, generator=torch.Generator().manual_seed(6)
+    )
     args = [tensors[n].clone().requires_grad_() for n in NAMES]
 
     def fn(x, offset, weight, bias, mask):
@@ -247,8 +305,9 @@ def test_gradcheck():
 
 
 def test_float32_matches_torchvision():
-    tensors, kwargs = make_case(b=2, cin=8, cout=8, h=16, w=20, offset_groups=1, groups=1,
-                                dtype=torch.float32)
+    tensors, kwargs = make_case(
+        b=2, cin=8, cout=8, h=16, w=20, offset_groups=1, groups=1, dtype=torch.float32
+    )
     assert_same(tensors, kwargs, tol=2e-5)
 
 
@@ -281,28 +340,44 @@ def test_cpu_dispatches_to_gather_implementation():
     assert type(out.grad_fn).__name__ == "_DeformConvBackward"
 
 
-@pytest.mark.parametrize("change,message", [
-    ({"offset": torch.zeros(2, 17, 11, 10)}, "offset has 17 channels"),
-    ({"offset": torch.zeros(2, 36, 11, 10)}, "offset groups do not divide"),
-    ({"offset": torch.zeros(2, 18, 10, 10)}, "offset .* must be"),
-    ({"mask": torch.zeros(2, 8, 11, 10)}, "mask .* must be"),
-    ({"bias": torch.zeros(5)}, "bias .* must be"),
-    ({"weight": torch.zeros(6, 2, 3, 3)}, "does not define groups"),
-    ({"input": torch.zeros(2, 3, 11)}, "input must be 4-D"),
-    ({"offset": torch.zeros(2, 18, 11, 10, dtype=torch.float64)}, "offset is torch.float64"),
-    ({"stride": 0}, "stride must be"),
-    ({"padding": (1, 1, 1)}, "padding must be"),
-    ({"input": torch.zeros(2, 3, 1, 1), "padding": 0}, "empty output"),
-])
+@pytest.mark.parametrize(
+    "change,message",
+    [
+        ({"offset": torch.zeros(2, 17, 11, 10)}, "offset has 17 channels"),
+        ({"offset": torch.zeros(2, 36, 11, 10)}, "offset groups do not divide"),
+        ({"offset": torch.zeros(2, 18, 10, 10)}, "offset .* must be"),
+        ({"mask": torch.zeros(2, 8, 11, 10)}, "mask .* must be"),
+        ({"bias": torch.zeros(5)}, "bias .* must be"),
+        ({"weight": torch.zeros(6, 2, 3, 3)}, "does not define groups"),
+        ({"input": torch.zeros(2, 3, 11)}, "input must be 4-D"),
+        ({"offset": torch.zeros(2, 18, 11, 10, dtype=torch.float64)}, "offset is torch.float64"),
+        ({"stride": 0}, "stride must be"),
+        ({"padding": (1, 1, 1)}, "padding must be"),
+        ({"input": torch.zeros(2, 3, 1, 1), "padding": 0}, "empty output"),
+    ],
+)
 def test_bad_input_raises(change, message):
-    args = {"input": torch.zeros(2, 3, 11, 10), "offset": torch.zeros(2, 18, 11, 10),
-            "weight": torch.zeros(6, 3, 3, 3), "bias": torch.zeros(6), "mask": torch.zeros(2, 9, 11, 10),
-            "padding": 1, "stride": 1}
+    args = {
+        "input": torch.zeros(2, 3, 11, 10),
+        "offset": torch.zeros(2, 18, 11, 10),
+        "weight": torch.zeros(6, 3, 3, 3),
+        "bias": torch.zeros(6),
+        "mask": torch.zeros(2, 9, 11, 10),
+        "padding": 1,
+        "stride": 1,
+    }
     args.update(change)
     for fn in (deform_conv2d, deform_conv2d_gather):
         with pytest.raises(ValueError, match=message):
-            fn(args["input"], args["offset"], args["weight"], args["bias"], stride=args["stride"],
-               padding=args["padding"], mask=args["mask"])
+            fn(
+                args["input"],
+                args["offset"],
+                args["weight"],
+                args["bias"],
+                stride=args["stride"],
+                padding=args["padding"],
+                mask=args["mask"],
+            )
 
 
 @cuda

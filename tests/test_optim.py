@@ -7,8 +7,9 @@ import torch
 from gcmvs.lit.optim import lr_factor, warmup_multistep
 
 
-def reference_factor(it: int, milestones_iters: list[int], gamma: float, warmup_iters: int,
-                     warmup: float) -> float:
+def reference_factor(
+    it: int, milestones_iters: list[int], gamma: float, warmup_iters: int, warmup: float
+) -> float:
     """WarmupMultiStepLR as the reference computes it, written out step by step."""
     factor = 1.0
     if it < warmup_iters:
@@ -21,8 +22,10 @@ def reference_factor(it: int, milestones_iters: list[int], gamma: float, warmup_
     return factor * gamma**passed
 
 
-@pytest.mark.parametrize(("steps_per_epoch", "milestones", "gamma"),
-                         [(100, [8, 12, 16, 20], 0.5), (3, [1.5], 0.1), (1000, [8], 0.5)])
+@pytest.mark.parametrize(
+    ("steps_per_epoch", "milestones", "gamma"),
+    [(100, [8, 12, 16, 20], 0.5), (3, [1.5], 0.1), (1000, [8], 0.5)],
+)
 def test_scheduler_matches_the_reference_every_iteration(steps_per_epoch, milestones, gamma):
     param = torch.nn.Parameter(torch.zeros(1))
     opt = torch.optim.Adam([param], lr=1e-3)
@@ -30,7 +33,8 @@ def test_scheduler_matches_the_reference_every_iteration(steps_per_epoch, milest
     iters = [round(m * steps_per_epoch) for m in milestones]
     for it in range(max(iters) + 50):
         assert opt.param_groups[0]["lr"] == pytest.approx(
-            1e-3 * reference_factor(it, iters, gamma, 500, 1 / 3), rel=1e-12), it
+            1e-3 * reference_factor(it, iters, gamma, 500, 1 / 3), rel=1e-12
+        ), it
         opt.step()
         sched.step()
 
@@ -65,8 +69,9 @@ def test_resumed_scheduler_continues_exactly():
         assert opt2.param_groups[0]["lr"] == opt.param_groups[0]["lr"]
 
 
-@pytest.mark.parametrize("kwargs", [{"steps_per_epoch": 0}, {"milestones": [3, 1]}, {"gamma": 0},
-                                    {"warmup_factor": 0}])
+@pytest.mark.parametrize(
+    "kwargs", [{"steps_per_epoch": 0}, {"milestones": [3, 1]}, {"gamma": 0}, {"warmup_factor": 0}]
+)
 def test_bad_arguments(kwargs):
     args = {"steps_per_epoch": 10, "milestones": [1], "gamma": 0.5, **kwargs}
     opt = torch.optim.Adam([torch.nn.Parameter(torch.zeros(1))])

@@ -29,15 +29,31 @@ from gcmvs.lit.pointcloud import PointCloudMetrics
 # 2 scans x 4 views, 128 x 160 training images (the smallest the DTU layout and the 3-D U-Nets allow), N = 2,
 # M = 2, 8 planes per stage, plain features: a light network
 DATA = {"scenes": 2, "views": 4, "height": 128, "width": 160}
-TINY = ["+experiment=smoke", *(f"data.{k}={v}" for k, v in DATA.items()), "data.num_views_net=2",
-        "gc.num_gc_views=2", "model.ndepths=[8,8,8]", "model.feature=plain", "trainer.limit_train_batches=1",
-        "data.val_views=net", "trainer.limit_val_batches=1", "callbacks.steps=null", "callbacks.best=null",
-        "callbacks.lr_monitor=null", "callbacks.figures=null", "callbacks.progress=null"]
+TINY = [
+    "+experiment=smoke",
+    *(f"data.{k}={v}" for k, v in DATA.items()),
+    "data.num_views_net=2",
+    "gc.num_gc_views=2",
+    "model.ndepths=[8,8,8]",
+    "model.feature=plain",
+    "trainer.limit_train_batches=1",
+    "data.val_views=net",
+    "trainer.limit_val_batches=1",
+    "callbacks.steps=null",
+    "callbacks.best=null",
+    "callbacks.lr_monitor=null",
+    "callbacks.figures=null",
+    "callbacks.progress=null",
+]
 # small test-time settings (400x300 test images -> 64x64); fusion keeps every pixel, so that a barely trained
 # network still leaves points
-POINTCLOUD = ["+callbacks/pointcloud=synthetic", "callbacks.pointcloud.num_views=2",
-              "callbacks.pointcloud.max_size=[64,96]", "callbacks.pointcloud.ndepths=[8,8,8]",
-              "callbacks.pointcloud.fusion={conf:0.0,thres_view:0}"]
+POINTCLOUD = [
+    "+callbacks/pointcloud=synthetic",
+    "callbacks.pointcloud.num_views=2",
+    "callbacks.pointcloud.max_size=[64,96]",
+    "callbacks.pointcloud.ndepths=[8,8,8]",
+    "callbacks.pointcloud.fusion={conf:0.0,thres_view:0}",
+]
 SCORES = ("acc", "comp", "overall")
 
 
@@ -50,8 +66,17 @@ def _test_layout(cache: Path) -> Path:
 def fitted(tmp_path_factory, synthetic_cache) -> Path:
     """Two epochs with the callback every 2 epochs over scans 1 and 2 (it fires after epoch 1 only)."""
     run = tmp_path_factory.mktemp("pointcloud") / "run"
-    run_inprocess([*TINY, *POINTCLOUD, "trainer.max_epochs=2", "callbacks.pointcloud.every_n_epochs=2",
-                   "callbacks.pointcloud.scans=[1,2]"], run, synthetic_cache)
+    run_inprocess(
+        [
+            *TINY,
+            *POINTCLOUD,
+            "trainer.max_epochs=2",
+            "callbacks.pointcloud.every_n_epochs=2",
+            "callbacks.pointcloud.scans=[1,2]",
+        ],
+        run,
+        synthetic_cache,
+    )
     return run
 
 
@@ -90,9 +115,11 @@ def test_synthetic_test_layout_holds_the_training_scans(fitted, synthetic_cache)
     train = synthetic_cache / synthetic_name("dtu", seed=0, **DATA)
     test = _test_layout(synthetic_cache)
     for v in range(DATA["views"]):
-        np.testing.assert_allclose(read_cam(test / "scan2" / "cams" / f"{v:08d}_cam.txt").extrinsic,
-                                   read_cam(train / "Cameras" / "train" / f"{v:08d}_cam.txt").extrinsic,
-                                   atol=1e-6)
+        np.testing.assert_allclose(
+            read_cam(test / "scan2" / "cams" / f"{v:08d}_cam.txt").extrinsic,
+            read_cam(train / "Cameras" / "train" / f"{v:08d}_cam.txt").extrinsic,
+            atol=1e-6,
+        )
     # the 1600s x 1200s test image of light 3, strided and centre-cropped, is the training image of light 3
     rows, cols = dtu_crop(DATA["height"], DATA["width"]).raw_slices
     test_image = read_image(test / "scan2" / "images" / "00000000.jpg")[rows, cols]
@@ -110,8 +137,16 @@ def test_missing_ground_truth_fails_at_fit_start(synthetic_cache, tmp_path):
     (gt / "ObsMask" / "Plane2.mat").unlink()
     run = tmp_path / "run"
     with pytest.raises(FileNotFoundError, match=r"ObsMask/Plane2\.mat"):
-        run_inprocess([*TINY, *POINTCLOUD, f"callbacks.pointcloud.scenes_root={root}",
-                       f"callbacks.pointcloud.gt_root={gt}"], run, synthetic_cache)
+        run_inprocess(
+            [
+                *TINY,
+                *POINTCLOUD,
+                f"callbacks.pointcloud.scenes_root={root}",
+                f"callbacks.pointcloud.gt_root={gt}",
+            ],
+            run,
+            synthetic_cache,
+        )
     record = json.loads((run / "metrics.json").read_text())
     assert (record["status"], record["step"]) == ("failed", 0)  # before the first training step
     assert not (run / "checkpoints").exists()
@@ -140,10 +175,21 @@ def test_infer_views_writes_what_the_command_writes(fitted, synthetic_cache, tmp
 
     root, ckpt = _test_layout(synthetic_cache), fitted / "checkpoints" / "last.ckpt"
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        cfg = compose("test", overrides=[f"scenes.root={root}", "scenes.scenes=[scan1]", "scenes.num_views=2",
-                                         "scenes.max_size=[64,96]", f"ckpt_path={ckpt}",
-                                         f"out_dir={tmp_path / 'cli'}", "num_workers=0", "device=cpu",
-                                         "cascade.ndepths=[8,8,8]"], return_hydra_config=True)
+        cfg = compose(
+            "test",
+            overrides=[
+                f"scenes.root={root}",
+                "scenes.scenes=[scan1]",
+                "scenes.num_views=2",
+                "scenes.max_size=[64,96]",
+                f"ckpt_path={ckpt}",
+                f"out_dir={tmp_path / 'cli'}",
+                "num_workers=0",
+                "device=cpu",
+                "cascade.ndepths=[8,8,8]",
+            ],
+            return_hydra_config=True,
+        )
     with open_dict(cfg):
         cfg.hydra.runtime.output_dir, cfg.hydra.runtime.cwd = str(tmp_path), str(tmp_path)
     HydraConfig.instance().set_config(cfg)
@@ -156,8 +202,9 @@ def test_infer_views_writes_what_the_command_writes(fitted, synthetic_cache, tmp
     assert infer_views(model, dataset, tmp_path / "lib", torch.device("cpu"), progress=False) == views
     files = sorted(p.relative_to(tmp_path / "cli") for p in (tmp_path / "cli").rglob("*") if p.is_file())
     assert len(files) == 1 + 6 * views  # pair.txt; per view depth and confidence (pfm + png), cam, image
-    assert files == sorted(p.relative_to(tmp_path / "lib") for p in (tmp_path / "lib").rglob("*")
-                           if p.is_file())
+    assert files == sorted(
+        p.relative_to(tmp_path / "lib") for p in (tmp_path / "lib").rglob("*") if p.is_file()
+    )
     for name in files:
         assert (tmp_path / "cli" / name).read_bytes() == (tmp_path / "lib" / name).read_bytes(), name
 

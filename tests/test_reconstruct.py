@@ -21,8 +21,15 @@ def scan(tmp_path_factory):
 
 def test_rows_are_the_scores_of_the_written_clouds(scan, tmp_path):
     seen = {}
-    rows = reconstruct_dtu(scan, [1], scan, tmp_path, {"method": "normal", "thres_view": 1}, "cpu",
-                           on_cloud=lambda n, cloud: seen.setdefault(n, len(cloud.points)))
+    rows = reconstruct_dtu(
+        scan,
+        [1],
+        scan,
+        tmp_path,
+        {"method": "normal", "thres_view": 1},
+        "cpu",
+        on_cloud=lambda n, cloud: seen.setdefault(n, len(cloud.points)),
+    )
     written = read_points(tmp_path / "mvsnet001_l3.ply")
     assert rows[0]["n_fused"] == seen[1] == len(written) > 0
     # the same float32 points from the file: the scorer's float64 arithmetic gives the same numbers exactly

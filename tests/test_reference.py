@@ -21,8 +21,14 @@ from gcmvs.models.reference import (
 
 SPEC = Path(__file__).resolve().parents[2] / "shared" / "spec" / "official-state-dict.txt"
 # tensors per reference prefix (official-state-dict.txt: 361 tensors, 1,235,979 parameters)
-PREFIX_COUNTS = {"feature.": 125, "FMT_with_pathway.": 132, "cost_regularization.0.": 31,
-                 "cost_regularization.1.": 31, "cost_regularization.2.": 31, "DepthNet.pixel_wise_net.": 11}
+PREFIX_COUNTS = {
+    "feature.": 125,
+    "FMT_with_pathway.": 132,
+    "cost_regularization.0.": 31,
+    "cost_regularization.1.": 31,
+    "cost_regularization.2.": 31,
+    "DepthNet.pixel_wise_net.": 11,
+}
 
 
 def official_shapes() -> dict[str, tuple[int, ...]]:
@@ -133,9 +139,19 @@ def test_convert_command_writes_atomically_and_refuses_to_overwrite(model, tmp_p
 
 
 def test_convert_module_entry_point_reports_errors(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "gcmvs.models.reference", "convert",
-                           str(tmp_path / "missing.ckpt"), str(tmp_path / "out.ckpt")],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "gcmvs.models.reference",
+            "convert",
+            str(tmp_path / "missing.ckpt"),
+            str(tmp_path / "out.ckpt"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 1
     assert "missing.ckpt: no such checkpoint file" in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "out.ckpt").exists()
@@ -166,5 +182,6 @@ def test_reference_format_forward_equals_the_batch_forward(model):
     for key, value in ref_out["stage3"].items():
         assert ref_out[key] is value
     with pytest.raises(KeyError, match="stage2"):
-        forward_reference_format(model, imgs, {"stage1": proj["stage1"], "stage3": proj["stage3"]},
-                                 depth_values)
+        forward_reference_format(
+            model, imgs, {"stage1": proj["stage1"], "stage3": proj["stage3"]}, depth_values
+        )

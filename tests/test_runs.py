@@ -54,8 +54,9 @@ def _run(folder, overrides, ckpt_mtime=None, status=None):
 
 def test_resume_search_takes_the_newest_unfinished_run_of_the_same_command(tmp_path):
     same = ["+experiment=smoke", "seed=1"]
-    assert comparable_overrides(["seed=1", "ckpt_path=last", "hydra.run.dir=x", "paths.log_dir=y",
-                                 "+experiment=smoke"]) == sorted(same)
+    assert comparable_overrides(
+        ["seed=1", "ckpt_path=last", "hydra.run.dir=x", "paths.log_dir=y", "+experiment=smoke"]
+    ) == sorted(same)
     old = _run(tmp_path / "a", same, ckpt_mtime=1000)
     new = _run(tmp_path / "b", [*same, "paths.cache_dir=z"], ckpt_mtime=2000)  # where things go: same command
     _run(tmp_path / "c", same, ckpt_mtime=3000, status="finished")  # finished: never resumed

@@ -93,11 +93,13 @@ def test_curve_spread_over_common_steps():
 
 def test_read_curves_steps_resumed_rows_and_bad_values(tmp_path):
     path = tmp_path / "metrics.csv"
-    path.write_text("epoch,step,train/loss,val/loss,val/epe_intervals\n"
-                    "0,4,1.5,,\n"
-                    "0,4,,2.0,7.0\n"
-                    "0,9,,1.8,6.0\n"
-                    "0,9,,1.7,5.5\n")  # a resumed run logged step 9 again: the last row wins
+    path.write_text(
+        "epoch,step,train/loss,val/loss,val/epe_intervals\n"
+        "0,4,1.5,,\n"
+        "0,4,,2.0,7.0\n"
+        "0,9,,1.8,6.0\n"
+        "0,9,,1.7,5.5\n"
+    )  # a resumed run logged step 9 again: the last row wins
     curves = read_curves(path)
     assert curves == {"val/loss": [(5, 2.0), (10, 1.7)], "val/epe_intervals": [(5, 7.0), (10, 5.5)]}
     path.write_text("epoch,step,val/loss\n0,4,abc\n")
@@ -118,7 +120,8 @@ def test_logs_kept_across_resumes_are_merged_oldest_first(tmp_path):
     for k, text in ((10, "0,29,9.0\n"), (2, "0,19,8.0\n"), (0, "0,4,7.0\n0,9,6.5\n")):
         (folder / f"metrics.before-resume-{k}.csv").write_text("epoch,step,val/loss\n" + text)
     assert [p.name for p in run_logs(tmp_path / "run")] == [
-        f"metrics.before-resume-{k}.csv" for k in (0, 2, 10)]  # numeric order, no metrics.csv yet
+        f"metrics.before-resume-{k}.csv" for k in (0, 2, 10)
+    ]  # numeric order, no metrics.csv yet
     (folder / "metrics.csv").write_text("epoch,step,val/loss\n0,29,5.0\n0,39,4.0\n")
     logs = run_logs(tmp_path / "run")
     assert logs[-1].name == "metrics.csv"
@@ -195,8 +198,10 @@ def test_regime_step_needs_both_conditions():
 
 def test_log_minutes_first_to_last_timestamp(tmp_path):
     log = tmp_path / "train.log"
-    log.write_text("[2026-12-18 15:04:58,364][a][INFO] - start\nTraceback (most recent call last):\n"
-                   "[2026-12-18 16:06:28,864][b][INFO] - end\n")
+    log.write_text(
+        "[2026-12-18 15:04:58,364][a][INFO] - start\nTraceback (most recent call last):\n"
+        "[2026-12-18 16:06:28,864][b][INFO] - end\n"
+    )
     assert log_minutes(log) == pytest.approx(61.5 + 0.5 / 60, abs=1e-9)  # 1 h 1 min 30.5 s
     log.write_text("[2026-12-18 15:04:58,364][a][INFO] - only one line\n")
     assert log_minutes(log) is None and log_minutes(tmp_path / "absent.log") is None
@@ -210,8 +215,9 @@ def test_arms_differ_only_in_the_gc_keys(tmp_path):
 
 def _train_rows(run_dir):
     with open(run_dir / "csv" / "metrics.csv", newline="") as f:
-        return {int(r["step"]): float(r["train/stage3/epe"]) for r in csv.DictReader(f)
-                if r["train/stage3/epe"]}
+        return {
+            int(r["step"]): float(r["train/stage3/epe"]) for r in csv.DictReader(f) if r["train/stage3/epe"]
+        }
 
 
 @pytest.mark.slow
@@ -235,8 +241,13 @@ def test_tiny_warmstart_shared_start_same_data_and_resume(tmp_path, monkeypatch,
     summary = json.loads((out / "summary.json").read_text())
     assert summary["study"] == "warmstart" and summary["seeds"] == [3]
     assert (summary["steps"], summary["pretrain_steps"]) == (2, 2)
-    assert set(summary["regime"]) == {"epe_max", "consistent_pct_min", "pretrain_first_step",
-                                      "pretrain_final", "warm_start_in_regime"}
+    assert set(summary["regime"]) == {
+        "epe_max",
+        "consistent_pct_min",
+        "pretrain_first_step",
+        "pretrain_final",
+        "warm_start_in_regime",
+    }
     assert set(summary["final"]) == set(ARMS)
     assert set(summary["minutes"]) == {"pretrain", "gc_seed3", "no_gc_seed3"}
     assert set(summary["final"]["gc"]) == {"val/epe_intervals", CONSISTENT}
@@ -266,9 +277,18 @@ def test_tiny_warmstart_shared_start_same_data_and_resume(tmp_path, monkeypatch,
 
 def _gt_consistency(tmp_path, style):
     """Share (%) of valid stage-3 pixels whose GT depth is consistent in all M = 4 views, over 6 samples."""
-    dm = SyntheticBlendedMVSDataModule(tmp_path / "cache", scenes=2, views=12, height=32, width=64,
-                                       style=style, num_views_net=3, num_gc_views=4, num_depth=128,
-                                       num_workers=0)
+    dm = SyntheticBlendedMVSDataModule(
+        tmp_path / "cache",
+        scenes=2,
+        views=12,
+        height=32,
+        width=64,
+        style=style,
+        num_views_net=3,
+        num_gc_views=4,
+        num_depth=128,
+        num_workers=0,
+    )
     assert dm.root.name.endswith("_easy") == (style == "easy")  # another style, another cached dataset
     dm.prepare_data()
     dm.setup("fit")

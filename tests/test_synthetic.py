@@ -37,8 +37,12 @@ SEED = 3
 def data(tmp_path_factory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("synthetic")
     out = {}
-    for fmt, views, (h, w) in [("dtu", VIEWS, (H, W)), ("dtu_test", VIEWS, (H, W)),
-                               ("blendedmvs", VIEWS, (48, 64)), ("tnt", 6, (48, 64))]:
+    for fmt, views, (h, w) in [
+        ("dtu", VIEWS, (H, W)),
+        ("dtu_test", VIEWS, (H, W)),
+        ("blendedmvs", VIEWS, (48, 64)),
+        ("tnt", 6, (48, 64)),
+    ]:
         out[fmt] = root / fmt
         generate(fmt, out[fmt], scenes=2, views=views, height=h, width=w, seed=SEED, progress=False)
     return out
@@ -79,8 +83,9 @@ def _reproject(d_ref, k_ref, e_ref, d_src, k_src, e_src, occlusion_tol=0.03):
     u, v = np.where(front, u, -10), np.where(front, v, -10)
     d_s, ok = _bilinear(d_src, u, v)
     ok &= cam_s[2] <= d_s * (1 + occlusion_tol)
-    back = np.linalg.inv(e_src) @ np.vstack([np.linalg.inv(k_src) @ np.stack([u, v, np.ones_like(u)]) * d_s,
-                                             np.ones_like(u)])
+    back = np.linalg.inv(e_src) @ np.vstack(
+        [np.linalg.inv(k_src) @ np.stack([u, v, np.ones_like(u)]) * d_s, np.ones_like(u)]
+    )
     cam_r = (e_ref @ back)[:3]
     p = k_ref @ cam_r
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -92,7 +97,7 @@ def _reproject(d_ref, k_ref, e_ref, d_src, k_src, e_src, occlusion_tol=0.03):
 def _dtu_crop_depth(raw: np.ndarray, h: int, w: int) -> np.ndarray:
     half = cv2.resize(raw, (raw.shape[1] // 2, raw.shape[0] // 2), interpolation=cv2.INTER_NEAREST)
     top, left = (half.shape[0] - h) // 2, (half.shape[1] - w) // 2
-    return half[top:top + h, left:left + w]
+    return half[top : top + h, left : left + w]
 
 
 def _views_of(fmt: str, root: Path) -> tuple[dict, dict, callable]:
@@ -112,8 +117,11 @@ def _views_of(fmt: str, root: Path) -> tuple[dict, dict, callable]:
 
         def view(v):
             cam = read_cam(root / "scan1" / "cams" / f"{v:08d}_cam.txt")
-            return read_depth(dtu_root / "Depths_raw" / "scan1" / f"depth_map_{v:04d}.pfm"), cam.intrinsic, \
-                cam.extrinsic
+            return (
+                read_depth(dtu_root / "Depths_raw" / "scan1" / f"depth_map_{v:04d}.pfm"),
+                cam.intrinsic,
+                cam.extrinsic,
+            )
     elif fmt == "blendedmvs":
         scene = root / (root / "training_list.txt").read_text().split()[0]
         pairs = read_pair(scene / "cams" / "pair.txt")
@@ -131,6 +139,7 @@ def _views_of(fmt: str, root: Path) -> tuple[dict, dict, callable]:
             cam = read_cam(scene / "cams_1" / f"{v:08d}_cam.txt", depth_line="min_max")
             depth = renderer.depth(cam.extrinsic, cam.intrinsic, *image.shape[:2])
             return depth, cam.intrinsic, cam.extrinsic
+
     return pairs, view
 
 
@@ -173,8 +182,11 @@ def test_colours_agree_between_views(data):
     img_ref = read_image(scene / "blended_images" / "00000000.jpg").astype(np.float64)
     img_src = read_image(scene / "blended_images" / f"{src:08d}.jpg").astype(np.float64)
     y, x = np.nonzero(d_ref > 0)
-    cam = e_src @ np.linalg.inv(e_ref) @ np.vstack([np.linalg.inv(k_ref) @ np.stack([x, y, np.ones_like(x)]) *
-                                                    d_ref[y, x], np.ones_like(x)])
+    cam = (
+        e_src
+        @ np.linalg.inv(e_ref)
+        @ np.vstack([np.linalg.inv(k_ref) @ np.stack([x, y, np.ones_like(x)]) * d_ref[y, x], np.ones_like(x)])
+    )
     uvw = k_src @ cam[:3]
     u, v = np.rint(uvw[0] / uvw[2]).astype(int), np.rint(uvw[1] / uvw[2]).astype(int)
     inside = (u >= 0) & (u < d_src.shape[1]) & (v >= 0) & (v < d_src.shape[0])
@@ -234,12 +246,17 @@ def test_dtu_layout_files(data):
     cam = read_cam(root / "Cameras" / "train" / "00000000_cam.txt")
     assert (cam.depth_min, cam.depth_interval, cam.depth_num, cam.depth_max) == (425.0, 2.5, None, None)
     # objects between ~450 and ~900 mm, like DTU (425 + 192 * 2.5 * 1.06 = 933.8)
-    depth = np.stack([read_depth(root / "Depths_raw" / "scan2" / f"depth_map_{v:04d}.pfm")
-                      for v in range(VIEWS)])
+    depth = np.stack(
+        [read_depth(root / "Depths_raw" / "scan2" / f"depth_map_{v:04d}.pfm") for v in range(VIEWS)]
+    )
     assert depth[depth > 0].min() > 450 and depth.max() < 950
     test_cam = read_cam(data["dtu_test"] / "scan2" / "cams" / "00000003_cam.txt")
-    assert (test_cam.depth_min, test_cam.depth_interval, test_cam.depth_num, test_cam.depth_max) == \
-        (425.0, 2.5, 192, 905.0)
+    assert (test_cam.depth_min, test_cam.depth_interval, test_cam.depth_num, test_cam.depth_max) == (
+        425.0,
+        2.5,
+        192,
+        905.0,
+    )
     assert read_image(data["dtu_test"] / "scan2" / "images" / "00000003.jpg").shape == (150, 200, 3)
 
 
@@ -264,9 +281,12 @@ def test_lights_differ_but_share_geometry(data):
 @pytest.mark.parametrize("fmt", ["dtu", "dtu_test", "blendedmvs", "tnt"])
 def test_pair_files(data, fmt):
     root = data[fmt]
-    files = {"dtu": [root / "Cameras" / "pair.txt"], "dtu_test": sorted(root.glob("scan*/pair.txt")),
-             "blendedmvs": sorted(root.glob("*/cams/pair.txt")),
-             "tnt": sorted(root.glob("*/*/pair.txt"))}[fmt]
+    files = {
+        "dtu": [root / "Cameras" / "pair.txt"],
+        "dtu_test": sorted(root.glob("scan*/pair.txt")),
+        "blendedmvs": sorted(root.glob("*/cams/pair.txt")),
+        "tnt": sorted(root.glob("*/*/pair.txt")),
+    }[fmt]
     assert len(files) == (1 if fmt == "dtu" else 2)
     views = 6 if fmt == "tnt" else VIEWS
     for path in files:
@@ -299,8 +319,9 @@ def test_pair_scores_against_naive_loop():
     np.testing.assert_allclose(scores, expected, rtol=1e-10, atol=1e-12)
     pairs = select_pairs(scores, 3)
     for ref, src in pairs.items():
-        assert [s for s, _ in src] == list(np.argsort(-np.where(np.arange(5) == ref, -np.inf, scores[ref]),
-                                                      kind="stable")[:3])
+        assert [s for s, _ in src] == list(
+            np.argsort(-np.where(np.arange(5) == ref, -np.inf, scores[ref]), kind="stable")[:3]
+        )
 
 
 def test_visibility_depth_test():
@@ -356,8 +377,10 @@ def test_blendedmvs_and_tnt_layouts(data):
             assert cam.depth_interval == pytest.approx((cam.depth_max - cam.depth_min) / 128)
             assert cam.depth_min <= depth[depth > 0].min() and depth.max() <= cam.depth_max
     tnt = data["tnt"]
-    assert sorted(p.relative_to(tnt).as_posix() for p in tnt.glob("*/*")) == ["advanced/Auditorium",
-                                                                            "intermediate/Family"]
+    assert sorted(p.relative_to(tnt).as_posix() for p in tnt.glob("*/*")) == [
+        "advanced/Auditorium",
+        "intermediate/Family",
+    ]
     cam = read_cam(tnt / "advanced" / "Auditorium" / "cams_1" / "00000002_cam.txt", depth_line="min_max")
     assert cam.depth_interval is None and cam.depth_max > cam.depth_min
 
@@ -411,10 +434,16 @@ def test_demo_reuses_only_complete_datasets(tmp_path, monkeypatch):
     from gcmvs.data.cache import MARKER
 
     tiny = {"height": 64, "width": 80, "views": 3, "scenes": 1}
-    monkeypatch.setattr(demo, "DEMO_DATASETS", {
-        "dtu_train": {"fmt": "dtu", **tiny}, "dtu_test": {"fmt": "dtu_test", **tiny},
-        "blendedmvs": {"fmt": "blendedmvs", **tiny, "scenes": 2}, "tnt": {"fmt": "tnt", **tiny},
-    })
+    monkeypatch.setattr(
+        demo,
+        "DEMO_DATASETS",
+        {
+            "dtu_train": {"fmt": "dtu", **tiny},
+            "dtu_test": {"fmt": "dtu_test", **tiny},
+            "blendedmvs": {"fmt": "blendedmvs", **tiny, "scenes": 2},
+            "tnt": {"fmt": "tnt", **tiny},
+        },
+    )
     cache = tmp_path / "cache"
     folders = demo.prepare_datasets(cache)
     assert all((f / MARKER).is_file() for f in folders.values())
@@ -438,12 +467,21 @@ def _plane_scene(z: float) -> Scene:
     g = 1000.0
     verts = np.array([[-g, -g, z], [g, -g, z], [g, g, z], [-g, g, z]])
     tris = np.array([[0, 1, 2], [0, 2, 3]])
-    return Scene(vertices=verts, triangles=tris, vertex_normals=np.zeros_like(verts),
-                 triangle_normals=np.tile([0.0, 0.0, 1.0], (2, 1)), triangle_object=np.zeros(2, np.int64),
-                 object_smooth=np.array([False]), object_kinds=("ground",),
-                 colours=np.full((1, 2, 3), 0.5, np.float32),
-                 texture=Texture(np.zeros((1, 3)), np.zeros(1), np.ones(1)), world_from_table=np.eye(4),
-                 unit=1.0, plane=np.array([0.0, 0.0, 1.0, -z]), ground_half_size=g)
+    return Scene(
+        vertices=verts,
+        triangles=tris,
+        vertex_normals=np.zeros_like(verts),
+        triangle_normals=np.tile([0.0, 0.0, 1.0], (2, 1)),
+        triangle_object=np.zeros(2, np.int64),
+        object_smooth=np.array([False]),
+        object_kinds=("ground",),
+        colours=np.full((1, 2, 3), 0.5, np.float32),
+        texture=Texture(np.zeros((1, 3)), np.zeros(1), np.ones(1)),
+        world_from_table=np.eye(4),
+        unit=1.0,
+        plane=np.array([0.0, 0.0, 1.0, -z]),
+        ground_half_size=g,
+    )
 
 
 def test_render_gives_z_depth_through_integer_pixel_centres():

@@ -10,15 +10,21 @@ from conftest import CONF
 
 
 def _test_cli(args: list[str], cwd) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "gcmvs.test", *args], cwd=cwd, capture_output=True,
-                          text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "gcmvs.test", *args], cwd=cwd, capture_output=True, text=True, timeout=300
+    )
 
 
 def test_help_lists_only_the_test_groups(tmp_path):
     proc = _test_cli(["--help"], tmp_path)
     assert proc.returncode == 0, proc.stderr
-    groups = [line.split(":")[0] for line in proc.stdout.split("== Configuration groups ==")[1]
-              .split("== Config ==")[0].splitlines()[2:] if line.strip()]
+    groups = [
+        line.split(":")[0]
+        for line in proc.stdout.split("== Configuration groups ==")[1]
+        .split("== Config ==")[0]
+        .splitlines()[2:]
+        if line.strip()
+    ]
     assert groups == ["scenes", "paths"]
     presets = sorted(p.stem for p in (CONF / "scenes").glob("*.yaml"))
     assert f"scenes: {', '.join(presets)}" in proc.stdout and "dtu_test" in presets
@@ -28,8 +34,10 @@ def test_help_lists_only_the_test_groups(tmp_path):
 def test_a_bad_scenes_root_is_one_line(tmp_path):
     (tmp_path / "empty").mkdir()
     for root, says in ((tmp_path / "missing", "not a folder"), (tmp_path / "empty", "scene 'scan1' needs")):
-        proc = _test_cli([f"scenes.root={root}", f"ckpt_path={tmp_path / 'w.ckpt'}",
-                          f"hydra.run.dir={tmp_path / 'run'}"], tmp_path)
+        proc = _test_cli(
+            [f"scenes.root={root}", f"ckpt_path={tmp_path / 'w.ckpt'}", f"hydra.run.dir={tmp_path / 'run'}"],
+            tmp_path,
+        )
         assert proc.returncode == 1
         assert proc.stderr.strip().splitlines() == [proc.stderr.strip()]  # one line
         assert proc.stderr.startswith(f"gcmvs.test: error: scenes.root={root}: {says}"), proc.stderr

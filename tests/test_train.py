@@ -29,16 +29,20 @@ def _metrics(run_dir: Path) -> dict:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("experiment", "data", "monitor"), [
-    ("smoke", None, "val/abs_err_mm"),
-    ("synthetic_demo", None, "val/abs_err_mm"),
-    ("dtu_m8", "dtu", "val/abs_err_mm"),
-    ("dtu_reference_script", "dtu", "val/abs_err_mm"),
-    ("bld_finetune", "blendedmvs", "val/epe_intervals"),
-    ("tnt_finetune", "blendedmvs", "val/epe_intervals"),
-])
-def test_every_experiment_runs(experiment, data, monitor, tmp_path, synthetic_roots, synthetic_cache,
-                               random_weights, monkeypatch):
+@pytest.mark.parametrize(
+    ("experiment", "data", "monitor"),
+    [
+        ("smoke", None, "val/abs_err_mm"),
+        ("synthetic_demo", None, "val/abs_err_mm"),
+        ("dtu_m8", "dtu", "val/abs_err_mm"),
+        ("dtu_reference_script", "dtu", "val/abs_err_mm"),
+        ("bld_finetune", "blendedmvs", "val/epe_intervals"),
+        ("tnt_finetune", "blendedmvs", "val/epe_intervals"),
+    ],
+)
+def test_every_experiment_runs(
+    experiment, data, monitor, tmp_path, synthetic_roots, synthetic_cache, random_weights, monkeypatch
+):
     overrides = [f"+experiment={experiment}", *FAST]
     if data:
         overrides.append(f"data.root={synthetic_roots[data]}")
@@ -73,9 +77,13 @@ def test_every_experiment_runs(experiment, data, monitor, tmp_path, synthetic_ro
         "data.val_views": val["imgs"][0],
     }
     want = {
-        "data.num_views_net": n, "gc.num_gc_views": (m, m), "gc.max_penalty": cfg.gc.max_penalty,
-        "data.num_depth": cfg.data.num_depth, "model.ndepths": list(cfg.model.ndepths),
-        "model.per_sample_range": cfg.model.per_sample_range, "module.lr": cfg.module.lr,
+        "data.num_views_net": n,
+        "gc.num_gc_views": (m, m),
+        "gc.max_penalty": cfg.gc.max_penalty,
+        "data.num_depth": cfg.data.num_depth,
+        "model.ndepths": list(cfg.model.ndepths),
+        "model.per_sample_range": cfg.model.per_sample_range,
+        "module.lr": cfg.module.lr,
         "module.weight_decay": cfg.module.weight_decay,
         "data.val_views": 1 + max(n - 1, m) if cfg.data.val_views == "all" else n,
     }
@@ -102,11 +110,15 @@ def _spy_on_fit(monkeypatch) -> dict:
 
         def recording(batch):
             outputs = forward(batch)
-            seen.setdefault("train" if module.training else "val", {
-                "imgs": tuple(batch["imgs"].shape[1:]),
-                "src_depths": tuple(batch["src_depths"]["stage3"].shape[1:]),
-                "depth_values": tuple(batch["depth_values"].shape[1:]),
-                "planes": {k: out["depth_values"].shape[1] for k, out in outputs.items()}})
+            seen.setdefault(
+                "train" if module.training else "val",
+                {
+                    "imgs": tuple(batch["imgs"].shape[1:]),
+                    "src_depths": tuple(batch["src_depths"]["stage3"].shape[1:]),
+                    "depth_values": tuple(batch["depth_values"].shape[1:]),
+                    "planes": {k: out["depth_values"].shape[1] for k, out in outputs.items()},
+                },
+            )
             return outputs
 
         monkeypatch.setattr(module.model, "forward", recording)
@@ -126,21 +138,36 @@ def test_dtu_m8_is_the_paper_setting():
     assert (cfg.data.num_views_net, cfg.data.num_gc_views, cfg.gc.num_gc_views) == (5, 8, 8)
     assert list(cfg.model.ndepths) == [48, 32, 8] and list(cfg.model.depth_interval_ratios) == [2.0, 0.8, 0.4]
     assert list(cfg.gc.pixel_thresh) == [1.0, 0.5, 0.25] and list(cfg.gc.depth_thresh) == [
-        0.01, 0.005, 0.0025]
+        0.01,
+        0.005,
+        0.0025,
+    ]
     assert cfg.gc.max_penalty == 2.0 and list(cfg.loss.stage_weights) == [1.0, 1.0, 2.0]
     assert (cfg.data.batch_size, cfg.trainer.max_epochs, cfg.module.lr) == (3, 9, 1e-3)
     assert (list(cfg.module.lr_milestones), cfg.module.lr_gamma) == ([8], 0.5)
     assert cfg.data.val_views == "all" and cfg.trainer.accelerator == "gpu"
     ref = _cfg("+experiment=dtu_reference_script")
-    assert (ref.data.num_views_net, ref.gc.max_penalty, ref.data.batch_size,
-            ref.trainer.max_epochs) == (3, 3.0, 1, 36)
+    assert (ref.data.num_views_net, ref.gc.max_penalty, ref.data.batch_size, ref.trainer.max_epochs) == (
+        3,
+        3.0,
+        1,
+        36,
+    )
     assert list(ref.module.lr_milestones) == [8, 12, 16, 20]
     bld = _cfg("+experiment=bld_finetune")
-    assert (bld.data.num_views_net, bld.gc.num_gc_views, bld.data.num_depth,
-            bld.trainer.max_epochs) == (5, 8, 128, 10)
+    assert (bld.data.num_views_net, bld.gc.num_gc_views, bld.data.num_depth, bld.trainer.max_epochs) == (
+        5,
+        8,
+        128,
+        10,
+    )
     tnt = _cfg("+experiment=tnt_finetune")
-    assert (tnt.data.num_views_net, tnt.gc.num_gc_views, tnt.data.num_depth,
-            tnt.trainer.max_epochs) == (7, 10, 192, 12)
+    assert (tnt.data.num_views_net, tnt.gc.num_gc_views, tnt.data.num_depth, tnt.trainer.max_epochs) == (
+        7,
+        10,
+        192,
+        12,
+    )
     assert bld.module.lr == tnt.module.lr == 1e-4
 
 
@@ -156,10 +183,15 @@ def sweep_jobs(overrides: list[str]) -> list:
         return [compose("train", overrides=[*overrides, *job]) for job in jobs]
 
 
-TABLE5 = [([4, 3, 2], [0.04, 0.03, 0.02]), ([3, 2.25, 1.5], [0.03, 0.0225, 0.015]),
-          ([2, 1.5, 1.0], [0.02, 0.015, 0.01]), ([1, 0.8, 0.6], [0.01, 0.008, 0.006]),
-          ([1, 0.5, 0.25], [0.01, 0.005, 0.0025]), ([0.8, 0.3, 0.2], [0.008, 0.003, 0.002]),
-          ([0.5, 0.2, 0.1], [0.005, 0.002, 0.001])]
+TABLE5 = [
+    ([4, 3, 2], [0.04, 0.03, 0.02]),
+    ([3, 2.25, 1.5], [0.03, 0.0225, 0.015]),
+    ([2, 1.5, 1.0], [0.02, 0.015, 0.01]),
+    ([1, 0.8, 0.6], [0.01, 0.008, 0.006]),
+    ([1, 0.5, 0.25], [0.01, 0.005, 0.0025]),
+    ([0.8, 0.3, 0.2], [0.008, 0.003, 0.002]),
+    ([0.5, 0.2, 0.1], [0.005, 0.002, 0.001]),
+]
 
 
 def test_sweeps_compose_into_their_tables():
@@ -174,19 +206,39 @@ def test_sweeps_compose_into_their_tables():
     assert [(list(j.gc.pixel_thresh), list(j.gc.depth_thresh)) for j in jobs] == TABLE5  # pairs, not 49 jobs
     assert all(j.gc.max_penalty == 2.0 and j.gc.num_gc_views == 8 for j in jobs)
     jobs = sweep_jobs([*base, "+sweep=table6"])
-    rows = [(j.model._target_.rsplit(".", 1)[1], j.loss._target_.rsplit(".", 1)[1], j.loss.get("gamma"),
-             (j.model.feature, j.model.norm) == ("deformable", "gn_ws"), j.gc.enabled) for j in jobs]
+    rows = [
+        (
+            j.model._target_.rsplit(".", 1)[1],
+            j.loss._target_.rsplit(".", 1)[1],
+            j.loss.get("gamma"),
+            (j.model.feature, j.model.norm) == ("deformable", "gn_ws"),
+            j.gc.enabled,
+        )
+        for j in jobs
+    ]
     cas, trans = ("CasMVSNet", "DepthRegressionLoss", None), ("TransMVSNet", "CrossEntropyLoss", 2.0)
     trans_b, gcmvs = ("TransMVSNet", "CrossEntropyLoss", 0.0), ("GCMVSNet", "CrossEntropyLoss", 0.0)
-    assert rows == [(*cas, False, False), (*cas, True, False), (*cas, False, True),
-                    (*trans, False, False), (*trans, True, False), (*trans, False, True),
-                    (*trans_b, False, False), (*gcmvs, True, False), (*trans_b, False, True),
-                    (*gcmvs, True, True)]
+    assert rows == [
+        (*cas, False, False),
+        (*cas, True, False),
+        (*cas, False, True),
+        (*trans, False, False),
+        (*trans, True, False),
+        (*trans, False, True),
+        (*trans_b, False, False),
+        (*gcmvs, True, False),
+        (*trans_b, False, True),
+        (*gcmvs, True, True),
+    ]
     # each network's schedule: CasMVSNet's train.py and TransMVSNet's train.sh (16 epochs), GC-MVSNet's
     # rows the experiment's
     schedules = [(j.trainer.max_epochs, list(j.module.lr_milestones), j.module.weight_decay) for j in jobs]
     assert schedules == [(16, [10, 12, 14], 0.0)] * 3 + [(16, [6, 8, 12], 1e-4)] * 3 + [
-        (16, [6, 8, 12], 1e-4), (16, [8, 12], 1e-4), (16, [6, 8, 12], 1e-4), (16, [8, 12], 1e-4)]
+        (16, [6, 8, 12], 1e-4),
+        (16, [8, 12], 1e-4),
+        (16, [6, 8, 12], 1e-4),
+        (16, [8, 12], 1e-4),
+    ]
     assert all(j.data.root is None and j.data.batch_size == 3 for j in jobs)  # the experiment still applies
 
 
@@ -212,8 +264,9 @@ def test_run_and_sweep_dirs_never_collide():
         assert str(cfg.hydra.run.dir) == run_dir and str(cfg.hydra.sweep.dir) == sweep_dir
         assert run_dir.rsplit("/", 1)[1] == sweep_dir.rsplit("/", 1)[1]
     assert dirs[0][0] != dirs[1][0] and dirs[0][1] != dirs[1][1]
-    assert (dirs[0][0].startswith("/home/user/project/logs/train/runs/")
-            and dirs[0][1].startswith("/home/user/project/logs/train/multiruns/"))
+    assert dirs[0][0].startswith("/home/user/project/logs/train/runs/") and dirs[0][1].startswith(
+        "/home/user/project/logs/train/multiruns/"
+    )
 
 
 # --- bad input
@@ -246,28 +299,45 @@ def test_corrupt_image_in_a_worker_names_the_file(tmp_path, synthetic_roots):
     for png in (root / "Rectified").glob("scan*_train/rect_*_r5000.png"):
         png.write_bytes(b"\x89PNG\r\n\x1a\n garbage")
     with pytest.raises(MVSFormatError) as err:
-        run_inprocess(["+experiment=dtu_m8", *FAST, f"data.root={root}", *SYNTH_SCANS, "data.num_workers=1",
-                       "data.persistent_workers=false"], tmp_path / "run")
+        run_inprocess(
+            [
+                "+experiment=dtu_m8",
+                *FAST,
+                f"data.root={root}",
+                *SYNTH_SCANS,
+                "data.num_workers=1",
+                "data.persistent_workers=false",
+            ],
+            tmp_path / "run",
+        )
     message = _user_message(err.value)
     assert "rect_" in message and "r5000.png" in message and "Traceback" not in message
 
 
-@pytest.mark.parametrize(("override", "expected"), [
-    ("+model.foo=1", "model: unknown key(s) foo for gcmvs.models.GCMVSNet"),
-    ("+bogus=1", "unknown top-level key(s) bogus"),
-    ("+data.batchsize=2", "data: unknown key(s) batchsize"),
-    ("+trainer.max_epoch=2", "trainer: unknown key(s) max_epoch"),
-])
+@pytest.mark.parametrize(
+    ("override", "expected"),
+    [
+        ("+model.foo=1", "model: unknown key(s) foo for gcmvs.models.GCMVSNet"),
+        ("+bogus=1", "unknown top-level key(s) bogus"),
+        ("+data.batchsize=2", "data: unknown key(s) batchsize"),
+        ("+trainer.max_epoch=2", "trainer: unknown key(s) max_epoch"),
+    ],
+)
 def test_unknown_keys_are_errors(override, expected, tmp_path, synthetic_cache):
     with pytest.raises(ConfigError, match=expected.replace("(", r"\(").replace(")", r"\)")):
         run_inprocess(["+experiment=smoke", override], tmp_path / "run", synthetic_cache)
 
 
-@pytest.mark.parametrize(("overrides", "expected"), [
-    (["data=synthetic_blendedmvs", "data.height=64", "data.width=80"],
-     "data.height=64, data.width=80: the cascade network needs image sizes divisible by 32"),
-    (["data.width=100"], "SyntheticDTUDataModule: data.height, data.width: DTU layouts need"),
-])
+@pytest.mark.parametrize(
+    ("overrides", "expected"),
+    [
+        (
+            ["data=synthetic_blendedmvs", "data.height=64", "data.width=80"],
+            "data.height=64, data.width=80: the cascade network needs image sizes divisible by 32",
+        ),
+        (["data.width=100"], "SyntheticDTUDataModule: data.height, data.width: DTU layouts need"),
+    ],
+)
 def test_bad_generated_sizes_fail_before_training(overrides, expected, tmp_path, synthetic_cache):
     with pytest.raises(ConfigError, match=expected):
         run_inprocess(["+experiment=smoke", *overrides], tmp_path / "run", synthetic_cache)
@@ -276,8 +346,10 @@ def test_bad_generated_sizes_fail_before_training(overrides, expected, tmp_path,
 
 def test_mandatory_init_ckpt_is_named(tmp_path, synthetic_roots):
     with pytest.raises(ConfigError, match="init_ckpt is required here: pass init_ckpt="):
-        run_inprocess(["+experiment=bld_finetune", *FAST, f"data.root={synthetic_roots['blendedmvs']}"],
-                      tmp_path / "run")
+        run_inprocess(
+            ["+experiment=bld_finetune", *FAST, f"data.root={synthetic_roots['blendedmvs']}"],
+            tmp_path / "run",
+        )
 
 
 def test_non_finite_loss_stops_with_batch_and_checkpoint(tmp_path, synthetic_cache, monkeypatch):
@@ -294,8 +366,9 @@ def test_non_finite_loss_stops_with_batch_and_checkpoint(tmp_path, synthetic_cac
     monkeypatch.setattr(CrossEntropyLoss, "forward", poisoned)
     run_dir = tmp_path / "run"
     with pytest.raises(NonFiniteLossError) as err:
-        run_inprocess(["+experiment=smoke", "callbacks.steps.every_n_train_steps=1"], run_dir,
-                      synthetic_cache)
+        run_inprocess(
+            ["+experiment=smoke", "callbacks.steps.every_n_train_steps=1"], run_dir, synthetic_cache
+        )
     message = str(err.value)
     assert "at step 2" in message and "scan" in message and "/view " in message
     assert str(run_dir / "checkpoints" / "step00000002.ckpt") in message
@@ -311,9 +384,17 @@ def test_compose_run_matches_cli_outputs(tmp_path, synthetic_cache):
 
 def test_slurm_launcher_runs_one_task_per_device_and_lightning_requeues():
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        cfg = compose("train", overrides=["+experiment=dtu_m8", "trainer=ddp", "trainer.devices=4",
-                                          "trainer.num_nodes=2", "hydra/launcher=submitit_slurm"],
-                      return_hydra_config=True)
+        cfg = compose(
+            "train",
+            overrides=[
+                "+experiment=dtu_m8",
+                "trainer=ddp",
+                "trainer.devices=4",
+                "trainer.num_nodes=2",
+                "hydra/launcher=submitit_slurm",
+            ],
+            return_hydra_config=True,
+        )
     launcher = cfg.hydra.launcher
     assert launcher._target_.endswith("SlurmLauncher")
     assert (launcher.tasks_per_node, launcher.gpus_per_node, launcher.nodes) == (4, 4, 2)
@@ -334,9 +415,20 @@ def test_lightning_sets_the_sampler_epoch_and_seed_zero_is_honoured(tmp_path, sy
         original(self, epoch)
 
     monkeypatch.setattr(ShardedSampler, "set_epoch", record)
-    run_inprocess(["+experiment=smoke", "trainer.max_epochs=3", "trainer.limit_train_batches=1",
-                   "trainer.limit_val_batches=1", "seed=0", "data.num_views_net=2", "gc.num_gc_views=2",
-                   "model.ndepths=[8,8,8]"], tmp_path / "run", synthetic_cache)
+    run_inprocess(
+        [
+            "+experiment=smoke",
+            "trainer.max_epochs=3",
+            "trainer.limit_train_batches=1",
+            "trainer.limit_val_batches=1",
+            "seed=0",
+            "data.num_views_net=2",
+            "gc.num_gc_views=2",
+            "model.ndepths=[8,8,8]",
+        ],
+        tmp_path / "run",
+        synthetic_cache,
+    )
     assert sorted(set(calls)) == [0, 1, 2]
     assert os.environ.get("PL_GLOBAL_SEED") == "0"
 
@@ -347,10 +439,23 @@ def test_amp_and_several_loggers_with_the_depth_figure(tmp_path, synthetic_cache
 
     run_dir = tmp_path / "run"
     # the light smoke (N = 2, M = 2, 8 planes, plain features): the precision and loggers are what is tested
-    run_inprocess(["+experiment=smoke", "trainer.precision=bf16-mixed", "trainer.gradient_clip_val=1.0",
-                   "logger=many", "logger.wandb.mode=disabled", "trainer.limit_train_batches=2",
-                   "trainer.limit_val_batches=1", "data.num_views_net=2", "gc.num_gc_views=2",
-                   "model.ndepths=[8,8,8]", "model.feature=plain"], run_dir, synthetic_cache)
+    run_inprocess(
+        [
+            "+experiment=smoke",
+            "trainer.precision=bf16-mixed",
+            "trainer.gradient_clip_val=1.0",
+            "logger=many",
+            "logger.wandb.mode=disabled",
+            "trainer.limit_train_batches=2",
+            "trainer.limit_val_batches=1",
+            "data.num_views_net=2",
+            "gc.num_gc_views=2",
+            "model.ndepths=[8,8,8]",
+            "model.feature=plain",
+        ],
+        run_dir,
+        synthetic_cache,
+    )
     record = _metrics(run_dir)
     assert record["status"] == "finished" and math.isfinite(record["final"]["val/abs_err_mm"])
     assert (run_dir / "csv" / "metrics.csv").is_file() and (run_dir / "csv" / "hparams.yaml").is_file()
@@ -391,8 +496,10 @@ def test_ckpt_path_last_finds_the_newest_unfinished_run_of_the_same_command(tmp_
     fake_run("d", ["+experiment=smoke", "gc.max_penalty=2"], "running", 4000)  # another command
     cfg = compose_run([*mine, "ckpt_path=last", f"paths.log_dir={tmp_path / 'logs'}"], tmp_path / "new")
     assert prepare_run_dir(cfg, tmp_path / "new", rank_zero=True) == str(newest)
-    cfg = compose_run(["+experiment=smoke", "gc.max_penalty=2.5", "ckpt_path=last",
-                       f"paths.log_dir={tmp_path / 'logs'}"], tmp_path / "other")
+    cfg = compose_run(
+        ["+experiment=smoke", "gc.max_penalty=2.5", "ckpt_path=last", f"paths.log_dir={tmp_path / 'logs'}"],
+        tmp_path / "other",
+    )
     with pytest.raises(ConfigError, match="no unfinished run of this command"):
         prepare_run_dir(cfg, tmp_path / "other", rank_zero=True)
 

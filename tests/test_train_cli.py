@@ -23,8 +23,13 @@ pytestmark = pytest.mark.slow
 
 # a faster smoke: N = 2, M = 2 (3 views in validation), 8 planes per stage, plain features (the deformable
 # convolutions are most of a CPU step; the tests using LIGHT are about the runs, not the feature network)
-LIGHT = ["+experiment=smoke", "data.num_views_net=2", "gc.num_gc_views=2", "model.ndepths=[8,8,8]",
-         "model.feature=plain"]
+LIGHT = [
+    "+experiment=smoke",
+    "data.num_views_net=2",
+    "gc.num_gc_views=2",
+    "model.ndepths=[8,8,8]",
+    "model.feature=plain",
+]
 
 
 def _record(run_dir: Path) -> dict:
@@ -54,8 +59,16 @@ def test_smoke_run_leaves_checkpoint_metrics_and_figure(tmp_path, synthetic_cach
 
 def test_two_point_sweep_leaves_two_runs(tmp_path, synthetic_cache):
     sweep = tmp_path / "sweep"
-    run_cli(["-m", *LIGHT, "gc.max_penalty=2,3", f"hydra.sweep.dir={sweep}",
-             f"paths.cache_dir={synthetic_cache}"], tmp_path)
+    run_cli(
+        [
+            "-m",
+            *LIGHT,
+            "gc.max_penalty=2,3",
+            f"hydra.sweep.dir={sweep}",
+            f"paths.cache_dir={synthetic_cache}",
+        ],
+        tmp_path,
+    )
     jobs = sorted(p for p in sweep.iterdir() if p.is_dir() and p.name.isdigit())
     assert [p.name for p in jobs] == ["0", "1"]
     for job, penalty in zip(jobs, (2, 3), strict=True):
@@ -85,17 +98,27 @@ def _first_train_step(run_dir: Path) -> dict[str, float]:
 
 
 def test_ddp_inside_a_sweep_is_refused(tmp_path, synthetic_cache):
-    proc = run_cli(["-m", *LIGHT, "trainer=ddp_cpu", "gc.max_penalty=2,3",
-                    f"hydra.sweep.dir={tmp_path / 's'}", f"paths.cache_dir={synthetic_cache}"],
-                   tmp_path, check=False)
+    proc = run_cli(
+        [
+            "-m",
+            *LIGHT,
+            "trainer=ddp_cpu",
+            "gc.max_penalty=2,3",
+            f"hydra.sweep.dir={tmp_path / 's'}",
+            f"paths.cache_dir={synthetic_cache}",
+        ],
+        tmp_path,
+        check=False,
+    )
     assert proc.returncode != 0
     assert "cannot run inside a -m sweep" in proc.stderr
     assert not list((tmp_path / "s").glob("*/checkpoints"))
 
 
 def test_missing_root_is_one_clear_line(tmp_path):
-    proc = run_cli(["+experiment=dtu_m8", "trainer=cpu", f"hydra.run.dir={tmp_path / 'run'}"], tmp_path,
-                   check=False)
+    proc = run_cli(
+        ["+experiment=dtu_m8", "trainer=cpu", f"hydra.run.dir={tmp_path / 'run'}"], tmp_path, check=False
+    )
     assert proc.returncode == 1
     assert "gcmvs.train: error: data.root" in proc.stderr and "Traceback" not in proc.stderr
 
@@ -105,15 +128,26 @@ def _weights(ckpt: Path) -> dict:
 
 
 def test_sigkill_then_rerun_ends_with_the_uninterrupted_weights(tmp_path, synthetic_cache):
-    args = [*LIGHT, "trainer.max_epochs=2", "trainer.limit_train_batches=4", "trainer.limit_val_batches=1",
-            "callbacks.steps.every_n_train_steps=2", "trainer.deterministic=true",
-            f"paths.cache_dir={synthetic_cache}"]
+    args = [
+        *LIGHT,
+        "trainer.max_epochs=2",
+        "trainer.limit_train_batches=4",
+        "trainer.limit_val_batches=1",
+        "callbacks.steps.every_n_train_steps=2",
+        "trainer.deterministic=true",
+        f"paths.cache_dir={synthetic_cache}",
+    ]
     whole, killed = tmp_path / "whole", tmp_path / "killed"
     run_cli([*args, f"hydra.run.dir={whole}"], tmp_path)
 
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "gcmvs.train", *args, f"hydra.run.dir={killed}"],
-                            cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "gcmvs.train", *args, f"hydra.run.dir={killed}"],
+        cwd=tmp_path,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     step2 = killed / "checkpoints" / "step00000002.ckpt"  # mid-epoch: 4 batches per epoch
     deadline = time.monotonic() + 240
     while not step2.exists() and proc.poll() is None and time.monotonic() < deadline:
@@ -129,15 +163,22 @@ def test_sigkill_then_rerun_ends_with_the_uninterrupted_weights(tmp_path, synthe
     assert a["global_step"] == b["global_step"] == 8
     assert a["lr_schedulers"][0]["last_epoch"] == b["lr_schedulers"][0]["last_epoch"]
     assert a["state_dict"].keys() == b["state_dict"].keys()
-    worst = max((a["state_dict"][k].double() - b["state_dict"][k].double()).abs().max().item()
-                for k in a["state_dict"])
+    worst = max(
+        (a["state_dict"][k].double() - b["state_dict"][k].double()).abs().max().item()
+        for k in a["state_dict"]
+    )
     assert worst <= 1e-6
     assert _record(killed)["status"] == "finished"
 
 
 def test_two_process_ddp_validation_equals_one_process(tmp_path, synthetic_cache):
-    args = [*LIGHT, "train=false", "data.val_lights=[3]", "trainer.limit_val_batches=null",
-            f"paths.cache_dir={synthetic_cache}"]
+    args = [
+        *LIGHT,
+        "train=false",
+        "data.val_lights=[3]",
+        "trainer.limit_val_batches=null",
+        f"paths.cache_dir={synthetic_cache}",
+    ]
     # One thread in every process. Lightning gives each of the 2 DDP processes cores // 2 threads, and a
     # different thread count can pick a different reduction order inside the convolutions: a few ulps in a
     # depth, amplified by the cascade, flip pixels that sit at a consistency or error threshold (2 of ~10^5
@@ -163,13 +204,29 @@ def test_demo_trains_through_the_entry_point_and_reports(tmp_path, synthetic_cac
     from gcmvs import demo
 
     tiny = {"height": 64, "width": 80, "views": 3, "scenes": 1}
-    monkeypatch.setattr(demo, "DEMO_DATASETS", {
-        "dtu_train": {"fmt": "dtu", **tiny}, "dtu_test": {"fmt": "dtu_test", **tiny},
-        "blendedmvs": {"fmt": "blendedmvs", **tiny, "scenes": 2}, "tnt": {"fmt": "tnt", **tiny},
-    })
-    demo.main(["--cache", str(tmp_path / "demo"), "--outputs", str(tmp_path / "out"),
-               f"paths.cache_dir={synthetic_cache}", "trainer.max_epochs=2", "trainer.limit_train_batches=1",
-               "trainer.limit_val_batches=1", "model.ndepths=[8,8,8]"])
+    monkeypatch.setattr(
+        demo,
+        "DEMO_DATASETS",
+        {
+            "dtu_train": {"fmt": "dtu", **tiny},
+            "dtu_test": {"fmt": "dtu_test", **tiny},
+            "blendedmvs": {"fmt": "blendedmvs", **tiny, "scenes": 2},
+            "tnt": {"fmt": "tnt", **tiny},
+        },
+    )
+    demo.main(
+        [
+            "--cache",
+            str(tmp_path / "demo"),
+            "--outputs",
+            str(tmp_path / "out"),
+            f"paths.cache_dir={synthetic_cache}",
+            "trainer.max_epochs=2",
+            "trainer.limit_train_batches=1",
+            "trainer.limit_val_batches=1",
+            "model.ndepths=[8,8,8]",
+        ]
+    )
     out = capsys.readouterr().out
     run_dir = next((tmp_path / "out" / "runs").iterdir())
     assert _record(run_dir)["status"] == "finished"

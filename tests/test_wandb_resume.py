@@ -48,16 +48,32 @@ def test_interrupted_sweep_resumes_in_its_folder_with_its_wandb_runs(tmp_path, s
     from cli_inputs import run_module
 
     sweep = tmp_path / "sweep"
-    args = ["-m", *LIGHT, "gc.max_penalty=2,3", "logger=wandb", f"hydra.sweep.dir={sweep}",
-            f"paths.cache_dir={synthetic_cache}"]
+    args = [
+        "-m",
+        *LIGHT,
+        "gc.max_penalty=2,3",
+        "logger=wandb",
+        f"hydra.sweep.dir={sweep}",
+        f"paths.cache_dir={synthetic_cache}",
+    ]
     # killed (the whole process group) in job 1 after its step-2 checkpoint, as it saves its epoch end
-    proc = run_module("gcmvs.train", args, tmp_path, kill_at=r"/1/checkpoints/\.(best|last|epoch000)\.ckpt",
-                      watch=sweep, log=tmp_path / "writes.txt", timeout=900)
+    proc = run_module(
+        "gcmvs.train",
+        args,
+        tmp_path,
+        kill_at=r"/1/checkpoints/\.(best|last|epoch000)\.ckpt",
+        watch=sweep,
+        log=tmp_path / "writes.txt",
+        timeout=900,
+    )
     assert proc.returncode == KILLED, proc.stderr[-3000:]
     assert _record(sweep / "0")["status"] == "finished" and _record(sweep / "1")["status"] == "running"
     # what job 0 made (Hydra rewrites its own .hydra/ records and appends to the job log on every launch)
-    finished = {p: p.stat().st_mtime_ns for p in (sweep / "0").rglob("*")
-                if p.is_file() and ".hydra" not in p.parts and p.suffix != ".log"}
+    finished = {
+        p: p.stat().st_mtime_ns
+        for p in (sweep / "0").rglob("*")
+        if p.is_file() and ".hydra" not in p.parts and p.suffix != ".log"
+    }
     assert sweep / "0" / "checkpoints" / "last.ckpt" in finished
 
     again = run_module("gcmvs.train", args, tmp_path, timeout=900)  # same command, same hydra.sweep.dir

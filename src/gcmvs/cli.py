@@ -18,8 +18,10 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 
     def _fill_text(self, text: str, width: int, indent: str) -> str:
         fill = super()._fill_text
-        return "\n\n".join(indent + p.replace("\n", "\n" + indent) if p.startswith(" ")
-                           else fill(p, width, indent) for p in text.split("\n\n"))
+        return "\n\n".join(
+            indent + p.replace("\n", "\n" + indent) if p.startswith(" ") else fill(p, width, indent)
+            for p in text.split("\n\n")
+        )
 
     def _get_help_string(self, action: argparse.Action) -> str:
         if action.default is None or "(default" in (action.help or ""):

@@ -76,13 +76,17 @@ def _accepted_keys(obj) -> set[str] | None:
     """Keyword names ``obj`` accepts, or None when it forwards ``**kwargs`` somewhere we cannot see.
 
     A gcmvs class that takes ``**kwargs`` hands them to its gcmvs base classes: their names count too."""
-    owners = ([c for c in inspect.getmro(obj) if c.__module__.startswith("gcmvs.")]
-              if inspect.isclass(obj) else [])
+    owners = (
+        [c for c in inspect.getmro(obj) if c.__module__.startswith("gcmvs.")] if inspect.isclass(obj) else []
+    )
     signatures = [inspect.signature(c.__init__) for c in owners] if owners else [inspect.signature(obj)]
     names: set[str] = set()
     for sig in signatures:
-        names |= {n for n, p in sig.parameters.items()
-                  if p.kind not in (inspect.Parameter.VAR_POSITIONAL, inspect.Parameter.VAR_KEYWORD)}
+        names |= {
+            n
+            for n, p in sig.parameters.items()
+            if p.kind not in (inspect.Parameter.VAR_POSITIONAL, inspect.Parameter.VAR_KEYWORD)
+        }
     forwards = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in signatures[-1].parameters.values())
     return None if forwards else names - {"self"}
 
@@ -102,8 +106,10 @@ def _check_target(key: str, node: DictConfig) -> None:
     unknown = sorted(k for k in node.keys() if not str(k).startswith("_") and k not in allowed)
     if unknown:
         where = key or "the root config"
-        raise ConfigError(f"{where}: unknown key(s) {', '.join(map(str, unknown))} for {target}; it accepts "
-                          f"{', '.join(sorted(allowed))}")
+        raise ConfigError(
+            f"{where}: unknown key(s) {', '.join(map(str, unknown))} for {target}; it accepts "
+            f"{', '.join(sorted(allowed))}"
+        )
 
 
 def check_config(cfg: DictConfig, root_keys: set[str]) -> None:
@@ -123,12 +129,15 @@ def check_config(cfg: DictConfig, root_keys: set[str]) -> None:
             raise (cause if isinstance(cause, ConfigError) else ConfigError(f"{key}: {err}")) from None
     unknown = sorted(set(cfg.keys()) - root_keys)
     if unknown:
-        raise ConfigError(f"unknown top-level key(s) {', '.join(unknown)}; the config has "
-                          f"{', '.join(sorted(root_keys))}")
+        raise ConfigError(
+            f"unknown top-level key(s) {', '.join(unknown)}; the config has {', '.join(sorted(root_keys))}"
+        )
     missing = sorted(k for k in _missing_keys(cfg) if k != "data.root")  # data.root: the DataModule explains
     if missing:
-        raise ConfigError(f"{', '.join(missing)}: mandatory value not set (???): pass it on the command "
-                          f"line, e.g. {missing[0]}=...")
+        raise ConfigError(
+            f"{', '.join(missing)}: mandatory value not set (???): pass it on the command "
+            f"line, e.g. {missing[0]}=..."
+        )
     for key, node in target_nodes(cfg):
         _check_target(key, node)
 

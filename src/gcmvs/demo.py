@@ -88,16 +88,28 @@ def write_preview(datasets: dict[str, Path], path: Path, scan: int = 1) -> Path:
     for col, light in enumerate((0, 3, 6)):
         image = read_image(dtu / "Rectified" / f"scan{scan}_train" / f"rect_001_{light}_r5000.png")
         _show_image(fig.add_subplot(grid[0, col]), image, f"DTU scan{scan} view 0, light {light}")
-    _show_image(fig.add_subplot(grid[0, 3]), read_image(tnt / "images" / "00000000.jpg"),
-                f"Tanks and Temples {tnt.parent.name}/{tnt.name} (no GT depth)")
+    _show_image(
+        fig.add_subplot(grid[0, 3]),
+        read_image(tnt / "images" / "00000000.jpg"),
+        f"Tanks and Temples {tnt.parent.name}/{tnt.name} (no GT depth)",
+    )
     for col, view in enumerate((0, 1)):
         raw = read_depth(dtu / "Depths_raw" / f"scan{scan}" / f"depth_map_{view:04d}.pfm")
-        _show_depth(fig.add_subplot(grid[1, col]), crop_raw_depth(raw, (spec["height"], spec["width"])),
-                    f"DTU GT depth view {view} (mm)")
-    _show_image(fig.add_subplot(grid[1, 2]), read_image(bmvs / "blended_images" / "00000000.jpg"),
-                f"BlendedMVS {bmvs.name[:8]}...")
-    _show_depth(fig.add_subplot(grid[1, 3]), read_depth(bmvs / "rendered_depth_maps" / "00000000.pfm"),
-                "BlendedMVS rendered depth")
+        _show_depth(
+            fig.add_subplot(grid[1, col]),
+            crop_raw_depth(raw, (spec["height"], spec["width"])),
+            f"DTU GT depth view {view} (mm)",
+        )
+    _show_image(
+        fig.add_subplot(grid[1, 2]),
+        read_image(bmvs / "blended_images" / "00000000.jpg"),
+        f"BlendedMVS {bmvs.name[:8]}...",
+    )
+    _show_depth(
+        fig.add_subplot(grid[1, 3]),
+        read_depth(bmvs / "rendered_depth_maps" / "00000000.pfm"),
+        "BlendedMVS rendered depth",
+    )
 
     ax = fig.add_subplot(grid[:, 4:], projection="3d")
     stl = dtu_test / "Points" / "stl" / f"stl{scan:03d}_total.ply"
@@ -129,8 +141,13 @@ def _validation_curve(run_dir: Path) -> list[dict[str, float]]:
     with open(run_dir / CSV_LOG, newline="") as f:
         for row in csv.DictReader(f):
             if row.get("val/abs_err_mm"):
-                rows.append({k.removeprefix("val/"): float(v) for k, v in row.items()
-                             if v and (k.startswith("val/") or k in ("step", "epoch"))})
+                rows.append(
+                    {
+                        k.removeprefix("val/"): float(v)
+                        for k, v in row.items()
+                        if v and (k.startswith("val/") or k in ("step", "epoch"))
+                    }
+                )
     return rows
 
 
@@ -140,26 +157,40 @@ def train(run_dir: Path, overrides: list[str] | None = None) -> dict:
     Returns:
         the run's ``metrics.json``; raises ``RuntimeError`` if the run failed.
     """
-    command = [sys.executable, "-m", "gcmvs.train", "+experiment=synthetic_demo", f"hydra.run.dir={run_dir}",
-               *(overrides or [])]
+    command = [
+        sys.executable,
+        "-m",
+        "gcmvs.train",
+        "+experiment=synthetic_demo",
+        f"hydra.run.dir={run_dir}",
+        *(overrides or []),
+    ]
     print(f"[demo] {' '.join(['python', *command[1:]])}")
     if subprocess.run(command).returncode != 0:
         raise RuntimeError(f"the demo training failed; see {run_dir}")
     return run_record(run_dir)
 
 
-def draw_clouds(clouds: dict[str, np.ndarray], colours: dict[str, np.ndarray], gt: dict[str, np.ndarray],
-                path: Path, points: int = 20000) -> Path:
+def draw_clouds(
+    clouds: dict[str, np.ndarray],
+    colours: dict[str, np.ndarray],
+    gt: dict[str, np.ndarray],
+    path: Path,
+    points: int = 20000,
+) -> Path:
     """Fused clouds (their colours) beside the GT points, one row per scan; the PNG is replaced atomically."""
     rng = np.random.default_rng(0)
     fig = Figure(figsize=(9, 4.2 * len(clouds)))
     for row, scan in enumerate(clouds):
-        for col, (data, rgb, title) in enumerate(((clouds[scan], colours[scan] / 255.0, f"{scan}: fused"),
-                                                  (gt[scan], None, f"{scan}: ground truth (STL)"))):
+        for col, (data, rgb, title) in enumerate(
+            (
+                (clouds[scan], colours[scan] / 255.0, f"{scan}: fused"),
+                (gt[scan], None, f"{scan}: ground truth (STL)"),
+            )
+        ):
             ax = fig.add_subplot(len(clouds), 2, 2 * row + col + 1, projection="3d")
             pick = rng.permutation(len(data))[:points]
-            style = ({"c": rgb[pick]} if rgb is not None
-                     else {"c": data[pick] @ np.ones(3), "cmap": "copper"})
+            style = {"c": rgb[pick]} if rgb is not None else {"c": data[pick] @ np.ones(3), "cmap": "copper"}
             ax.scatter(*data[pick].T, s=0.3, **style)
             lo, hi = gt[scan].min(axis=0), gt[scan].max(axis=0)  # one frame for both: they compare directly
             ax.set(xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]), zlim=(lo[2], hi[2]))
@@ -183,21 +214,30 @@ def reconstruct(checkpoint: Path, dtu_test: Path, out: Path, scans: list[int]) -
     from gcmvs.test import run as infer
 
     names = ",".join(f"scan{n}" for n in scans)
-    overrides = [f"scenes.root={dtu_test}", f"scenes.scenes=[{names}]", f"ckpt_path={checkpoint}",
-                 f"out_dir={out / 'depth'}", "scenes.max_size=[128,160]", "cascade.ndepths=[32,16,8]"]
+    overrides = [
+        f"scenes.root={dtu_test}",
+        f"scenes.scenes=[{names}]",
+        f"ckpt_path={checkpoint}",
+        f"out_dir={out / 'depth'}",
+        "scenes.max_size=[128,160]",
+        "cascade.ndepths=[32,16,8]",
+    ]
     print(f"[demo] python -m gcmvs.test {' '.join(overrides)} (run in this process)")
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         infer(compose("test", overrides=overrides))
     clouds, colours = {}, {}
-    print("[demo] fusion: normal (lenient, for the barely trained demo model); the paper's DTU tables fuse "
-          "with fusibile (python -m gcmvs.fusion SCENE --method fusibile)")
+    print(
+        "[demo] fusion: normal (lenient, for the barely trained demo model); the paper's DTU tables fuse "
+        "with fusibile (python -m gcmvs.fusion SCENE --method fusibile)"
+    )
 
     def keep(scan: int, cloud) -> None:
         clouds[f"scan{scan}"], colours[f"scan{scan}"] = cloud.points, cloud.colours
 
     # a scan without fused points scores NaN (gcmvs.reconstruct), and so do the means
-    rows = reconstruct_dtu(out / "depth", scans, dtu_test, out / "fused", {"method": "normal"}, tag="[demo]",
-                           on_cloud=keep)
+    rows = reconstruct_dtu(
+        out / "depth", scans, dtu_test, out / "fused", {"method": "normal"}, tag="[demo]", on_cloud=keep
+    )
     write_scores_csv(rows, out / "dtu_scores.csv")
     write_scores_markdown(rows, out / "dtu_scores.md")
     if any(len(c) for c in clouds.values()):
@@ -207,14 +247,16 @@ def reconstruct(checkpoint: Path, dtu_test: Path, out: Path, scans: list[int]) -
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m gcmvs.demo", description=plain(__doc__.splitlines()[0]),
-                                     formatter_class=HelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m gcmvs.demo", description=plain(__doc__.splitlines()[0]), formatter_class=HelpFormatter
+    )
     parser.add_argument("--cache", type=Path, default=Path("cache/demo"), help="dataset folder")
     parser.add_argument("--outputs", type=Path, default=Path("outputs/demo"), help="figure and run folder")
     parser.add_argument("--seed", type=int, default=0, help="dataset seed")
     parser.add_argument("--no-train", action="store_true", help="only the datasets and the preview")
-    parser.add_argument("overrides", nargs="*", default=[],
-                        help="extra gcmvs.train overrides, e.g. trainer.max_epochs=2")
+    parser.add_argument(
+        "overrides", nargs="*", default=[], help="extra gcmvs.train overrides, e.g. trainer.max_epochs=2"
+    )
     return parser
 
 
@@ -246,18 +288,26 @@ def main(argv: list[str] | None = None) -> None:
     print(f"[demo] validation abs_err_mm {first:.3f} -> {last:.3f} mm: {verdict} over the run")
     figures = sorted((run_dir / "images").glob("val_*.png"))
     print(f"[demo] run folder:  {run_dir}")
-    print(f"[demo] checkpoint:  {run_dir / 'checkpoints' / 'last.ckpt'} (best: best.ckpt, "
-          f"{record['monitor']} {record['best']['value']:.3f} at step {record['best']['step']})")
+    print(
+        f"[demo] checkpoint:  {run_dir / 'checkpoints' / 'last.ckpt'} (best: best.ckpt, "
+        f"{record['monitor']} {record['best']['value']:.3f} at step {record['best']['step']})"
+    )
     print(f"[demo] metrics:     {run_dir / 'metrics.json'}, CSV log {run_dir / 'csv' / 'metrics.csv'}")
     print(f"[demo] depth figure (image, GT, prediction, error, GC penalty per stage): {figures[-1]}")
 
     recon = run_dir / "reconstruction"
-    rows = reconstruct(run_dir / BEST_CHECKPOINT, datasets["dtu_test"], recon,
-                       sorted(int(p.name.removeprefix("scan")) for p in datasets["dtu_test"].glob("scan*")))
+    rows = reconstruct(
+        run_dir / BEST_CHECKPOINT,
+        datasets["dtu_test"],
+        recon,
+        sorted(int(p.name.removeprefix("scan")) for p in datasets["dtu_test"].glob("scan*")),
+    )
     for row in rows:
-        print(f"[demo] scan{row['scan']}: {row['n_points']:,} fused points; DTU accuracy "
-              f"{row['acc']:.2f} mm, completeness {row['comp']:.2f} mm, overall {row['overall']:.2f} mm "
-              f"(synthetic scan, demo model)")
+        print(
+            f"[demo] scan{row['scan']}: {row['n_points']:,} fused points; DTU accuracy "
+            f"{row['acc']:.2f} mm, completeness {row['comp']:.2f} mm, overall {row['overall']:.2f} mm "
+            f"(synthetic scan, demo model)"
+        )
     print(f"[demo] depth maps {recon / 'depth'}, clouds {recon / 'fused'}, scores {recon / 'dtu_scores.md'}")
     if (recon / "clouds.png").is_file():
         print(f"[demo] picture of the fused clouds: {recon / 'clouds.png'}")

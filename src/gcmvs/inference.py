@@ -32,8 +32,15 @@ if TYPE_CHECKING:
 
     from gcmvs.data.testsets import MVSTestDataset
 
-__all__ = ["OUTPUTS", "autocast_dtype", "confidence_product", "infer_checkpoint", "infer_views",
-           "inference_model", "resolve_device"]
+__all__ = [
+    "OUTPUTS",
+    "autocast_dtype",
+    "confidence_product",
+    "infer_checkpoint",
+    "infer_views",
+    "inference_model",
+    "resolve_device",
+]
 
 log = logging.getLogger("gcmvs.inference")
 OUTPUTS = ("depth_est/{v:08d}.pfm", "confidence/{v:08d}.pfm", "cams/{v:08d}_cam.txt", "images/{v:08d}.jpg")
@@ -64,8 +71,11 @@ def confidence_product(outputs: dict) -> torch.Tensor:
     return conf
 
 
-def inference_model(model: nn.Module, ndepths: Sequence[int] | None = None,
-                    depth_interval_ratios: Sequence[float] | None = None) -> nn.Module:
+def inference_model(
+    model: nn.Module,
+    ndepths: Sequence[int] | None = None,
+    depth_interval_ratios: Sequence[float] | None = None,
+) -> nn.Module:
     """A new network of ``model``'s class with the test-time cascade settings and the same weights.
 
     Args:
@@ -77,8 +87,11 @@ def inference_model(model: nn.Module, ndepths: Sequence[int] | None = None,
     """
     import torch
 
-    cascade = {k: list(v) for k, v in (("ndepths", ndepths), ("depth_interval_ratios", depth_interval_ratios))
-               if v is not None}
+    cascade = {
+        k: list(v)
+        for k, v in (("ndepths", ndepths), ("depth_interval_ratios", depth_interval_ratios))
+        if v is not None
+    }
     # ordinary parameters even when called under inference mode (a Lightning validation hook): inference
     # tensors could not be updated in place outside it
     with torch.inference_mode(False):
@@ -102,15 +115,25 @@ def _depth_ranges(dataset: MVSTestDataset) -> dict[str, tuple[float, float]]:
     ranges = {}
     for scene, cams in dataset.cameras.items():
         lo = min(c.depth_min for c in cams.values())
-        hi = max(c.depth_max or c.depth_min + c.depth_interval * (c.depth_num or dataset.num_depth)
-                 for c in cams.values())
+        hi = max(
+            c.depth_max or c.depth_min + c.depth_interval * (c.depth_num or dataset.num_depth)
+            for c in cams.values()
+        )
         ranges[scene] = (lo, hi)
     return ranges
 
 
-def infer_views(model: nn.Module, dataset: MVSTestDataset, out: str | os.PathLike, device: torch.device,
-                dtype: torch.dtype | None = None, batch_size: int = 1, num_workers: int = 0,
-                overwrite: bool = False, progress: bool = True) -> int:
+def infer_views(
+    model: nn.Module,
+    dataset: MVSTestDataset,
+    out: str | os.PathLike,
+    device: torch.device,
+    dtype: torch.dtype | None = None,
+    batch_size: int = 1,
+    num_workers: int = 0,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> int:
     """Infer every reference view of ``dataset`` and write the per-view outputs (module docstring).
 
     Args:
@@ -134,17 +157,28 @@ def infer_views(model: nn.Module, dataset: MVSTestDataset, out: str | os.PathLik
     from gcmvs.data.io import Camera, write_cam, write_image, write_pfm
 
     out = Path(out)
-    todo = [i for i, (scene, ref, _) in enumerate(dataset.samples)
-            if overwrite or not _done(out / scene, ref)]
-    log.info("%d of %d views to infer (%d already written) into %s", len(todo), len(dataset.samples),
-             len(dataset.samples) - len(todo), out)
+    todo = [
+        i for i, (scene, ref, _) in enumerate(dataset.samples) if overwrite or not _done(out / scene, ref)
+    ]
+    log.info(
+        "%d of %d views to infer (%d already written) into %s",
+        len(todo),
+        len(dataset.samples),
+        len(dataset.samples) - len(todo),
+        out,
+    )
     for scene in dataset.scenes:  # the scene's view selection (atomic: a kill never leaves half of it)
         atomic_write(out / scene / "pair.txt", (dataset.root / scene / dataset.pair_file).read_bytes())
     ranges = _depth_ranges(dataset)
 
     # its own generator: iterating draws a seed, which must not come from (and shift) a training run's RNG
-    loader = torch.utils.data.DataLoader(torch.utils.data.Subset(dataset, todo), batch_size=batch_size,
-                                         num_workers=num_workers, shuffle=False, generator=torch.Generator())
+    loader = torch.utils.data.DataLoader(
+        torch.utils.data.Subset(dataset, todo),
+        batch_size=batch_size,
+        num_workers=num_workers,
+        shuffle=False,
+        generator=torch.Generator(),
+    )
     with torch.no_grad(), tqdm(total=len(todo), desc="inference", unit="view", disable=not progress) as bar:
         for batch in loader:
             tensors = {k: v.to(device) for k, v in batch.items() if isinstance(v, torch.Tensor)}
@@ -159,9 +193,14 @@ def infer_views(model: nn.Module, dataset: MVSTestDataset, out: str | os.PathLik
                 file_cam = dataset.cameras[scene][ref]  # float64, as read: K scaled to the output size
                 (height, width), (h, w) = batch["original_size"][b].tolist(), depth[b].shape
                 k = file_cam.intrinsic * np.array([[w / width], [h / height], [1.0]])
-                cam = Camera(file_cam.extrinsic, k, depth_min=float(values[0]),
-                             depth_interval=float(values[1] - values[0]), depth_num=len(values),
-                             depth_max=float(values[-1]))
+                cam = Camera(
+                    file_cam.extrinsic,
+                    k,
+                    depth_min=float(values[0]),
+                    depth_interval=float(values[1] - values[0]),
+                    depth_num=len(values),
+                    depth_max=float(values[-1]),
+                )
                 write_pfm(folder / "depth_est" / f"{ref:08d}.pfm", depth[b])
                 write_pfm(folder / "confidence" / f"{ref:08d}.pfm", conf[b])
                 preview = _colour(depth[b], *ranges[scene], "viridis")
@@ -182,10 +221,18 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def infer_checkpoint(ckpt: str | os.PathLike, dataset: MVSTestDataset, out: str | os.PathLike,
-                     cascade: dict | None = None, device: str = "auto", precision: str | int = 32,
-                     batch_size: int = 1, num_workers: int = 0, overwrite: bool = False,
-                     progress: bool = True) -> int:
+def infer_checkpoint(
+    ckpt: str | os.PathLike,
+    dataset: MVSTestDataset,
+    out: str | os.PathLike,
+    cascade: dict | None = None,
+    device: str = "auto",
+    precision: str | int = 32,
+    batch_size: int = 1,
+    num_workers: int = 0,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> int:
     """The network of the checkpoint ``ckpt`` (any format :func:`gcmvs.models.checkpoint.load_model` reads)
     with the test-time ``cascade`` settings (``ndepths``, ``depth_interval_ratios``; missing or None: the
     checkpoint's), then :func:`infer_views` into ``out`` on ``device`` (:func:`resolve_device`) under the

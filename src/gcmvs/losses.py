@@ -361,9 +361,11 @@ class DepthRegressionLoss(MultiStageLoss):
         prob = out.get("prob_volume")
         if torch.is_grad_enabled() and not depth.requires_grad and prob is not None and prob.requires_grad:
             # The network trains but its depth is a winner-takes-all gather: this loss would train nothing.
-            raise ValueError("loss=smooth_l1 needs a differentiable depth, but outputs[...]['depth'] has no "
-                             "gradient (a winner-takes-all head): use a regression head (model=casmvsnet, "
-                             "or CascadeMVSNet(head='regression')) or a classification loss (loss=ce|focal)")
+            raise ValueError(
+                "loss=smooth_l1 needs a differentiable depth, but outputs[...]['depth'] has no "
+                "gradient (a winner-takes-all head): use a regression head (model=casmvsnet, "
+                "or CascadeMVSNet(head='regression')) or a classification loss (loss=ce|focal)"
+            )
         dtype = torch.promote_types(torch.promote_types(depth.dtype, depth_gt.dtype), torch.float32)
         loss = F.smooth_l1_loss(depth.to(dtype), depth_gt.to(dtype), reduction="none", beta=self.beta)
         return loss, mask

@@ -104,16 +104,20 @@ class MaskedErrorMetric(Metric):
             if t.ndim != 3:
                 raise ValueError(f"{self._name}: {name} must be [B, H, W], got shape {tuple(t.shape)}")
         if pred.shape != gt.shape or pred.shape != mask.shape:
-            raise ValueError(f"{self._name}: pred {tuple(pred.shape)}, gt {tuple(gt.shape)} and mask "
-                             f"{tuple(mask.shape)} must have the same shape [B, H, W]")
+            raise ValueError(
+                f"{self._name}: pred {tuple(pred.shape)}, gt {tuple(gt.shape)} and mask "
+                f"{tuple(mask.shape)} must have the same shape [B, H, W]"
+            )
         if mask.dtype != torch.bool:
             raise ValueError(f"{self._name}: mask must be bool, got {mask.dtype}")
         for name, t in (("pred", pred), ("gt", gt)):
             if not t.is_floating_point():
                 raise ValueError(f"{self._name}: {name} must be floating point, got {t.dtype}")
         if gt.device != pred.device or mask.device != pred.device:
-            raise ValueError(f"{self._name}: pred, gt and mask must be on one device, got {pred.device}, "
-                             f"{gt.device} and {mask.device}")
+            raise ValueError(
+                f"{self._name}: pred, gt and mask must be on one device, got {pred.device}, "
+                f"{gt.device} and {mask.device}"
+            )
 
     def _accumulate(self, err: Tensor, mask: Tensor) -> None:
         """Add the error map ``err`` [B, H, W] (float64) on ``mask`` [B, H, W] (bool) to the sums."""
@@ -174,11 +178,17 @@ class DepthErrorMetric(MaskedErrorMetric):
         kwargs: passed to :class:`torchmetrics.Metric`.
     """
 
-    def __init__(self, thresholds: Sequence[float] = (2.0, 4.0, 8.0, 14.0, 20.0), unit: str = "mm",
-                 reduction: Reduction = "image", **kwargs) -> None:
+    def __init__(
+        self,
+        thresholds: Sequence[float] = (2.0, 4.0, 8.0, 14.0, 20.0),
+        unit: str = "mm",
+        reduction: Reduction = "image",
+        **kwargs,
+    ) -> None:
         if not isinstance(unit, str) or not unit or any(c.isspace() for c in unit):
-            raise ValueError(f"DepthErrorMetric: unit must be a non-empty string without spaces, "
-                             f"got {unit!r}")
+            raise ValueError(
+                f"DepthErrorMetric: unit must be a non-empty string without spaces, got {unit!r}"
+            )
         super().__init__(thresholds, reduction, **kwargs)
         self.unit = unit
 
@@ -211,8 +221,9 @@ class IntervalErrorMetric(MaskedErrorMetric):
         kwargs: passed to :class:`torchmetrics.Metric`.
     """
 
-    def __init__(self, thresholds: Sequence[float] = (1.0, 3.0), reduction: Reduction = "image",
-                 **kwargs) -> None:
+    def __init__(
+        self, thresholds: Sequence[float] = (1.0, 3.0), reduction: Reduction = "image", **kwargs
+    ) -> None:
         super().__init__(thresholds, reduction, **kwargs)
 
     def update(self, pred: Tensor, gt: Tensor, mask: Tensor, depth_interval: Tensor) -> None:
@@ -220,17 +231,22 @@ class IntervalErrorMetric(MaskedErrorMetric):
         sample b divided by ``depth_interval[b]`` ([B], positive: not checked, that would synchronise)."""
         self._check_maps(pred, gt, mask)
         if not isinstance(depth_interval, Tensor):
-            raise ValueError(f"{self._name}: depth_interval must be a tensor, "
-                             f"got {type(depth_interval).__name__}")
+            raise ValueError(
+                f"{self._name}: depth_interval must be a tensor, got {type(depth_interval).__name__}"
+            )
         if depth_interval.shape != pred.shape[:1]:
-            raise ValueError(f"{self._name}: depth_interval must be [B] = [{pred.shape[0]}], got shape "
-                             f"{tuple(depth_interval.shape)}")
+            raise ValueError(
+                f"{self._name}: depth_interval must be [B] = [{pred.shape[0]}], got shape "
+                f"{tuple(depth_interval.shape)}"
+            )
         if not depth_interval.is_floating_point():
-            raise ValueError(f"{self._name}: depth_interval must be floating point, "
-                             f"got {depth_interval.dtype}")
+            raise ValueError(
+                f"{self._name}: depth_interval must be floating point, got {depth_interval.dtype}"
+            )
         if depth_interval.device != pred.device:
-            raise ValueError(f"{self._name}: depth_interval is on {depth_interval.device}, "
-                             f"pred on {pred.device}")
+            raise ValueError(
+                f"{self._name}: depth_interval is on {depth_interval.device}, pred on {pred.device}"
+            )
         interval = depth_interval.to(torch.float64)[:, None, None]
         self._accumulate((pred.to(torch.float64) - gt.to(torch.float64)).abs() / interval, mask)
 

@@ -22,11 +22,23 @@ from gcmvs.experiments.collect import CSV_HEADER as TABLE_HEADER
 from gcmvs.experiments.studies import CURVES_HEADER, seed_band
 from gcmvs.runs import RUN_RECORD
 
-__all__ = ["CURVES_HEADER", "TABLE_HEADER", "input_path", "newest_run", "project_root", "read_curves",
-           "read_table", "run_config", "seed_bands"]
+__all__ = [
+    "CURVES_HEADER",
+    "TABLE_HEADER",
+    "input_path",
+    "newest_run",
+    "project_root",
+    "read_curves",
+    "read_table",
+    "run_config",
+    "seed_bands",
+]
 
-_CHOICES = {"status": ("ok", "failed", "missing", "incomplete"), "better": ("lower", "higher"),
-            "synthetic": ("true", "false")}
+_CHOICES = {
+    "status": ("ok", "failed", "missing", "incomplete"),
+    "better": ("lower", "higher"),
+    "synthetic": ("true", "false"),
+}
 
 
 def project_root(start: Path | None = None) -> Path:
@@ -102,8 +114,9 @@ def read_table(path: str | os.PathLike) -> list[dict]:
     for line, row in _rows(path, TABLE_HEADER):
         for column, choices in _CHOICES.items():
             if row[column] not in choices:
-                raise ValueError(f"{path}, line {line}: {column} must be one of {', '.join(choices)}, "
-                                 f"got {row[column]!r}")
+                raise ValueError(
+                    f"{path}, line {line}: {column} must be one of {', '.join(choices)}, got {row[column]!r}"
+                )
         row["value"] = _number(row["value"], path, line, "value", allow_empty=True)
         row["paper"] = _number(row["paper"], path, line, "paper", allow_empty=True)
         row["synthetic"] = row["synthetic"] == "true"
@@ -120,8 +133,9 @@ def read_curves(path: str | os.PathLike) -> list[dict]:
             try:
                 row[column] = int(row[column])
             except ValueError:
-                raise ValueError(f"{path}, line {line}: {column} must be an integer, "
-                                 f"got {row[column]!r}") from None
+                raise ValueError(
+                    f"{path}, line {line}: {column} must be an integer, got {row[column]!r}"
+                ) from None
         row["value"] = _number(row["value"], path, line, "value", allow_empty=False)
         out.append(row)
     return out

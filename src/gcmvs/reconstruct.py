@@ -36,9 +36,16 @@ def empty_scan_row(scan: int) -> dict:
     return {"scan": scan, "n_fused": 0, "n_points": 0, "acc": math.nan, "comp": math.nan, "overall": math.nan}
 
 
-def reconstruct_dtu(depth: PathLike, scans: Sequence[int], gt_root: PathLike, out: PathLike,
-                    fusion: Mapping | None = None, device=None, tag: str = "DTU",
-                    on_cloud: Callable[[int, FusedCloud], None] | None = None) -> list[dict]:
+def reconstruct_dtu(
+    depth: PathLike,
+    scans: Sequence[int],
+    gt_root: PathLike,
+    out: PathLike,
+    fusion: Mapping | None = None,
+    device=None,
+    tag: str = "DTU",
+    on_cloud: Callable[[int, FusedCloud], None] | None = None,
+) -> list[dict]:
     """Fuse, write and score every scan of ``scans``.
 
     Args:
@@ -64,8 +71,10 @@ def reconstruct_dtu(depth: PathLike, scans: Sequence[int], gt_root: PathLike, ou
     fusion = dict(fusion or {})
     missing = [p for scan in scans for p in dtu_gt_files(gt_root, scan) if not p.is_file()]
     if missing:
-        raise FileNotFoundError(f"{missing[0]}: DTU evaluation ground truth not found ({len(missing)} "
-                                f"file(s) missing for scans {list(scans)})")
+        raise FileNotFoundError(
+            f"{missing[0]}: DTU evaluation ground truth not found ({len(missing)} "
+            f"file(s) missing for scans {list(scans)})"
+        )
     rows = []
     for scan in scans:
         name = f"scan{scan}"
@@ -75,18 +84,28 @@ def reconstruct_dtu(depth: PathLike, scans: Sequence[int], gt_root: PathLike, ou
             on_cloud(scan, cloud)
         n_fused = len(cloud.points)
         if n_fused == 0:
-            log.warning("%s: %s: fusion kept 0 points (%s, %d views): scored NaN", tag, name, fusion,
-                        len(cloud.kept))
+            log.warning(
+                "%s: %s: fusion kept 0 points (%s, %d views): scored NaN", tag, name, fusion, len(cloud.kept)
+            )
             rows.append(empty_scan_row(scan))
             continue
         row = {"scan": scan, "n_fused": n_fused, **evaluate_dtu(cloud.points, load_dtu_gt(gt_root, scan))}
-        counts = (f"{n_fused:,} fused points, {row['n_points']:,} after the 0.2 mm reduction, "
-                  f"{row['n_points_in_mask']:,} in the observation mask, {row['n_gt_above_plane']:,} GT "
-                  f"points above the plane")
+        counts = (
+            f"{n_fused:,} fused points, {row['n_points']:,} after the 0.2 mm reduction, "
+            f"{row['n_points_in_mask']:,} in the observation mask, {row['n_gt_above_plane']:,} GT "
+            f"points above the plane"
+        )
         if math.isnan(row["overall"]):
             log.warning("%s: %s: no distance below 20 mm (%s): NaN", tag, name, counts)
         else:
-            log.info("%s: %s: acc %.3f mm, comp %.3f mm, overall %.3f mm (%s)", tag, name, row["acc"],
-                     row["comp"], row["overall"], counts)
+            log.info(
+                "%s: %s: acc %.3f mm, comp %.3f mm, overall %.3f mm (%s)",
+                tag,
+                name,
+                row["acc"],
+                row["comp"],
+                row["overall"],
+                counts,
+            )
         rows.append(row)
     return rows

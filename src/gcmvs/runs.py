@@ -23,9 +23,25 @@ import os
 from collections.abc import Iterable
 from pathlib import Path
 
-__all__ = ["BEST_CHECKPOINT", "CHECKPOINTS", "CONFIG_SNAPSHOT", "CSV_LOG", "FINISHED", "HYDRA_OVERRIDES",
-           "IMAGES", "RUN_RECORD", "WANDB_ID", "RecordError", "comparable_overrides", "is_finished",
-           "newest_checkpoint", "read_record", "resumable_checkpoint", "run_record", "run_status"]
+__all__ = [
+    "BEST_CHECKPOINT",
+    "CHECKPOINTS",
+    "CONFIG_SNAPSHOT",
+    "CSV_LOG",
+    "FINISHED",
+    "HYDRA_OVERRIDES",
+    "IMAGES",
+    "RUN_RECORD",
+    "WANDB_ID",
+    "RecordError",
+    "comparable_overrides",
+    "is_finished",
+    "newest_checkpoint",
+    "read_record",
+    "resumable_checkpoint",
+    "run_record",
+    "run_status",
+]
 
 RUN_RECORD = "metrics.json"
 CONFIG_SNAPSHOT = "run_config.yaml"
@@ -87,8 +103,9 @@ def newest_checkpoint(run_dir: PathLike) -> Path | None:
     """The checkpoint written last in the run folder: ``checkpoints/*.ckpt`` or a SLURM ``hpc_ckpt_*.ckpt``
     (a kill between two saves can leave ``last.ckpt`` older than the step checkpoint)."""
     run_dir = Path(run_dir)
-    found = [p for p in [*(run_dir / CHECKPOINTS).glob("*.ckpt"), *run_dir.glob("hpc_ckpt_*.ckpt")]
-             if p.is_file()]
+    found = [
+        p for p in [*(run_dir / CHECKPOINTS).glob("*.ckpt"), *run_dir.glob("hpc_ckpt_*.ckpt")] if p.is_file()
+    ]
     return max(found, key=lambda p: p.stat().st_mtime) if found else None
 
 
@@ -98,8 +115,9 @@ def comparable_overrides(overrides: Iterable[str]) -> list[str]:
     return sorted(o for o in overrides if not o.lstrip("+~").startswith(skip))
 
 
-def resumable_checkpoint(runs: PathLike, overrides: Iterable[str], exclude: PathLike | None = None
-                         ) -> Path | None:
+def resumable_checkpoint(
+    runs: PathLike, overrides: Iterable[str], exclude: PathLike | None = None
+) -> Path | None:
     """The newest checkpoint of an unfinished run under ``runs`` made by the same command (the same
     :func:`comparable_overrides` in its ``.hydra/overrides.yaml``), ``exclude`` (the current folder) left
     out; None when there is none.

@@ -25,8 +25,19 @@ if TYPE_CHECKING:
     from gcmvs.data.testsets import MVSTestDataset
 
 log = logging.getLogger("gcmvs.test")
-ROOT_KEYS = {"scenes", "cascade", "paths", "task_name", "ckpt_path", "out_dir", "device", "precision",
-             "batch_size", "num_workers", "overwrite"}
+ROOT_KEYS = {
+    "scenes",
+    "cascade",
+    "paths",
+    "task_name",
+    "ckpt_path",
+    "out_dir",
+    "device",
+    "precision",
+    "batch_size",
+    "num_workers",
+    "overwrite",
+}
 
 register_resolvers()
 
@@ -60,8 +71,17 @@ def run(cfg: DictConfig) -> Path:
     check_config(cfg, ROOT_KEYS)
     out = Path(cfg.out_dir)
     dataset = _scenes(cfg.scenes)
-    infer_checkpoint(cfg.ckpt_path, dataset, out, dict(cfg.cascade), cfg.device, cfg.precision,
-                     cfg.batch_size, cfg.num_workers, cfg.overwrite)
+    infer_checkpoint(
+        cfg.ckpt_path,
+        dataset,
+        out,
+        dict(cfg.cascade),
+        cfg.device,
+        cfg.precision,
+        cfg.batch_size,
+        cfg.num_workers,
+        cfg.overwrite,
+    )
     log.info("depth maps in %s", out)
     return out
 

@@ -32,8 +32,25 @@ from gcmvs.atomic import atomic_write
 from gcmvs.config import CONF_DIR, ConfigError, check_config, register_resolvers
 
 log = logging.getLogger("gcmvs.train")
-ROOT_KEYS = {"data", "model", "loss", "gc", "module", "callbacks", "logger", "trainer", "paths", "task_name",
-             "seed", "ckpt_path", "init_ckpt", "train", "monitor", "monitor_mode", "tags"}
+ROOT_KEYS = {
+    "data",
+    "model",
+    "loss",
+    "gc",
+    "module",
+    "callbacks",
+    "logger",
+    "trainer",
+    "paths",
+    "task_name",
+    "seed",
+    "ckpt_path",
+    "init_ckpt",
+    "train",
+    "monitor",
+    "monitor_mode",
+    "tags",
+}
 
 register_resolvers()
 
@@ -52,8 +69,10 @@ def _config_text(cfg: DictConfig) -> str:
 def _check_same_config(cfg: DictConfig, run_dir: Path) -> None:
     snapshot = run_dir / runs.CONFIG_SNAPSHOT
     if snapshot.is_file() and snapshot.read_text() != _config_text(cfg):
-        raise ConfigError(f"{run_dir} holds a run with a different config ({snapshot}); not mixing them: "
-                          f"choose another hydra.run.dir, or rerun with the same settings to resume")
+        raise ConfigError(
+            f"{run_dir} holds a run with a different config ({snapshot}); not mixing them: "
+            f"choose another hydra.run.dir, or rerun with the same settings to resume"
+        )
 
 
 def finished_sweep_job(cfg: DictConfig, run_dir: Path) -> dict | None:
@@ -78,18 +97,23 @@ def prepare_run_dir(cfg: DictConfig, run_dir: Path, rank_zero: bool) -> str | No
     status = runs.run_record(run_dir)
     if rank_zero and cfg.train:
         if status.get("status") == runs.FINISHED:
-            raise ConfigError(f"{run_dir} holds a finished run (step {status.get('step')}); not overwriting "
-                              f"it: choose another hydra.run.dir, or delete that folder to train again")
+            raise ConfigError(
+                f"{run_dir} holds a finished run (step {status.get('step')}); not overwriting "
+                f"it: choose another hydra.run.dir, or delete that folder to train again"
+            )
         _check_same_config(cfg, run_dir)
         atomic_write(run_dir / runs.CONFIG_SNAPSHOT, _config_text(cfg).encode())
     if cfg.ckpt_path is None:
         ckpt = runs.newest_checkpoint(run_dir) if cfg.train else None  # validate-only: weights as configured
     elif cfg.ckpt_path == "last":
         ckpt = runs.newest_checkpoint(run_dir) or runs.resumable_checkpoint(
-            _runs_root(cfg), HydraConfig.get().overrides.task, exclude=run_dir)
+            _runs_root(cfg), HydraConfig.get().overrides.task, exclude=run_dir
+        )
         if ckpt is None:
-            raise ConfigError("ckpt_path=last: no unfinished run of this command (same overrides) with a "
-                              f"checkpoint under {_runs_root(cfg)}")
+            raise ConfigError(
+                "ckpt_path=last: no unfinished run of this command (same overrides) with a "
+                f"checkpoint under {_runs_root(cfg)}"
+            )
     else:
         ckpt = Path(cfg.ckpt_path)
         if not ckpt.is_file():
@@ -135,29 +159,43 @@ def _refuse_ddp_in_multirun(cfg: DictConfig) -> None:
         return
     if SLURMEnvironment.detect() or TorchElasticEnvironment.detect():
         return
-    raise ConfigError(f"trainer.strategy={strategy} cannot run inside a -m sweep on this machine: Lightning "
-                      "would relaunch the command line and every process would run the whole sweep. Sweep "
-                      "with one device per job (trainer=gpu), or send the sweep to SLURM "
-                      "(hydra/launcher=submitit_slurm, which starts one task per device), or train DDP as a "
-                      "single run (no -m)")
+    raise ConfigError(
+        f"trainer.strategy={strategy} cannot run inside a -m sweep on this machine: Lightning "
+        "would relaunch the command line and every process would run the whole sweep. Sweep "
+        "with one device per job (trainer=gpu), or send the sweep to SLURM "
+        "(hydra/launcher=submitit_slurm, which starts one task per device), or train DDP as a "
+        "single run (no -m)"
+    )
 
 
 def _git_commit() -> str | None:
     try:
-        out = subprocess.run(["git", "-C", CONF_DIR, "rev-parse", "HEAD"], capture_output=True, text=True,
-                             timeout=10, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "-C", CONF_DIR, "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=10).stdout.strip()
+        out = subprocess.run(
+            ["git", "-C", CONF_DIR, "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", CONF_DIR, "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        ).stdout.strip()
         return out + ("+dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return None
 
 
 def parameter_counts(model) -> dict[str, int]:
-    counts = {"total": sum(p.numel() for p in model.parameters()),
-              "trainable": sum(p.numel() for p in model.parameters() if p.requires_grad)}
-    counts.update({name: sum(p.numel() for p in child.parameters())
-                   for name, child in model.named_children()})
+    counts = {
+        "total": sum(p.numel() for p in model.parameters()),
+        "trainable": sum(p.numel() for p in model.parameters() if p.requires_grad),
+    }
+    counts.update(
+        {name: sum(p.numel() for p in child.parameters()) for name, child in model.named_children()}
+    )
     return counts
 
 
@@ -172,7 +210,8 @@ def _quiet_lightning_logging() -> None:
     for name in ("lightning.pytorch", "lightning.fabric"):
         logging.getLogger(name).propagate = True
     logging.getLogger("lightning.pytorch.utilities.rank_zero").addFilter(
-        lambda record: "litlogger" not in record.getMessage())
+        lambda record: "litlogger" not in record.getMessage()
+    )
 
 
 def _build(node, **kwargs):
@@ -197,8 +236,9 @@ def _check_image_size(datamodule) -> None:
     """Generated data has a configurable size; the cascade needs multiples of 32 (say so before training)."""
     height, width = getattr(datamodule, "height", None), getattr(datamodule, "width", None)
     if height is not None and width is not None and (height % 32 or width % 32):
-        raise ConfigError(f"data.height={height}, data.width={width}: the cascade network needs image sizes "
-                          f"divisible by 32")
+        raise ConfigError(
+            f"data.height={height}, data.width={width}: the cascade network needs image sizes divisible by 32"
+        )
 
 
 # --- the run
@@ -217,8 +257,9 @@ def run(cfg: DictConfig) -> float | None:
     run_dir = Path(cfg.paths.output_dir)
     done = finished_sweep_job(cfg, run_dir)
     if done is not None:
-        log.info("%s: finished by an earlier launch of this sweep (step %s); skipped", run_dir,
-                 done.get("step"))
+        log.info(
+            "%s: finished by an earlier launch of this sweep (step %s); skipped", run_dir, done.get("step")
+        )
         return (done.get("best") or {}).get("value")
     ckpt_path = prepare_run_dir(cfg, run_dir, rank_zero_only.rank == 0)
     if cfg.seed is not None:
@@ -235,19 +276,28 @@ def run(cfg: DictConfig) -> float | None:
         log.info("network weights from %s", cfg.init_ckpt)
     module = _build(cfg.module, model=model, loss=_build(cfg.loss))
 
-    info = {"overrides": list(HydraConfig.get().overrides.task), "git_commit": _git_commit(),
-            "parameters": parameter_counts(model), "run_dir": str(run_dir),
-            "experiment": HydraConfig.get().runtime.choices.get("experiment")}
+    info = {
+        "overrides": list(HydraConfig.get().overrides.task),
+        "git_commit": _git_commit(),
+        "parameters": parameter_counts(model),
+        "run_dir": str(run_dir),
+        "experiment": HydraConfig.get().runtime.choices.get("experiment"),
+    }
     callbacks = [_build(c) for c in (cfg.callbacks or {}).values() if c is not None]
     callbacks.append(RunRecord(run_dir / runs.RUN_RECORD, cfg.monitor, cfg.monitor_mode, info))
-    loggers = [_build(c, **_logger_run_id(c, run_dir, rank_zero_only.rank == 0))
-               for c in (cfg.logger or {}).values() if c is not None]
-    trainer = _build(cfg.trainer, callbacks=callbacks, logger=loggers or False,
-                          plugins=[AtomicCheckpointIO()])
+    loggers = [
+        _build(c, **_logger_run_id(c, run_dir, rank_zero_only.rank == 0))
+        for c in (cfg.logger or {}).values()
+        if c is not None
+    ]
+    trainer = _build(
+        cfg.trainer, callbacks=callbacks, logger=loggers or False, plugins=[AtomicCheckpointIO()]
+    )
     for logger in trainer.loggers:
         logger.log_hyperparams({"config": OmegaConf.to_container(cfg, resolve=True), **info})
-    log.info("%s: %s parameters; outputs in %s", type(model).__name__, f"{info['parameters']['total']:,}",
-             run_dir)
+    log.info(
+        "%s: %s parameters; outputs in %s", type(model).__name__, f"{info['parameters']['total']:,}", run_dir
+    )
 
     if cfg.train:
         trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path)
@@ -255,8 +305,11 @@ def run(cfg: DictConfig) -> float | None:
         trainer.validate(module, datamodule=datamodule, ckpt_path=ckpt_path)
     record = next(c for c in callbacks if isinstance(c, RunRecord))
     if trainer.is_global_zero:
-        shown = ", ".join(f"{k.removeprefix('val/')} {v:.4g}" for k, v in record.final.items()
-                          if k.startswith("val/") and v is not None)
+        shown = ", ".join(
+            f"{k.removeprefix('val/')} {v:.4g}"
+            for k, v in record.final.items()
+            if k.startswith("val/") and v is not None
+        )
         log.info("final validation: %s", shown)
         log.info("run folder: %s", run_dir)
     return record.best["value"] if record.best else None
@@ -273,8 +326,14 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     from gcmvs.data.errors import DatasetLayoutError, MVSFormatError
     from gcmvs.lit.module import NonFiniteLossError
 
-    return (ConfigError, DatasetLayoutError, MVSFormatError, NonFiniteLossError, FileNotFoundError,
-            FileExistsError)
+    return (
+        ConfigError,
+        DatasetLayoutError,
+        MVSFormatError,
+        NonFiniteLossError,
+        FileNotFoundError,
+        FileExistsError,
+    )
 
 
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="train")

@@ -19,10 +19,27 @@ from gcmvs.data.io import (
 # name -> submodule, imported on first use: the datasets and DataModules pull in torch and Lightning, the
 # cache pulls in the scene generator; the file formats need none of them.
 _LAZY = {
-    **dict.fromkeys(("STAGES", "BlendedMVSDataset", "DTUTrainDataset", "depth_hypotheses", "dtu_scan_name",
-                     "stage_pyramid"), "datasets"),
-    **dict.fromkeys(("BlendedMVSDataModule", "DTUDataModule", "MVSDataModule",
-                     "SyntheticBlendedMVSDataModule", "SyntheticDTUDataModule"), "datamodules"),
+    **dict.fromkeys(
+        (
+            "STAGES",
+            "BlendedMVSDataset",
+            "DTUTrainDataset",
+            "depth_hypotheses",
+            "dtu_scan_name",
+            "stage_pyramid",
+        ),
+        "datasets",
+    ),
+    **dict.fromkeys(
+        (
+            "BlendedMVSDataModule",
+            "DTUDataModule",
+            "MVSDataModule",
+            "SyntheticBlendedMVSDataModule",
+            "SyntheticDTUDataModule",
+        ),
+        "datamodules",
+    ),
     **dict.fromkeys(("ensure_synthetic", "prepare_synthetic", "synthetic_name"), "cache"),
 }
 

@@ -33,17 +33,26 @@ _log = logging.getLogger(__name__)
 PathLike = str | os.PathLike
 
 
-def synthetic_settings(fmt: str, scenes: int, views: int, height: int, width: int, seed: int,
-                       style: str = "default") -> dict:
+def synthetic_settings(
+    fmt: str, scenes: int, views: int, height: int, width: int, seed: int, style: str = "default"
+) -> dict:
     """What the completion marker records: the :func:`~gcmvs.data.synthetic.generate` settings and version
     (``style`` only when not the default, so that markers written before styles existed still match)."""
-    settings = {"fmt": fmt, "scenes": int(scenes), "views": int(views), "height": int(height),
-                "width": int(width), "seed": int(seed), "generator_version": GENERATOR_VERSION}
+    settings = {
+        "fmt": fmt,
+        "scenes": int(scenes),
+        "views": int(views),
+        "height": int(height),
+        "width": int(width),
+        "seed": int(seed),
+        "generator_version": GENERATOR_VERSION,
+    }
     return settings if style == "default" else {**settings, "style": style}
 
 
-def synthetic_name(fmt: str, scenes: int, views: int, height: int, width: int, seed: int,
-                   style: str = "default") -> str:
+def synthetic_name(
+    fmt: str, scenes: int, views: int, height: int, width: int, seed: int, style: str = "default"
+) -> str:
     """Folder name from the settings and the generator version, e.g. ``dtu_s3_v16_128x160_seed0_g1``
     (a non-default style is appended: ``..._g1_easy``)."""
     name = f"{fmt}_s{scenes}_v{views}_{height}x{width}_seed{seed}_g{GENERATOR_VERSION}"
@@ -67,10 +76,20 @@ def _locked(lock_path: Path) -> Iterator[None]:
             fcntl.flock(f, fcntl.LOCK_UN)
 
 
-def ensure_synthetic(cache_dir: PathLike, fmt: str, scenes: int, views: int, height: int, width: int,
-                     seed: int = 0, *, style: str = "default", name: str | None = None,
-                     progress: bool = False,
-                     log: Callable[[str], object] | None = None) -> Path:
+def ensure_synthetic(
+    cache_dir: PathLike,
+    fmt: str,
+    scenes: int,
+    views: int,
+    height: int,
+    width: int,
+    seed: int = 0,
+    *,
+    style: str = "default",
+    name: str | None = None,
+    progress: bool = False,
+    log: Callable[[str], object] | None = None,
+) -> Path:
     """The folder of a complete synthetic dataset with these settings under ``cache_dir`` (generated once).
 
     Args:
@@ -107,15 +126,30 @@ def ensure_synthetic(cache_dir: PathLike, fmt: str, scenes: int, views: int, hei
         start = time.perf_counter()
         # an existing folder here is incomplete, or holds other settings under an explicit name: replaced
         with atomic_folder(folder) as partial:
-            generate(fmt, partial, scenes=scenes, views=views, height=height, width=width, seed=seed,
-                     progress=progress, style=style)
+            generate(
+                fmt,
+                partial,
+                scenes=scenes,
+                views=views,
+                height=height,
+                width=width,
+                seed=seed,
+                progress=progress,
+                style=style,
+            )
             atomic_write(partial / MARKER, json.dumps(settings, sort_keys=True).encode())  # last: complete
         say(f"{name}: generated {folder} in {time.perf_counter() - start:.1f} s")
     return folder
 
 
-def prepare_synthetic(cache_dir: PathLike, specs: Mapping[str, Mapping], seed: int = 0, *,
-                      progress: bool = False, log: Callable[[str], object] | None = None) -> dict[str, Path]:
+def prepare_synthetic(
+    cache_dir: PathLike,
+    specs: Mapping[str, Mapping],
+    seed: int = 0,
+    *,
+    progress: bool = False,
+    log: Callable[[str], object] | None = None,
+) -> dict[str, Path]:
     """Ensure several named datasets (e.g. the demo's): ``{name: generate() settings without out/seed}``.
 
     Each is :func:`ensure_synthetic` with ``name`` set, so it lives in ``cache_dir / name``; the marker is the
@@ -124,5 +158,7 @@ def prepare_synthetic(cache_dir: PathLike, specs: Mapping[str, Mapping], seed: i
     Returns:
         ``{name: dataset folder}``.
     """
-    return {name: ensure_synthetic(cache_dir, seed=seed, name=name, progress=progress, log=log, **spec)
-            for name, spec in specs.items()}
+    return {
+        name: ensure_synthetic(cache_dir, seed=seed, name=name, progress=progress, log=log, **spec)
+        for name, spec in specs.items()
+    }

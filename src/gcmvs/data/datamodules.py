@@ -33,21 +33,34 @@ from gcmvs.data.sampling import ResumableDataLoader, ShardedSampler, seed_worker
 from gcmvs.data.synthetic import dtu_crop
 from gcmvs.data.synthetic.layouts import NUM_NEIGHBOURS, check_style
 
-__all__ = ["BlendedMVSDataModule", "DTUDataModule", "MVSDataModule", "SyntheticBlendedMVSDataModule",
-           "SyntheticDTUDataModule"]
+__all__ = [
+    "BlendedMVSDataModule",
+    "DTUDataModule",
+    "MVSDataModule",
+    "SyntheticBlendedMVSDataModule",
+    "SyntheticDTUDataModule",
+]
 
 PathLike = str | os.PathLike
 
-DTU_EXPECTED = ("the MVSNet-preprocessed DTU training set (dtu_training): a folder holding Cameras/pair.txt, "
-                "Cameras/train/, Rectified/ and Depths_raw/")
-DTU_HINT = ("Set data.root to that folder; or make a synthetic one with `python -m gcmvs.data.synthetic "
-            "--format dtu --out DIR` and set data.root=DIR (or run with data=synthetic).")
-BLENDED_EXPECTED = ("the BlendedMVS low-res set: per scene {scene}/blended_images/, {scene}/cams/ (with "
-                    "pair.txt) and {scene}/rendered_depth_maps/, and the list files (data.train_list, "
-                    "data.val_list; relative paths are taken under data.root) naming the scenes")
-BLENDED_HINT = ("Set data.root to that folder; or make a synthetic one with `python -m gcmvs.data.synthetic "
-                "--format blendedmvs --out DIR` and set data.root=DIR (or run with "
-                "data=synthetic_blendedmvs).")
+DTU_EXPECTED = (
+    "the MVSNet-preprocessed DTU training set (dtu_training): a folder holding Cameras/pair.txt, "
+    "Cameras/train/, Rectified/ and Depths_raw/"
+)
+DTU_HINT = (
+    "Set data.root to that folder; or make a synthetic one with `python -m gcmvs.data.synthetic "
+    "--format dtu --out DIR` and set data.root=DIR (or run with data=synthetic)."
+)
+BLENDED_EXPECTED = (
+    "the BlendedMVS low-res set: per scene {scene}/blended_images/, {scene}/cams/ (with "
+    "pair.txt) and {scene}/rendered_depth_maps/, and the list files (data.train_list, "
+    "data.val_list; relative paths are taken under data.root) naming the scenes"
+)
+BLENDED_HINT = (
+    "Set data.root to that folder; or make a synthetic one with `python -m gcmvs.data.synthetic "
+    "--format blendedmvs --out DIR` and set data.root=DIR (or run with "
+    "data=synthetic_blendedmvs)."
+)
 VAL_VIEWS = ("all", "net")
 
 
@@ -91,8 +104,9 @@ def _scans(key: str, scans: Any) -> list[str]:
         try:
             names.append(dtu_scan_name(scan))
         except (TypeError, ValueError):
-            raise ValueError(f"data.{key}: {scan!r} is not a DTU scan (a number such as 1, or "
-                             f"'scan1')") from None
+            raise ValueError(
+                f"data.{key}: {scan!r} is not a DTU scan (a number such as 1, or 'scan1')"
+            ) from None
     if len(set(names)) != len(names):
         raise ValueError(f"data.{key} lists a scan more than once: {names}")
     return names
@@ -148,16 +162,27 @@ class MVSDataModule(L.LightningDataModule):
     metrics: ClassVar[str] = ""
     _check_on_init: ClassVar[bool] = True  # synthetic subclasses check after generating, in setup()
 
-    def __init__(self, *, num_views_net: int, num_gc_views: int, val_views: str, batch_size: int = 1,
-                 val_batch_size: int | None = None, num_workers: int = 4, pin_memory: bool | None = None,
-                 persistent_workers: bool = True, seed: int = 0) -> None:
+    def __init__(
+        self,
+        *,
+        num_views_net: int,
+        num_gc_views: int,
+        val_views: str,
+        batch_size: int = 1,
+        val_batch_size: int | None = None,
+        num_workers: int = 4,
+        pin_memory: bool | None = None,
+        persistent_workers: bool = True,
+        seed: int = 0,
+    ) -> None:
         super().__init__()
         self.num_views_net = _int("num_views_net", num_views_net, 2)
         self.num_gc_views = _int("num_gc_views", num_gc_views, 0)
         self.val_views = _choice("val_views", val_views, VAL_VIEWS)
         self.batch_size = _int("batch_size", batch_size, 1)
-        self.val_batch_size = self.batch_size if val_batch_size is None else _int("val_batch_size",
-                                                                                   val_batch_size, 1)
+        self.val_batch_size = (
+            self.batch_size if val_batch_size is None else _int("val_batch_size", val_batch_size, 1)
+        )
         self.num_workers = _int("num_workers", num_workers, 0)
         self.pin_memory = _optional_bool("pin_memory", pin_memory)
         if not isinstance(persistent_workers, bool):
@@ -201,18 +226,24 @@ class MVSDataModule(L.LightningDataModule):
         if trainer is None:
             return 0, 1
         connector = getattr(trainer, "_accelerator_connector", None)
-        if getattr(connector, "use_distributed_sampler", False) and getattr(connector, "is_distributed",
-                                                                              False):
-            raise RuntimeError(f"{type(self).__name__} shards the data itself: create the Trainer with "
-                               f"use_distributed_sampler=False (Lightning would otherwise shard it twice)")
+        if getattr(connector, "use_distributed_sampler", False) and getattr(
+            connector, "is_distributed", False
+        ):
+            raise RuntimeError(
+                f"{type(self).__name__} shards the data itself: create the Trainer with "
+                f"use_distributed_sampler=False (Lightning would otherwise shard it twice)"
+            )
         return int(trainer.global_rank), int(trainer.world_size)
 
     def _loader_kwargs(self, *entropy: int) -> dict:
         pin = torch.cuda.is_available() if self.pin_memory is None else self.pin_memory
-        return {"num_workers": self.num_workers, "pin_memory": pin,
-                "persistent_workers": self.persistent_workers and self.num_workers > 0,
-                "worker_init_fn": seed_worker,
-                "generator": torch.Generator().manual_seed(_stream_seed(*entropy))}
+        return {
+            "num_workers": self.num_workers,
+            "pin_memory": pin,
+            "persistent_workers": self.persistent_workers and self.num_workers > 0,
+            "worker_init_fn": seed_worker,
+            "generator": torch.Generator().manual_seed(_stream_seed(*entropy)),
+        }
 
     def _require(self, dataset: Dataset | None, split: str) -> Dataset:
         if dataset is None:
@@ -224,30 +255,47 @@ class MVSDataModule(L.LightningDataModule):
         trainer = self.trainer
         if trainer is None:  # unit use: the sampler's epoch, nothing trained in it yet
             return loader.sampler.epoch, 0, len(loader)
-        return (trainer.current_epoch, trainer.fit_loop.epoch_loop.batch_progress.current.processed,
-                trainer.num_training_batches)
+        return (
+            trainer.current_epoch,
+            trainer.fit_loop.epoch_loop.batch_progress.current.processed,
+            trainer.num_training_batches,
+        )
 
     def train_dataloader(self) -> ResumableDataLoader:
         dataset = self._require(self.train_dataset, "train")
         rank, world = self._rank_world()
-        sampler = ShardedSampler(len(dataset), shuffle=True, seed=self.seed, rank=rank, world_size=world,
-                                 drop_last=True)
+        sampler = ShardedSampler(
+            len(dataset), shuffle=True, seed=self.seed, rank=rank, world_size=world, drop_last=True
+        )
         if len(sampler) < self.batch_size:
-            raise ValueError(f"{type(self).__name__}: {len(dataset)} training samples over {world} "
-                             f"process(es) give {len(sampler)} per process, fewer than "
-                             f"data.batch_size={self.batch_size}")
-        loader = ResumableDataLoader(dataset, batch_size=self.batch_size, sampler=sampler, drop_last=True,
-                                     progress=lambda: self._progress(loader),
-                                     **self._loader_kwargs(self.seed, rank))
+            raise ValueError(
+                f"{type(self).__name__}: {len(dataset)} training samples over {world} "
+                f"process(es) give {len(sampler)} per process, fewer than "
+                f"data.batch_size={self.batch_size}"
+            )
+        loader = ResumableDataLoader(
+            dataset,
+            batch_size=self.batch_size,
+            sampler=sampler,
+            drop_last=True,
+            progress=lambda: self._progress(loader),
+            **self._loader_kwargs(self.seed, rank),
+        )
         return loader
 
     def val_dataloader(self) -> DataLoader:
         dataset = self._require(self.val_dataset, "val")
         rank, world = self._rank_world()
-        sampler = ShardedSampler(len(dataset), shuffle=False, seed=self.seed, rank=rank, world_size=world,
-                                 drop_last=False)
-        return DataLoader(dataset, batch_size=self.val_batch_size, sampler=sampler, drop_last=False,
-                          **self._loader_kwargs(self.seed, rank, 1))
+        sampler = ShardedSampler(
+            len(dataset), shuffle=False, seed=self.seed, rank=rank, world_size=world, drop_last=False
+        )
+        return DataLoader(
+            dataset,
+            batch_size=self.val_batch_size,
+            sampler=sampler,
+            drop_last=False,
+            **self._loader_kwargs(self.seed, rank, 1),
+        )
 
 
 class DTUDataModule(MVSDataModule):
@@ -268,16 +316,36 @@ class DTUDataModule(MVSDataModule):
 
     metrics = "dtu"
 
-    def __init__(self, root: PathLike | None, train_scans: Sequence[int | str],
-                 val_scans: Sequence[int | str],
-                 num_views_net: int = 5, num_gc_views: int = 8, val_views: str = "all",
-                 lights: Iterable[int] = tuple(range(7)), val_lights: Iterable[int] = tuple(range(7)),
-                 interval_scale: float = 1.06, num_depth: int = 192, batch_size: int = 1,
-                 val_batch_size: int | None = None, num_workers: int = 4,
-                 pin_memory: bool | None = None, persistent_workers: bool = True, seed: int = 0) -> None:
-        super().__init__(num_views_net=num_views_net, num_gc_views=num_gc_views, val_views=val_views,
-                         batch_size=batch_size, val_batch_size=val_batch_size, num_workers=num_workers,
-                         pin_memory=pin_memory, persistent_workers=persistent_workers, seed=seed)
+    def __init__(
+        self,
+        root: PathLike | None,
+        train_scans: Sequence[int | str],
+        val_scans: Sequence[int | str],
+        num_views_net: int = 5,
+        num_gc_views: int = 8,
+        val_views: str = "all",
+        lights: Iterable[int] = tuple(range(7)),
+        val_lights: Iterable[int] = tuple(range(7)),
+        interval_scale: float = 1.06,
+        num_depth: int = 192,
+        batch_size: int = 1,
+        val_batch_size: int | None = None,
+        num_workers: int = 4,
+        pin_memory: bool | None = None,
+        persistent_workers: bool = True,
+        seed: int = 0,
+    ) -> None:
+        super().__init__(
+            num_views_net=num_views_net,
+            num_gc_views=num_gc_views,
+            val_views=val_views,
+            batch_size=batch_size,
+            val_batch_size=val_batch_size,
+            num_workers=num_workers,
+            pin_memory=pin_memory,
+            persistent_workers=persistent_workers,
+            seed=seed,
+        )
         self.train_scans = _scans("train_scans", train_scans)
         self.val_scans = _scans("val_scans", val_scans)
         self.lights = _lights("lights", lights)
@@ -291,32 +359,50 @@ class DTUDataModule(MVSDataModule):
     def _check_layout(self) -> None:
         root = self.root
         _check_root_folder(root, DTU_EXPECTED, DTU_HINT)
-        items = {"Cameras/pair.txt": Path.is_file, "Cameras/train/": Path.is_dir, "Rectified/": Path.is_dir,
-                 "Depths_raw/": Path.is_dir}
+        items = {
+            "Cameras/pair.txt": Path.is_file,
+            "Cameras/train/": Path.is_dir,
+            "Rectified/": Path.is_dir,
+            "Depths_raw/": Path.is_dir,
+        }
         missing = [item for item, ok in items.items() if not ok(root / item)]
         if missing:
-            raise DatasetLayoutError.at("data.root", f"not the DTU training layout, missing "
-                                        f"{', '.join(missing)}", DTU_EXPECTED, DTU_HINT, value=root)
+            raise DatasetLayoutError.at(
+                "data.root",
+                f"not the DTU training layout, missing {', '.join(missing)}",
+                DTU_EXPECTED,
+                DTU_HINT,
+                value=root,
+            )
         for key, scans in (("data.train_scans", self.train_scans), ("data.val_scans", self.val_scans)):
-            absent = [(scan, folder) for scan in scans
-                      for folder in (root / "Rectified" / f"{scan}_train", root / "Depths_raw" / scan)
-                      if not folder.is_dir()]
+            absent = [
+                (scan, folder)
+                for scan in scans
+                for folder in (root / "Rectified" / f"{scan}_train", root / "Depths_raw" / scan)
+                if not folder.is_dir()
+            ]
             if absent:
                 scan, folder = absent[0]
                 names = sorted({s for s, _ in absent}, key=scans.index)
                 raise DatasetLayoutError.at(
-                    key, f"{scan} is listed but {folder} does not exist ({len(names)} of {len(scans)} listed "
-                         f"scans have missing folders: {', '.join(names)})",
+                    key,
+                    f"{scan} is listed but {folder} does not exist ({len(names)} of {len(scans)} listed "
+                    f"scans have missing folders: {', '.join(names)})",
                     f"Rectified/scanN_train/ and Depths_raw/scanN/ under data.root={root} for every listed "
-                    f"scan")
+                    f"scan",
+                )
 
     def _dataset(self, split: str) -> DTUTrainDataset:
         train = split == "train"
-        return DTUTrainDataset(self.root, self.train_scans if train else self.val_scans,
-                               num_views_net=self.num_views_net if train else self.val_num_views_net,
-                               num_gc_views=self.num_gc_views,
-                               lights=self.lights if train else self.val_lights,
-                               interval_scale=self.interval_scale, num_depth=self.num_depth)
+        return DTUTrainDataset(
+            self.root,
+            self.train_scans if train else self.val_scans,
+            num_views_net=self.num_views_net if train else self.val_num_views_net,
+            num_gc_views=self.num_gc_views,
+            lights=self.lights if train else self.val_lights,
+            interval_scale=self.interval_scale,
+            num_depth=self.num_depth,
+        )
 
 
 class BlendedMVSDataModule(MVSDataModule):
@@ -334,14 +420,33 @@ class BlendedMVSDataModule(MVSDataModule):
 
     metrics = "blendedmvs"
 
-    def __init__(self, root: PathLike | None, train_list: PathLike = "training_list.txt",
-                 val_list: PathLike = "validation_list.txt", num_views_net: int = 7, num_gc_views: int = 6,
-                 val_views: str = "net", num_depth: int = 128, batch_size: int = 1,
-                 val_batch_size: int | None = None, num_workers: int = 4, pin_memory: bool | None = None,
-                 persistent_workers: bool = True, seed: int = 0) -> None:
-        super().__init__(num_views_net=num_views_net, num_gc_views=num_gc_views, val_views=val_views,
-                         batch_size=batch_size, val_batch_size=val_batch_size, num_workers=num_workers,
-                         pin_memory=pin_memory, persistent_workers=persistent_workers, seed=seed)
+    def __init__(
+        self,
+        root: PathLike | None,
+        train_list: PathLike = "training_list.txt",
+        val_list: PathLike = "validation_list.txt",
+        num_views_net: int = 7,
+        num_gc_views: int = 6,
+        val_views: str = "net",
+        num_depth: int = 128,
+        batch_size: int = 1,
+        val_batch_size: int | None = None,
+        num_workers: int = 4,
+        pin_memory: bool | None = None,
+        persistent_workers: bool = True,
+        seed: int = 0,
+    ) -> None:
+        super().__init__(
+            num_views_net=num_views_net,
+            num_gc_views=num_gc_views,
+            val_views=val_views,
+            batch_size=batch_size,
+            val_batch_size=val_batch_size,
+            num_workers=num_workers,
+            pin_memory=pin_memory,
+            persistent_workers=persistent_workers,
+            seed=seed,
+        )
         self.num_depth = _int("num_depth", num_depth, 1)
         self.root = _root(root, BLENDED_EXPECTED, BLENDED_HINT)
         self.train_list = self.root / Path(train_list).expanduser()  # an absolute path replaces root
@@ -356,26 +461,39 @@ class BlendedMVSDataModule(MVSDataModule):
         scenes = {}
         for key, path in (("data.train_list", self.train_list), ("data.val_list", self.val_list)):
             if not path.is_file():
-                raise DatasetLayoutError.at(key, f"list file {path} not found (data.root={self.root})",
-                                            BLENDED_EXPECTED, BLENDED_HINT, value=os.fspath(path))
+                raise DatasetLayoutError.at(
+                    key,
+                    f"list file {path} not found (data.root={self.root})",
+                    BLENDED_EXPECTED,
+                    BLENDED_HINT,
+                    value=os.fspath(path),
+                )
             scenes[key] = path.read_text().split()
             if not scenes[key]:
-                raise DatasetLayoutError.at(key, "the list file names no scene", BLENDED_EXPECTED,
-                                            BLENDED_HINT, value=os.fspath(path))
+                raise DatasetLayoutError.at(
+                    key, "the list file names no scene", BLENDED_EXPECTED, BLENDED_HINT, value=os.fspath(path)
+                )
             for scene in scenes[key]:
                 items = ("blended_images", "cams", "rendered_depth_maps", "cams/pair.txt")
                 missing = [self.root / scene / i for i in items if not (self.root / scene / i).exists()]
                 if missing:
                     raise DatasetLayoutError.at(
-                        key, f"scene {scene} is listed but {missing[0]} does not exist", BLENDED_EXPECTED,
-                        value=os.fspath(path))
+                        key,
+                        f"scene {scene} is listed but {missing[0]} does not exist",
+                        BLENDED_EXPECTED,
+                        value=os.fspath(path),
+                    )
         self.train_scenes, self.val_scenes = scenes["data.train_list"], scenes["data.val_list"]
 
     def _dataset(self, split: str) -> BlendedMVSDataset:
         train = split == "train"
-        return BlendedMVSDataset(self.root, self.train_scenes if train else self.val_scenes,
-                                 num_views_net=self.num_views_net if train else self.val_num_views_net,
-                                 num_gc_views=self.num_gc_views, num_depth=self.num_depth)
+        return BlendedMVSDataset(
+            self.root,
+            self.train_scenes if train else self.val_scenes,
+            num_views_net=self.num_views_net if train else self.val_num_views_net,
+            num_gc_views=self.num_gc_views,
+            num_depth=self.num_depth,
+        )
 
 
 class _Synthetic:
@@ -385,8 +503,16 @@ class _Synthetic:
     _check_on_init = False
     _format: ClassVar[str]
 
-    def _synthetic_root(self, cache_dir: PathLike | None, scenes: int, views: int, height: int, width: int,
-                        generator_seed: int, style: str = "default") -> Path:
+    def _synthetic_root(
+        self,
+        cache_dir: PathLike | None,
+        scenes: int,
+        views: int,
+        height: int,
+        width: int,
+        generator_seed: int,
+        style: str = "default",
+    ) -> Path:
         if cache_dir is None or (isinstance(cache_dir, str) and cache_dir.strip() in ("", "???")):
             raise ValueError("data.cache_dir must be set: the folder the synthetic scenes are generated into")
         self.cache_dir = Path(cache_dir).expanduser()
@@ -399,22 +525,34 @@ class _Synthetic:
         except ValueError as err:
             raise ValueError(f"data.style: {err}") from None
         self.style = style
-        return self.cache_dir / synthetic_name(self._format, self.scenes, self.views, self.height, self.width,
-                                               self.generator_seed, style)
+        return self.cache_dir / synthetic_name(
+            self._format, self.scenes, self.views, self.height, self.width, self.generator_seed, style
+        )
 
     def _check_views(self: Any) -> None:
         listed = min(self.views - 1, NUM_NEIGHBOURS)  # sources per reference in the generated pair files
         needed = self.num_views - 1  # training and validation ("all" feeds the same V views) alike
         if listed < needed:
-            raise ValueError(f"data.views={self.views}: the generated pair files list {listed} sources per "
-                             f"view, fewer than the {needed} needed (num_views_net={self.num_views_net}, "
-                             f"num_gc_views={self.num_gc_views}); need views >= {needed + 1} and "
-                             f"max(num_views_net - 1, num_gc_views) <= {NUM_NEIGHBOURS}")
+            raise ValueError(
+                f"data.views={self.views}: the generated pair files list {listed} sources per "
+                f"view, fewer than the {needed} needed (num_views_net={self.num_views_net}, "
+                f"num_gc_views={self.num_gc_views}); need views >= {needed + 1} and "
+                f"max(num_views_net - 1, num_gc_views) <= {NUM_NEIGHBOURS}"
+            )
 
     def ensure_generated(self) -> Path:
         """Generate the scenes unless a complete copy exists (safe with concurrent processes)."""
-        return ensure_synthetic(self.cache_dir, self._format, self.scenes, self.views, self.height,
-                                self.width, self.generator_seed, style=self.style, log=rank_zero_info)
+        return ensure_synthetic(
+            self.cache_dir,
+            self._format,
+            self.scenes,
+            self.views,
+            self.height,
+            self.width,
+            self.generator_seed,
+            style=self.style,
+            log=rank_zero_info,
+        )
 
     def prepare_data(self) -> None:
         self.ensure_generated()
@@ -439,9 +577,18 @@ class SyntheticDTUDataModule(_Synthetic, DTUDataModule):
 
     _format = "dtu"
 
-    def __init__(self, cache_dir: PathLike, scenes: int = 3, views: int = 16, height: int = 128,
-                 width: int = 160, generator_seed: int = 0, train_scans: Sequence[int | str] | None = None,
-                 val_scans: Sequence[int | str] | None = None, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        cache_dir: PathLike,
+        scenes: int = 3,
+        views: int = 16,
+        height: int = 128,
+        width: int = 160,
+        generator_seed: int = 0,
+        train_scans: Sequence[int | str] | None = None,
+        val_scans: Sequence[int | str] | None = None,
+        **kwargs: Any,
+    ) -> None:
         root = self._synthetic_root(cache_dir, scenes, views, height, width, generator_seed)
         try:
             dtu_crop(self.height, self.width)
@@ -454,8 +601,10 @@ class SyntheticDTUDataModule(_Synthetic, DTUDataModule):
         valid = {f"scan{i}" for i in range(1, last + 1)}
         for key, scans in (("train_scans", self.train_scans), ("val_scans", self.val_scans)):
             if not set(scans) <= valid:
-                raise ValueError(f"data.{key}: {sorted(set(scans) - valid)} not among the generated scans "
-                                 f"1..{last} (data.scenes={last})")
+                raise ValueError(
+                    f"data.{key}: {sorted(set(scans) - valid)} not among the generated scans "
+                    f"1..{last} (data.scenes={last})"
+                )
         self._check_views()
 
 
@@ -475,11 +624,22 @@ class SyntheticBlendedMVSDataModule(_Synthetic, BlendedMVSDataModule):
 
     _format = "blendedmvs"
 
-    def __init__(self, cache_dir: PathLike, scenes: int = 3, views: int = 16, height: int = 128,
-                 width: int = 160, generator_seed: int = 0, style: str = "default", **kwargs: Any) -> None:
+    def __init__(
+        self,
+        cache_dir: PathLike,
+        scenes: int = 3,
+        views: int = 16,
+        height: int = 128,
+        width: int = 160,
+        generator_seed: int = 0,
+        style: str = "default",
+        **kwargs: Any,
+    ) -> None:
         root = self._synthetic_root(cache_dir, scenes, views, height, width, generator_seed, style)
         super().__init__(root, **kwargs)
         if self.scenes < 2 and self.val_list.name == "validation_list.txt":
-            raise ValueError(f"data.scenes={self.scenes}: the generator's validation_list.txt needs at "
-                             f"least 2 scenes (or set data.val_list=training_list.txt)")
+            raise ValueError(
+                f"data.scenes={self.scenes}: the generator's validation_list.txt needs at "
+                f"least 2 scenes (or set data.val_list=training_list.txt)"
+            )
         self._check_views()

@@ -54,8 +54,14 @@ from gcmvs.data.io import (
 )
 from gcmvs.geometry import STAGE_SCALES, STAGES
 
-__all__ = ["EVAL_NUM_DEPTH", "BlendedMVSDataset", "DTUTrainDataset", "depth_hypotheses",
-           "dtu_scan_name", "stage_pyramid"]
+__all__ = [
+    "EVAL_NUM_DEPTH",
+    "BlendedMVSDataset",
+    "DTUTrainDataset",
+    "depth_hypotheses",
+    "dtu_scan_name",
+    "stage_pyramid",
+]
 
 
 PathLike = str | os.PathLike
@@ -88,11 +94,14 @@ def crop_raw_depth(raw: np.ndarray, size: tuple[int, int], path: PathLike = "<ar
     h, w = size
     half = cv2.resize(raw, (raw.shape[1] // 2, raw.shape[0] // 2), interpolation=cv2.INTER_NEAREST)
     if half.shape[0] < h or half.shape[1] < w:
-        raise MVSFormatError.at(path, f"{raw.shape[1]}x{raw.shape[0]} map is too small: halved to "
-                                      f"{half.shape[1]}x{half.shape[0]} it cannot be cropped to the "
-                                      f"{w}x{h} images (expected 1600x1200 for 640x512)")
+        raise MVSFormatError.at(
+            path,
+            f"{raw.shape[1]}x{raw.shape[0]} map is too small: halved to "
+            f"{half.shape[1]}x{half.shape[0]} it cannot be cropped to the "
+            f"{w}x{h} images (expected 1600x1200 for 640x512)",
+        )
     top, left = (half.shape[0] - h) // 2, (half.shape[1] - w) // 2
-    return half[top:top + h, left:left + w]
+    return half[top : top + h, left : left + w]
 
 
 def dtu_scan_name(scan: int | str) -> str:
@@ -115,14 +124,23 @@ def _check_image_sizes(paths: Sequence[Path], images: Sequence[np.ndarray]) -> t
         raise MVSFormatError.at(paths[0], f"image is {w}x{h}; width and height must be divisible by 4")
     for path, image in zip(paths[1:], images[1:], strict=True):
         if image.shape[:2] != (h, w):
-            raise MVSFormatError.at(path, f"image is {image.shape[1]}x{image.shape[0]}, the reference view "
-                                          f"{paths[0].name} is {w}x{h}")
+            raise MVSFormatError.at(
+                path,
+                f"image is {image.shape[1]}x{image.shape[0]}, the reference view {paths[0].name} is {w}x{h}",
+            )
     return h, w
 
 
-def _sample(images: Sequence[np.ndarray], cameras: Sequence[Camera], k_scale: float,
-            depth_values: np.ndarray, depth_interval: float, depth: np.ndarray, mask: np.ndarray,
-            src_depths: np.ndarray) -> dict:
+def _sample(
+    images: Sequence[np.ndarray],
+    cameras: Sequence[Camera],
+    k_scale: float,
+    depth_values: np.ndarray,
+    depth_interval: float,
+    depth: np.ndarray,
+    mask: np.ndarray,
+    src_depths: np.ndarray,
+) -> dict:
     """The tensors of one sample (module docstring); ``k_scale`` takes the file's K to full resolution."""
     intrinsics = np.stack([c.intrinsic for c in cameras])
     intrinsics[:, :2] *= k_scale
@@ -167,18 +185,27 @@ class DTUTrainDataset(Dataset):
         num_depth: D, number of hypotheses.
     """
 
-    def __init__(self, root: PathLike, split_scans: Sequence[int] | Sequence[str], num_views_net: int = 3,
-                 num_gc_views: int = 8, lights: Iterable[int] = range(7), interval_scale: float = 1.06,
-                 num_depth: int = 192) -> None:
+    def __init__(
+        self,
+        root: PathLike,
+        split_scans: Sequence[int] | Sequence[str],
+        num_views_net: int = 3,
+        num_gc_views: int = 8,
+        lights: Iterable[int] = range(7),
+        interval_scale: float = 1.06,
+        num_depth: int = 192,
+    ) -> None:
         if num_views_net < 1 or num_gc_views < 0:
-            raise ValueError(f"need num_views_net >= 1 and num_gc_views >= 0, got {num_views_net}, "
-                             f"{num_gc_views}")
+            raise ValueError(
+                f"need num_views_net >= 1 and num_gc_views >= 0, got {num_views_net}, {num_gc_views}"
+            )
         self.root = Path(root)
         self.scans = [dtu_scan_name(s) for s in split_scans]
         self.lights = [int(light) for light in lights]
         if not self.scans or not self.lights:
-            raise ValueError(f"{self.root}: need at least one scan and one light, got {split_scans!r}, "
-                             f"{lights!r}")
+            raise ValueError(
+                f"{self.root}: need at least one scan and one light, got {split_scans!r}, {lights!r}"
+            )
         self.num_views_net = num_views_net
         self.num_gc_views = num_gc_views
         self.interval_scale = interval_scale
@@ -197,11 +224,17 @@ class DTUTrainDataset(Dataset):
             # File numbers count from 1; a view needs an image for every requested light.
             existing = {i - 1 for i in set.intersection(*found)}
             check_pair_views(pairs, existing, pair_path, image_dir=f"{folder} (lights {self.lights})")
-            self.samples += [(scan, ref, [s for s, _ in src[:num_src]], light)
-                             for ref, src in pairs.items() if len(src) >= num_src for light in self.lights]
+            self.samples += [
+                (scan, ref, [s for s, _ in src[:num_src]], light)
+                for ref, src in pairs.items()
+                if len(src) >= num_src
+                for light in self.lights
+            ]
         if not self.samples:
-            raise ValueError(f"{pair_path}: no reference view has the {num_src} source views needed "
-                             f"(num_views_net={num_views_net}, num_gc_views={num_gc_views})")
+            raise ValueError(
+                f"{pair_path}: no reference view has the {num_src} source views needed "
+                f"(num_views_net={num_views_net}, num_gc_views={num_gc_views})"
+            )
 
     def _cam_path(self, view: int) -> Path:
         return self.root / "Cameras" / "train" / f"{view:08d}_cam.txt"
@@ -216,7 +249,7 @@ class DTUTrainDataset(Dataset):
         scan, ref, sources, light = self.samples[index]
         view_ids = [ref, *sources]
         folder = self.root / "Rectified" / f"{scan}_train"
-        paths = [folder / f"rect_{v + 1:03d}_{light}_r5000.png" for v in view_ids[:self.num_views_net]]
+        paths = [folder / f"rect_{v + 1:03d}_{light}_r5000.png" for v in view_ids[: self.num_views_net]]
         images = [read_image(p) for p in paths]
         size = _check_image_sizes(paths, images)
 
@@ -225,15 +258,19 @@ class DTUTrainDataset(Dataset):
         visual_path = depth_path.with_name(f"depth_visual_{ref:04d}.png")
         visual = read_gray(visual_path)
         if visual.shape != raw_depth.shape:
-            raise MVSFormatError.at(visual_path, f"mask is {visual.shape[1]}x{visual.shape[0]}, the depth "
-                                                 f"map {depth_path.name} is "
-                                                 f"{raw_depth.shape[1]}x{raw_depth.shape[0]}")
+            raise MVSFormatError.at(
+                visual_path,
+                f"mask is {visual.shape[1]}x{visual.shape[0]}, the depth "
+                f"map {depth_path.name} is "
+                f"{raw_depth.shape[1]}x{raw_depth.shape[0]}",
+            )
         depth = crop_raw_depth(raw_depth, size, depth_path)
         mask = crop_raw_depth(visual, size, visual_path) > 10
         if not mask.any():
-            raise MVSFormatError.at(visual_path, f"reference mask is empty: no pixel > 10 in the "
-                                                 f"{size[1]}x{size[0]} centre crop")
-        gc_views = sources[:self.num_gc_views]
+            raise MVSFormatError.at(
+                visual_path, f"reference mask is empty: no pixel > 10 in the {size[1]}x{size[0]} centre crop"
+            )
+        gc_views = sources[: self.num_gc_views]
         src_depths = np.zeros((len(gc_views), *size), np.float32)
         for i, v in enumerate(gc_views):
             path = self._depth_path(scan, v)
@@ -241,9 +278,16 @@ class DTUTrainDataset(Dataset):
 
         ref_cam = self.cameras[ref]
         interval = ref_cam.depth_interval * self.interval_scale
-        sample = _sample(images, [self.cameras[v] for v in view_ids], 4.0,
-                         depth_hypotheses(ref_cam.depth_min, interval, self.num_depth), interval, depth, mask,
-                         src_depths)
+        sample = _sample(
+            images,
+            [self.cameras[v] for v in view_ids],
+            4.0,
+            depth_hypotheses(ref_cam.depth_min, interval, self.num_depth),
+            interval,
+            depth,
+            mask,
+            src_depths,
+        )
         sample.update(view_ids=torch.tensor(view_ids), scan=scan, ref_view=ref, light=light)
         return sample
 
@@ -275,11 +319,18 @@ class BlendedMVSDataset(Dataset):
         num_depth: D, number of hypotheses.
     """
 
-    def __init__(self, root: PathLike, list_file: PathLike | Sequence[str], num_views_net: int = 7,
-                 num_gc_views: int = 6, num_depth: int = 128) -> None:
+    def __init__(
+        self,
+        root: PathLike,
+        list_file: PathLike | Sequence[str],
+        num_views_net: int = 7,
+        num_gc_views: int = 6,
+        num_depth: int = 128,
+    ) -> None:
         if num_views_net < 1 or num_gc_views < 0:
-            raise ValueError(f"need num_views_net >= 1 and num_gc_views >= 0, got {num_views_net}, "
-                             f"{num_gc_views}")
+            raise ValueError(
+                f"need num_views_net >= 1 and num_gc_views >= 0, got {num_views_net}, {num_gc_views}"
+            )
         self.root = Path(root)
         if isinstance(list_file, str | os.PathLike):
             self.scenes = Path(list_file).read_text().split()
@@ -298,21 +349,29 @@ class BlendedMVSDataset(Dataset):
             pairs = read_pair(pair_path)
             folder = self.root / scene / "blended_images"
             check_pair_views(pairs, _view_ids_in(folder, r"(\d+)\.jpg"), pair_path, image_dir=folder)
-            samples = [(scene, ref, [s for s, _ in src[:num_src]])
-                       for ref, src in pairs.items() if len(src) >= num_src]
+            samples = [
+                (scene, ref, [s for s, _ in src[:num_src]])
+                for ref, src in pairs.items()
+                if len(src) >= num_src
+            ]
             for _, ref, sources in samples:
                 for v in (ref, *sources):
                     if (scene, v) not in self.cameras:
                         # The reference loader takes the range as the first and last number of the line.
                         self.cameras[scene, v] = read_cam(self._cam_path(scene, v), depth_line="min_max")
                 if self.cameras[scene, ref].depth_max is None:
-                    raise MVSFormatError.at(self._cam_path(scene, ref), "BlendedMVS camera needs depth_max: "
-                                            "the depth line must be 'min interval num max' or 'min max'")
+                    raise MVSFormatError.at(
+                        self._cam_path(scene, ref),
+                        "BlendedMVS camera needs depth_max: "
+                        "the depth line must be 'min interval num max' or 'min max'",
+                    )
             self.samples += samples
         if not self.samples:
-            raise ValueError(f"{self.root}: no reference view of scenes {self.scenes} has the {num_src} "
-                             f"source views needed (num_views_net={num_views_net}, "
-                             f"num_gc_views={num_gc_views})")
+            raise ValueError(
+                f"{self.root}: no reference view of scenes {self.scenes} has the {num_src} "
+                f"source views needed (num_views_net={num_views_net}, "
+                f"num_gc_views={num_gc_views})"
+            )
 
     def _cam_path(self, scene: str, view: int) -> Path:
         return self.root / scene / "cams" / f"{view:08d}_cam.txt"
@@ -325,31 +384,49 @@ class BlendedMVSDataset(Dataset):
         view_ids = [ref, *sources]
         folder = self.root / scene
         paths = [folder / "blended_images" / f"{v:08d}.jpg" for v in view_ids]
-        images = [read_image(p) for p in paths[:self.num_views_net]]
-        size = _check_image_sizes(paths[:self.num_views_net], images)
+        images = [read_image(p) for p in paths[: self.num_views_net]]
+        size = _check_image_sizes(paths[: self.num_views_net], images)
         cameras = [self.cameras[scene, v] for v in view_ids]
         ref_cam = cameras[0]
 
-        gt_views = view_ids[:1 + self.num_gc_views]
+        gt_views = view_ids[: 1 + self.num_gc_views]
         depths = np.zeros((len(gt_views), *size), np.float32)
         for i, v in enumerate(gt_views):
             path = folder / "rendered_depth_maps" / f"{v:08d}.pfm"
             depth = read_depth(path)
             if depth.shape != size:
                 image = paths[i] if i < len(images) else paths[0]
-                raise MVSFormatError.at(path, f"depth map is {depth.shape[1]}x{depth.shape[0]}, the image "
-                                              f"{image.name} is {size[1]}x{size[0]}")
+                raise MVSFormatError.at(
+                    path,
+                    f"depth map is {depth.shape[1]}x{depth.shape[0]}, the image "
+                    f"{image.name} is {size[1]}x{size[0]}",
+                )
             depths[i] = depth
         interval = (ref_cam.depth_max - ref_cam.depth_min) / self.num_depth
         depth = depths[0]
         mask = (depth >= ref_cam.depth_min) & (depth <= ref_cam.depth_min + interval * (self.num_depth - 1))
         if not mask.any():
-            raise MVSFormatError.at(folder / "rendered_depth_maps" / f"{ref:08d}.pfm",
-                                    f"reference mask is empty: no depth in [{ref_cam.depth_min:g}, "
-                                    f"{ref_cam.depth_max:g}] (range of {ref_cam.path})")
-        sample = _sample(images, cameras, 1.0, depth_hypotheses(ref_cam.depth_min, interval, self.num_depth),
-                         interval, depth, mask, depths[1:])
+            raise MVSFormatError.at(
+                folder / "rendered_depth_maps" / f"{ref:08d}.pfm",
+                f"reference mask is empty: no depth in [{ref_cam.depth_min:g}, "
+                f"{ref_cam.depth_max:g}] (range of {ref_cam.path})",
+            )
+        sample = _sample(
+            images,
+            cameras,
+            1.0,
+            depth_hypotheses(ref_cam.depth_min, interval, self.num_depth),
+            interval,
+            depth,
+            mask,
+            depths[1:],
+        )
         eval_interval = (ref_cam.depth_max - ref_cam.depth_min) / EVAL_NUM_DEPTH
-        sample.update(view_ids=torch.tensor(view_ids), scan=scene, ref_view=ref, light=-1,
-                      eval_interval=torch.tensor(eval_interval, dtype=torch.float32))
+        sample.update(
+            view_ids=torch.tensor(view_ids),
+            scan=scene,
+            ref_view=ref,
+            light=-1,
+            eval_interval=torch.tensor(eval_interval, dtype=torch.float32),
+        )
         return sample

@@ -50,8 +50,15 @@ class DatasetLayoutError(ValueError):
         self.value = value
 
     @classmethod
-    def at(cls, key: str, problem: str, expected: str, hint: str | None = None, *,
-           value: str | os.PathLike | None = None) -> DatasetLayoutError:
+    def at(
+        cls,
+        key: str,
+        problem: str,
+        expected: str,
+        hint: str | None = None,
+        *,
+        value: str | os.PathLike | None = None,
+    ) -> DatasetLayoutError:
         """The error ``"<key>=<value>: <problem>. Expected <expected>. <hint>"`` (``=<value>`` when given)."""
         shown = None if value is None else os.fspath(value)
         where = key if shown is None else f"{key}={shown}"

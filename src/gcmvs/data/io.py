@@ -88,8 +88,9 @@ def _parse_floats(path: PathLike, line: int, text: str, what: str, count: int | 
             raise MVSFormatError.at(path, f"non-finite entry {token!r} in {what}", line)
         values.append(value)
     if count is not None and len(values) != count:
-        raise MVSFormatError.at(path, f"expected {count} numbers in {what}, got {len(values)}: {text!r}",
-                                line)
+        raise MVSFormatError.at(
+            path, f"expected {count} numbers in {what}, got {len(values)}: {text!r}", line
+        )
     return values
 
 
@@ -126,8 +127,11 @@ def read_pfm(path: PathLike) -> np.ndarray:
     data = _read_bytes(path)
     match = _PFM_HEADER.match(data, 0, 256)
     if not data.startswith((b"PF", b"Pf")) or match is None or match.group(1) not in (b"PF", b"Pf"):
-        raise MVSFormatError.at(path, f"bad PFM header: expected 'PF' or 'Pf', 'width height', 'scale'; "
-                                      f"file starts with {data[:24]!r}", 1)
+        raise MVSFormatError.at(
+            path,
+            f"bad PFM header: expected 'PF' or 'Pf', 'width height', 'scale'; file starts with {data[:24]!r}",
+            1,
+        )
 
     def line_of(group: int) -> int:
         return data.count(b"\n", 0, match.start(group)) + 1
@@ -138,8 +142,11 @@ def read_pfm(path: PathLike) -> np.ndarray:
     dims = []
     for group, name in ((2, "width"), (3, "height")):
         if not match.group(group).isdigit() or int(match.group(group)) == 0:
-            raise MVSFormatError.at(path, f"bad PFM header: {name} must be a positive integer, got "
-                                          f"{token(group)!r}", line_of(group))
+            raise MVSFormatError.at(
+                path,
+                f"bad PFM header: {name} must be a positive integer, got {token(group)!r}",
+                line_of(group),
+            )
         dims.append(int(match.group(group)))
     width, height = dims
     try:
@@ -147,18 +154,25 @@ def read_pfm(path: PathLike) -> np.ndarray:
     except ValueError:
         scale = math.nan
     if not math.isfinite(scale) or scale == 0:
-        raise MVSFormatError.at(path, f"bad PFM header: scale must be a non-zero number (negative = "
-                                      f"little-endian), got {token(4)!r}", line_of(4))
+        raise MVSFormatError.at(
+            path,
+            f"bad PFM header: scale must be a non-zero number (negative = little-endian), got {token(4)!r}",
+            line_of(4),
+        )
 
     channels = 3 if match.group(1) == b"PF" else 1
     expected = width * height * channels * 4
     body = len(data) - match.end()
     if body != expected:
         problem = "truncated" if body < expected else "too long"
-        raise MVSFormatError.at(path, f"{problem}: header says {width}x{height}x{channels} float32 = "
-                                      f"{expected} bytes of data, file has {body}")
-    raster = np.frombuffer(data, dtype="<f4" if scale < 0 else ">f4", count=width * height * channels,
-                           offset=match.end())
+        raise MVSFormatError.at(
+            path,
+            f"{problem}: header says {width}x{height}x{channels} float32 = "
+            f"{expected} bytes of data, file has {body}",
+        )
+    raster = np.frombuffer(
+        data, dtype="<f4" if scale < 0 else ">f4", count=width * height * channels, offset=match.end()
+    )
     shape = (height, width) if channels == 1 else (height, width, 3)
     # PFM stores the bottom row first.
     return np.ascontiguousarray(np.flipud(raster.reshape(shape)), dtype=np.float32)
@@ -171,8 +185,9 @@ def write_pfm(path: PathLike, array: np.ndarray) -> None:
     """
     array = np.asarray(array)
     if not (array.ndim == 2 or (array.ndim == 3 and array.shape[2] == 3)) or 0 in array.shape:
-        raise ValueError(f"{os.fspath(path)}: PFM needs a non-empty [H, W] or [H, W, 3] array, got "
-                         f"{array.shape}")
+        raise ValueError(
+            f"{os.fspath(path)}: PFM needs a non-empty [H, W] or [H, W, 3] array, got {array.shape}"
+        )
     if not (np.issubdtype(array.dtype, np.floating) or np.issubdtype(array.dtype, np.integer)):
         raise ValueError(f"{os.fspath(path)}: PFM needs real numbers, got dtype {array.dtype}")
     magic = "Pf" if array.ndim == 2 else "PF"
@@ -196,12 +211,18 @@ def read_depth(path: PathLike, *, allow_nonfinite: bool = False) -> np.ndarray:
     finite = np.isfinite(depth)
     bad = depth.size - int(np.count_nonzero(finite))
     if bad and not allow_nonfinite:
-        raise MVSFormatError.at(path, f"{bad} non-finite value(s) (NaN/inf) in the {depth.shape[1]}x"
-                                      f"{depth.shape[0]} depth map; depth must be finite (0 = invalid)")
+        raise MVSFormatError.at(
+            path,
+            f"{bad} non-finite value(s) (NaN/inf) in the {depth.shape[1]}x"
+            f"{depth.shape[0]} depth map; depth must be finite (0 = invalid)",
+        )
     negative = finite & (depth < 0)
     if negative.any():
-        raise MVSFormatError.at(path, f"{int(np.count_nonzero(negative))} negative depth value(s) (min "
-                                      f"{float(depth[negative].min()):g}); depth must be >= 0 (0 = invalid)")
+        raise MVSFormatError.at(
+            path,
+            f"{int(np.count_nonzero(negative))} negative depth value(s) (min "
+            f"{float(depth[negative].min()):g}); depth must be >= 0 (0 = invalid)",
+        )
     return depth
 
 
@@ -232,8 +253,10 @@ class Camera:
         self.extrinsic = np.array(self.extrinsic, dtype=np.float64)
         self.intrinsic = np.array(self.intrinsic, dtype=np.float64)
         if self.extrinsic.shape != (4, 4) or self.intrinsic.shape != (3, 3):
-            raise ValueError(f"Camera needs a 4x4 extrinsic and a 3x3 intrinsic, got {self.extrinsic.shape} "
-                             f"and {self.intrinsic.shape}")
+            raise ValueError(
+                f"Camera needs a 4x4 extrinsic and a 3x3 intrinsic, got {self.extrinsic.shape} "
+                f"and {self.intrinsic.shape}"
+            )
 
 
 DepthLine = Literal["auto", "min_interval", "min_max"]
@@ -287,35 +310,51 @@ def read_cam(path: PathLike, depth_line: DepthLine = "auto") -> Camera:
             what = f"{keyword} row {r + 1} of {rows}"
             line, text = _next_entry(entries, pos, path, what)
             if text.lower() in ("extrinsic", "intrinsic"):
-                raise MVSFormatError.at(path, f"found {text!r} after {r} {keyword} row(s): the {keyword} "
-                                              f"must be {rows}x{rows}", line)
+                raise MVSFormatError.at(
+                    path,
+                    f"found {text!r} after {r} {keyword} row(s): the {keyword} must be {rows}x{rows}",
+                    line,
+                )
             values.append(_parse_floats(path, line, text, what, rows))
             pos += 1
         return np.array(values, dtype=np.float64)
 
     extrinsic = matrix("extrinsic", 4)
     if not np.allclose(extrinsic[3], [0, 0, 0, 1], rtol=0, atol=_EXACT_ATOL):
-        raise MVSFormatError.at(path, f"last extrinsic row must be '0 0 0 1', got {extrinsic[3].tolist()}",
-                                entries[pos - 1][0])
+        raise MVSFormatError.at(
+            path, f"last extrinsic row must be '0 0 0 1', got {extrinsic[3].tolist()}", entries[pos - 1][0]
+        )
     rotation = extrinsic[:3, :3]
     if np.abs(rotation.T @ rotation - np.eye(3)).max() > _ROTATION_ATOL or np.linalg.det(rotation) < 0:
-        raise MVSFormatError.at(path, f"extrinsic rotation block (rows 1-3, columns 1-3) is not a rotation "
-                                      f"matrix: {rotation.tolist()}", entries[pos - 4][0])
+        raise MVSFormatError.at(
+            path,
+            f"extrinsic rotation block (rows 1-3, columns 1-3) is not a rotation matrix: {rotation.tolist()}",
+            entries[pos - 4][0],
+        )
 
     intrinsic = matrix("intrinsic", 3)
     k_line = entries[pos - 3][0]
     if not np.allclose(intrinsic[2], [0, 0, 1], rtol=0, atol=_EXACT_ATOL):
-        raise MVSFormatError.at(path, f"last intrinsic row must be '0 0 1', got {intrinsic[2].tolist()}",
-                                entries[pos - 1][0])
+        raise MVSFormatError.at(
+            path, f"last intrinsic row must be '0 0 1', got {intrinsic[2].tolist()}", entries[pos - 1][0]
+        )
     if intrinsic[0, 0] <= 0 or intrinsic[1, 1] <= 0 or abs(intrinsic[1, 0]) > _EXACT_ATOL:
-        raise MVSFormatError.at(path, f"intrinsic must be upper triangular with fx > 0 and fy > 0, got "
-                                      f"{intrinsic[:2].tolist()} in its first two rows", k_line)
+        raise MVSFormatError.at(
+            path,
+            f"intrinsic must be upper triangular with fx > 0 and fy > 0, got "
+            f"{intrinsic[:2].tolist()} in its first two rows",
+            k_line,
+        )
 
     line, text = _next_entry(entries, pos, path, "the depth line ('min interval [num [max]]' or 'min max')")
     values = _parse_floats(path, line, text, "the depth line")
     if not 2 <= len(values) <= 4:
-        raise MVSFormatError.at(path, f"depth line must hold 2 to 4 numbers ('min interval [num [max]]' or "
-                                      f"'min max'), got {len(values)}: {text!r}", line)
+        raise MVSFormatError.at(
+            path,
+            f"depth line must hold 2 to 4 numbers ('min interval [num [max]]' or "
+            f"'min max'), got {len(values)}: {text!r}",
+            line,
+        )
     if pos + 1 < len(entries):
         extra_line, extra = entries[pos + 1]
         raise MVSFormatError.at(path, f"unexpected content after the depth line: {extra!r}", extra_line)
@@ -333,8 +372,9 @@ def read_cam(path: PathLike, depth_line: DepthLine = "auto") -> Camera:
     else:
         depth_min, interval, num_value = values[:3]
         if num_value != int(num_value) or num_value < 1:
-            raise MVSFormatError.at(path, f"depth line: number of depths must be a positive integer, got "
-                                          f"{num_value:g}", line)
+            raise MVSFormatError.at(
+                path, f"depth line: number of depths must be a positive integer, got {num_value:g}", line
+            )
         num = int(num_value)
         depth_max = values[3] if len(values) == 4 else None
 
@@ -343,8 +383,9 @@ def read_cam(path: PathLike, depth_line: DepthLine = "auto") -> Camera:
     if interval is not None and interval <= 0:
         raise MVSFormatError.at(path, f"depth line: depth_interval must be > 0, got {interval:g}", line)
     if depth_max is not None and depth_max <= depth_min:
-        raise MVSFormatError.at(path, f"depth line: depth_max ({depth_max:g}) must be > depth_min "
-                                      f"({depth_min:g})", line)
+        raise MVSFormatError.at(
+            path, f"depth line: depth_max ({depth_max:g}) must be > depth_min ({depth_min:g})", line
+        )
     return Camera(extrinsic, intrinsic, depth_min, interval, num, depth_max, os.fspath(path))
 
 
@@ -364,8 +405,9 @@ def write_cam(path: PathLike, camera: Camera) -> None:
         depth = [c.depth_min, c.depth_max]
     elif c.depth_num is None:
         if c.depth_max is not None:
-            raise ValueError(f"{os.fspath(path)}: depth_max with depth_interval needs depth_num "
-                             f"('min interval num max')")
+            raise ValueError(
+                f"{os.fspath(path)}: depth_max with depth_interval needs depth_num ('min interval num max')"
+            )
         depth = [c.depth_min, c.depth_interval]
     else:
         depth = [c.depth_min, c.depth_interval, c.depth_num] + ([] if c.depth_max is None else [c.depth_max])
@@ -396,8 +438,9 @@ def read_pair(path: PathLike) -> Pairs:
     num_views = _parse_int(path, line, text, "number of views on the first line")
     if 1 + 2 * num_views < len(entries):
         extra_line, extra = entries[1 + 2 * num_views]
-        raise MVSFormatError.at(path, f"first line says {num_views} views, but more lines follow: {extra!r}",
-                                extra_line)
+        raise MVSFormatError.at(
+            path, f"first line says {num_views} views, but more lines follow: {extra!r}", extra_line
+        )
     pairs: Pairs = {}
     ref_lines: dict[int, int] = {}
     for k in range(num_views):
@@ -405,20 +448,26 @@ def read_pair(path: PathLike) -> Pairs:
         line, text = _next_entry(entries, 1 + 2 * k, path, expected)
         tokens = text.split()
         if len(tokens) != 1:
-            raise MVSFormatError.at(path, f"expected a single reference view id, got {text!r} "
-                                          f"(missing line?)", line)
+            raise MVSFormatError.at(
+                path, f"expected a single reference view id, got {text!r} (missing line?)", line
+            )
         ref = _parse_int(path, line, tokens[0], "reference view id")
         if ref in ref_lines:
-            raise MVSFormatError.at(path, f"duplicate reference view {ref} (first listed on line "
-                                          f"{ref_lines[ref]})", line)
+            raise MVSFormatError.at(
+                path, f"duplicate reference view {ref} (first listed on line {ref_lines[ref]})", line
+            )
         ref_lines[ref] = line
 
         line, text = _next_entry(entries, 2 + 2 * k, path, f"the source list of view {ref}")
         tokens = text.split()
         count = _parse_int(path, line, tokens[0], f"source count for view {ref}")
         if len(tokens) != 1 + 2 * count:
-            raise MVSFormatError.at(path, f"view {ref}: count says {count} sources, expected {1 + 2 * count} "
-                                          f"numbers on the line, got {len(tokens)} (missing line?)", line)
+            raise MVSFormatError.at(
+                path,
+                f"view {ref}: count says {count} sources, expected {1 + 2 * count} "
+                f"numbers on the line, got {len(tokens)} (missing line?)",
+                line,
+            )
         ids = [_parse_int(path, line, t, f"source view id for view {ref}") for t in tokens[1::2]]
         scores = _parse_floats(path, line, " ".join(tokens[2::2]), f"the source scores of view {ref}")
         if ref in ids:
@@ -440,8 +489,13 @@ def write_pair(path: PathLike, pairs: Mapping[int, Sequence[tuple[int, float]]])
     atomic_write(path, ("\n".join(lines) + "\n").encode("ascii"))
 
 
-def check_pair_views(pairs: Mapping[int, Sequence[tuple[int, float]]], existing_ids: Iterable[int],
-                     pair_path: PathLike, *, image_dir: PathLike | None = None) -> None:
+def check_pair_views(
+    pairs: Mapping[int, Sequence[tuple[int, float]]],
+    existing_ids: Iterable[int],
+    pair_path: PathLike,
+    *,
+    image_dir: PathLike | None = None,
+) -> None:
     """Raise :class:`MVSFormatError` naming ``pair_path`` if a listed view id is not in ``existing_ids``.
 
     Args:
@@ -460,16 +514,34 @@ def check_pair_views(pairs: Mapping[int, Sequence[tuple[int, float]]], existing_
         first = min(missing)
         shown = ", ".join(str(v) for v in sorted(missing)[:10]) + (", ..." if len(missing) > 10 else "")
         where = "" if image_dir is None else f" in {os.fspath(image_dir)}"
-        raise MVSFormatError.at(pair_path, f"{len(missing)} listed view id(s) have no image file{where}: "
-                                           f"{shown} (view {first} is used by reference view "
-                                           f"{missing[first]})")
+        raise MVSFormatError.at(
+            pair_path,
+            f"{len(missing)} listed view id(s) have no image file{where}: "
+            f"{shown} (view {first} is used by reference view "
+            f"{missing[first]})",
+        )
 
 
 # --- PLY point clouds
 _PLY_FORMATS = {"ascii": "", "binary_little_endian": "<", "binary_big_endian": ">"}  # -> byte order
-_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
-              "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-              "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
+_PLY_TYPES = {
+    "char": "i1",
+    "int8": "i1",
+    "uchar": "u1",
+    "uint8": "u1",
+    "short": "i2",
+    "int16": "i2",
+    "ushort": "u2",
+    "uint16": "u2",
+    "int": "i4",
+    "int32": "i4",
+    "uint": "u4",
+    "uint32": "u4",
+    "float": "f4",
+    "float32": "f4",
+    "double": "f8",
+    "float64": "f8",
+}
 _PLY_HEADER_MAX = 1 << 16  # bytes searched for 'end_header'; real headers are a few hundred
 _PLY_END = re.compile(rb"\nend_header[ \t]*\r?\n")
 
@@ -510,9 +582,14 @@ def _ply_property(path: PathLike, what: str, number: int, words: list[str]) -> t
         return words[2], _PLY_TYPES[words[1]]
     if len(words) == 5 and words[1] == "list" and words[2] in _PLY_TYPES and words[3] in _PLY_TYPES:
         return words[4], None
-    raise _ply_error(path, what, f"bad PLY property line {' '.join(words)!r} (expected 'property TYPE NAME' "
-                                 f"or 'property list COUNT_TYPE ITEM_TYPE NAME', TYPE one of "
-                                 f"{', '.join(_PLY_TYPES)})", number)
+    raise _ply_error(
+        path,
+        what,
+        f"bad PLY property line {' '.join(words)!r} (expected 'property TYPE NAME' "
+        f"or 'property list COUNT_TYPE ITEM_TYPE NAME', TYPE one of "
+        f"{', '.join(_PLY_TYPES)})",
+        number,
+    )
 
 
 def read_ply_header(path: PathLike, what: str = "point cloud") -> PlyHeader:
@@ -527,10 +604,14 @@ def read_ply_header(path: PathLike, what: str = "point cloud") -> PlyHeader:
         raise _ply_error(path, what, "not a PLY file (it does not start with 'ply')")
     end = _PLY_END.search(head)
     if end is None:
-        raise _ply_error(path, what, f"no 'end_header' line in the first {_PLY_HEADER_MAX} bytes: not a PLY "
-                                     f"header (truncated or corrupt)")
+        raise _ply_error(
+            path,
+            what,
+            f"no 'end_header' line in the first {_PLY_HEADER_MAX} bytes: not a PLY "
+            f"header (truncated or corrupt)",
+        )
     fmt, elements = None, []  # elements: [name, count, properties]
-    for number, raw in enumerate(head[:end.start()].split(b"\n")[1:], start=2):
+    for number, raw in enumerate(head[: end.start()].split(b"\n")[1:], start=2):
         words = raw.decode("ascii", "replace").split()
         if not words or words[0] in ("comment", "obj_info"):
             continue
@@ -541,26 +622,35 @@ def read_ply_header(path: PathLike, what: str = "point cloud") -> PlyHeader:
         elif words[0] == "property" and elements:
             elements[-1][2].append(_ply_property(path, what, number, words))
         else:
-            raise _ply_error(path, what, f"unexpected PLY header line {raw.decode('ascii', 'replace')!r} "
-                                         f"(expected: format ascii|binary_little_endian|binary_big_endian "
-                                         f"1.0, comment, element NAME COUNT, property ...)", number)
+            raise _ply_error(
+                path,
+                what,
+                f"unexpected PLY header line {raw.decode('ascii', 'replace')!r} "
+                f"(expected: format ascii|binary_little_endian|binary_big_endian "
+                f"1.0, comment, element NAME COUNT, property ...)",
+                number,
+            )
     if fmt is None:
         raise _ply_error(path, what, "the PLY header has no 'format' line")
     return PlyHeader(fmt, tuple(PlyElement(n, c, tuple(p)) for n, c, p in elements), end.end())
 
 
-def _ply_vertex(path: PathLike, what: str, header: PlyHeader) -> tuple[PlyElement, list[PlyElement],
-                                                                       list[PlyElement]]:
+def _ply_vertex(
+    path: PathLike, what: str, header: PlyHeader
+) -> tuple[PlyElement, list[PlyElement], list[PlyElement]]:
     """The vertex element with x, y, z properties, and the elements before and after it."""
     names = [e.name for e in header.elements]
     if "vertex" not in names or header.elements[names.index("vertex")].count == 0:
         raise _ply_error(path, what, "the PLY file has no points")
     at = names.index("vertex")
-    vertex, before, after = header.elements[at], list(header.elements[:at]), list(header.elements[at + 1:])
+    vertex, before, after = header.elements[at], list(header.elements[:at]), list(header.elements[at + 1 :])
     types = dict(vertex.properties)
     if any(types.get(axis) is None for axis in "xyz"):
-        raise _ply_error(path, what, f"the vertex element has no x, y, z number properties (it has "
-                                     f"{', '.join(types) or 'none'})")
+        raise _ply_error(
+            path,
+            what,
+            f"the vertex element has no x, y, z number properties (it has {', '.join(types) or 'none'})",
+        )
     if vertex.record("") is None or any(e.record("") is None for e in before):
         raise _ply_error(path, what, "list properties in or before the vertex element are not supported")
     return vertex, before, after
@@ -574,13 +664,18 @@ def _ply_binary_points(path: PathLike, what: str, header: PlyHeader) -> np.ndarr
     stop = start + vertex.count * record.itemsize
     # the elements after the vertices (e.g. faces) fix the file size too unless their items vary in size
     rest = [e.record(order) for e in after]
-    expected = None if None in rest else stop + sum(e.count * r.itemsize
-                                                    for e, r in zip(after, rest, strict=True))
+    expected = (
+        None if None in rest else stop + sum(e.count * r.itemsize for e, r in zip(after, rest, strict=True))
+    )
     size = os.stat(path).st_size
     if size < stop or (expected is not None and size != expected):
-        raise _ply_error(path, what, f"{size} bytes, but its header declares {vertex.count} vertices of "
-                                     f"{record.itemsize} bytes ({expected or stop} bytes): truncated or "
-                                     f"corrupt")
+        raise _ply_error(
+            path,
+            what,
+            f"{size} bytes, but its header declares {vertex.count} vertices of "
+            f"{record.itemsize} bytes ({expected or stop} bytes): truncated or "
+            f"corrupt",
+        )
     records = np.fromfile(path, record, count=vertex.count, offset=start)
     return np.stack([records[axis] for axis in "xyz"], axis=1).astype(np.float64)
 
@@ -597,14 +692,22 @@ def _ply_ascii_points(path: PathLike, what: str, header: PlyHeader) -> np.ndarra
                 warnings.simplefilter("ignore", UserWarning)
                 values = np.loadtxt(f, np.float64, comments=None, max_rows=vertex.count, ndmin=2)
         except ValueError as err:
-            raise _ply_error(path, what, f"vertex data is not {len(names)} numbers per line "
-                                         f"({err})") from None
+            raise _ply_error(
+                path, what, f"vertex data is not {len(names)} numbers per line ({err})"
+            ) from None
     if len(values) < vertex.count:
-        raise _ply_error(path, what, f"truncated: its header declares {vertex.count} vertices, the file "
-                                     f"holds {len(values)}")
+        raise _ply_error(
+            path,
+            what,
+            f"truncated: its header declares {vertex.count} vertices, the file holds {len(values)}",
+        )
     if values.shape[1] != len(names):
-        raise _ply_error(path, what, f"vertex lines hold {values.shape[1]} numbers, the header declares "
-                                     f"{len(names)} properties ({' '.join(names)})")
+        raise _ply_error(
+            path,
+            what,
+            f"vertex lines hold {values.shape[1]} numbers, the header declares "
+            f"{len(names)} properties ({' '.join(names)})",
+        )
     return values[:, [names.index(axis) for axis in "xyz"]]
 
 
@@ -630,8 +733,12 @@ def read_ply_points(path: PathLike, what: str = "point cloud") -> np.ndarray:
     points = read(path, what, header)
     bad = ~np.isfinite(points).all(axis=1)
     if bad.any():
-        raise _ply_error(path, what, f"{int(bad.sum())} of {len(points)} vertices have NaN or infinite "
-                                     f"coordinates (the first is vertex {int(np.argmax(bad))}): corrupt")
+        raise _ply_error(
+            path,
+            what,
+            f"{int(bad.sum())} of {len(points)} vertices have NaN or infinite "
+            f"coordinates (the first is vertex {int(np.argmax(bad))}): corrupt",
+        )
     return points
 
 
@@ -657,8 +764,10 @@ def write_image(path: PathLike, image: np.ndarray) -> None:
     """Write uint8 RGB ``[H, W, 3]`` or greyscale ``[H, W]``; the suffix picks the format (.png, .jpg...)."""
     image = np.asarray(image)
     if image.dtype != np.uint8 or not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3)):
-        raise ValueError(f"{os.fspath(path)}: expected uint8 [H, W, 3] RGB or [H, W] greyscale, got "
-                         f"{image.dtype} {image.shape}")
+        raise ValueError(
+            f"{os.fspath(path)}: expected uint8 [H, W, 3] RGB or [H, W] greyscale, got "
+            f"{image.dtype} {image.shape}"
+        )
     suffix = Path(path).suffix
     bgr = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
     try:

@@ -35,8 +35,15 @@ class ShardedSampler(Sampler[int]):
         drop_last: drop the tail that does not divide by ``world_size``.
     """
 
-    def __init__(self, num_samples: int, shuffle: bool = True, seed: int = 0, rank: int = 0,
-                 world_size: int = 1, drop_last: bool = True) -> None:
+    def __init__(
+        self,
+        num_samples: int,
+        shuffle: bool = True,
+        seed: int = 0,
+        rank: int = 0,
+        world_size: int = 1,
+        drop_last: bool = True,
+    ) -> None:
         if not 0 <= rank < world_size:
             raise ValueError(f"ShardedSampler: rank {rank} not in [0, {world_size})")
         self.num_samples = int(num_samples)
@@ -60,8 +67,9 @@ class ShardedSampler(Sampler[int]):
 
     def _indices(self) -> list[int]:
         if self.shuffle:
-            order = torch.randperm(self.num_samples,
-                                   generator=torch.Generator().manual_seed(self.seed + self.epoch))
+            order = torch.randperm(
+                self.num_samples, generator=torch.Generator().manual_seed(self.seed + self.epoch)
+            )
             order = order.tolist()
         else:
             order = list(range(self.num_samples))
@@ -108,16 +116,25 @@ class ResumableDataLoader(DataLoader):
         epoch, batches, per_epoch = self._progress()
         if batches >= per_epoch:  # written at an epoch's end: the next epoch starts from its beginning
             epoch, batches = epoch + 1, 0
-        return {"epoch": int(epoch), "batches": int(batches), "seed": self.sampler.seed,
-                "world_size": self.sampler.world_size, "batch_size": self.batch_size}
+        return {
+            "epoch": int(epoch),
+            "batches": int(batches),
+            "seed": self.sampler.seed,
+            "world_size": self.sampler.world_size,
+            "batch_size": self.batch_size,
+        }
 
     def load_state_dict(self, state: dict) -> None:
         same = (state.get("seed"), state.get("world_size"), state.get("batch_size")) == (
-            self.sampler.seed, self.sampler.world_size, self.batch_size)
+            self.sampler.seed,
+            self.sampler.world_size,
+            self.batch_size,
+        )
         if not same:
             raise ValueError(
                 f"cannot resume the data order mid-epoch: the checkpoint was written with seed "
                 f"{state.get('seed')}, {state.get('world_size')} processes and batch size "
                 f"{state.get('batch_size')}, "
-                f"this run has {self.sampler.seed}, {self.sampler.world_size} and {self.batch_size}")
+                f"this run has {self.sampler.seed}, {self.sampler.world_size} and {self.batch_size}"
+            )
         self.sampler.resume(state["epoch"], state["batches"] * self.batch_size)

@@ -33,8 +33,9 @@ __all__ = ["MVSTestDataset", "inference_hypotheses", "mvs_input_size", "syntheti
 PathLike = str | os.PathLike
 
 
-def mvs_input_size(height: int, width: int, max_size: Sequence[int] | None,
-                   base: int = 32) -> tuple[int, int]:
+def mvs_input_size(
+    height: int, width: int, max_size: Sequence[int] | None, base: int = 32
+) -> tuple[int, int]:
     """The reference's ``scale_mvs_input`` rule: the network input ``(h, w)`` of a ``height × width`` image.
 
     Larger than ``max_size = (max_h, max_w)``: scaled by ``max_h / height`` (or ``max_w / width`` when that
@@ -66,13 +67,15 @@ def inference_hypotheses(camera: Camera, num_depth: int, interval_scale: float, 
         rule = "tnt" if camera.depth_interval is None else "dtu"
     if rule == "tnt":
         if camera.depth_max is None:
-            raise MVSFormatError.at(camera.path or "<camera>",
-                                    "needs a 'min max' depth line for the tnt rule")
+            raise MVSFormatError.at(
+                camera.path or "<camera>", "needs a 'min max' depth line for the tnt rule"
+            )
         interval = (camera.depth_max - camera.depth_min) / num_depth
     elif rule == "dtu":
         if camera.depth_interval is None:
-            raise MVSFormatError.at(camera.path or "<camera>",
-                                    "needs 'min interval [num [max]]' for the dtu rule")
+            raise MVSFormatError.at(
+                camera.path or "<camera>", "needs 'min interval [num [max]]' for the dtu rule"
+            )
         interval = camera.depth_interval
         if camera.depth_num is not None:
             interval = camera.depth_num * interval / num_depth
@@ -103,14 +106,25 @@ class MVSTestDataset(Dataset):
         pair_file: the view selection, relative to a scene folder.
     """
 
-    def __init__(self, root: PathLike, scenes: Sequence[str] | None = None, num_views: int = 5,
-                 num_depth: int = 192, interval_scale: float = 1.06,
-                 max_size: Sequence[int] | None = (864, 1152),
-                 cam_dir: str = "cams", image_dirs: Sequence[str] = ("images_post", "images"),
-                 depth_line: str = "auto", range_rule: str = "dtu", pair_file: str = "pair.txt") -> None:
+    def __init__(
+        self,
+        root: PathLike,
+        scenes: Sequence[str] | None = None,
+        num_views: int = 5,
+        num_depth: int = 192,
+        interval_scale: float = 1.06,
+        max_size: Sequence[int] | None = (864, 1152),
+        cam_dir: str = "cams",
+        image_dirs: Sequence[str] = ("images_post", "images"),
+        depth_line: str = "auto",
+        range_rule: str = "dtu",
+        pair_file: str = "pair.txt",
+    ) -> None:
         if root is None or not Path(root).is_dir():
-            raise DatasetLayoutError(f"scenes.root={root}: not a folder; expected scenes with "
-                                     f"{image_dirs[0]}/, {cam_dir}/ and {pair_file} (MVSNet test layout)")
+            raise DatasetLayoutError(
+                f"scenes.root={root}: not a folder; expected scenes with "
+                f"{image_dirs[0]}/, {cam_dir}/ and {pair_file} (MVSNet test layout)"
+            )
         if num_views < 2:
             raise ValueError(f"scenes.num_views must be >= 2, got {num_views}")
         self.root = Path(root)
@@ -134,17 +148,21 @@ class MVSTestDataset(Dataset):
             folder = self.root / scene
             dirs = [folder / d for d in image_dirs if (folder / d).is_dir()]
             if not dirs or not (folder / pair_file).is_file() or not (folder / cam_dir).is_dir():
-                raise DatasetLayoutError(f"scenes.root={root}: scene {scene!r} needs {folder}/{pair_file}, "
-                                         f"{folder}/{cam_dir}/ and one of {list(image_dirs)} in {folder}")
+                raise DatasetLayoutError(
+                    f"scenes.root={root}: scene {scene!r} needs {folder}/{pair_file}, "
+                    f"{folder}/{cam_dir}/ and one of {list(image_dirs)} in {folder}"
+                )
             self.image_dir[scene] = dirs[0]
             pairs = read_pair(folder / pair_file)
             views = sorted({v for ref, src in pairs.items() for v in (ref, *(s for s, _ in src))})
             for v in views:
                 if not self._image_path(scene, v).is_file():
-                    raise MVSFormatError.at(folder / pair_file, f"view {v} has no image "
-                                                                 f"{self._image_path(scene, v)}")
-            self.cameras[scene] = {v: read_cam(folder / cam_dir / f"{v:08d}_cam.txt", depth_line)
-                                   for v in views}
+                    raise MVSFormatError.at(
+                        folder / pair_file, f"view {v} has no image {self._image_path(scene, v)}"
+                    )
+            self.cameras[scene] = {
+                v: read_cam(folder / cam_dir / f"{v:08d}_cam.txt", depth_line) for v in views
+            }
             for ref, src in pairs.items():
                 if not src:
                     raise MVSFormatError.at(folder / pair_file, f"reference view {ref} has no source view")
@@ -178,17 +196,28 @@ class MVSTestDataset(Dataset):
         return {
             "imgs": torch.from_numpy(np.stack(imgs).transpose(0, 3, 1, 2).copy()).float().div_(255.0),
             "intrinsics": torch.from_numpy(np.stack(intrinsics).astype(np.float32)),
-            "extrinsics": torch.from_numpy(np.stack([self.cameras[scene][v].extrinsic for v in view_ids])
-                                           .astype(np.float32)),
+            "extrinsics": torch.from_numpy(
+                np.stack([self.cameras[scene][v].extrinsic for v in view_ids]).astype(np.float32)
+            ),
             "depth_values": torch.from_numpy(
-                inference_hypotheses(ref_cam, self.num_depth, self.interval_scale, self.range_rule)),
-            "scan": scene, "ref_view": ref, "view_ids": torch.tensor(view_ids),
+                inference_hypotheses(ref_cam, self.num_depth, self.interval_scale, self.range_rule)
+            ),
+            "scan": scene,
+            "ref_view": ref,
+            "view_ids": torch.tensor(view_ids),
             "original_size": torch.tensor([height, width]),
         }
 
 
-def synthetic_test_set(cache_dir: PathLike, num_scenes: int = 3, views: int = 16, height: int = 128,
-                       width: int = 160, generator_seed: int = 0, **kwargs) -> MVSTestDataset:
+def synthetic_test_set(
+    cache_dir: PathLike,
+    num_scenes: int = 3,
+    views: int = 16,
+    height: int = 128,
+    width: int = 160,
+    generator_seed: int = 0,
+    **kwargs,
+) -> MVSTestDataset:
     """:class:`MVSTestDataset` on the synthetic DTU-test-layout scans ``scan1..scan{num_scenes}``, generated
     once into ``cache_dir`` (with their evaluation ground truth, ``Points/`` and ``ObsMask/``, in the same
     folder). The generator settings are those of ``data=synthetic``: the same values give the same scenes and

@@ -27,6 +27,17 @@ def __getattr__(name: str):
     raise AttributeError(f"module 'gcmvs.evaluation' has no attribute {name!r}")
 
 
-__all__ = ["BLENDEDMVS_SIZE", "DTUGroundTruth", "evaluate_depth_maps", "evaluate_dtu",
-           "evaluate_dtu_scans", "find_reconstructions", "load_dtu_gt", "mean_scores", "reduce_points",
-           "reduction_index", "write_scores_csv", "write_scores_markdown"]
+__all__ = [
+    "BLENDEDMVS_SIZE",
+    "DTUGroundTruth",
+    "evaluate_depth_maps",
+    "evaluate_dtu",
+    "evaluate_dtu_scans",
+    "find_reconstructions",
+    "load_dtu_gt",
+    "mean_scores",
+    "reduce_points",
+    "reduction_index",
+    "write_scores_csv",
+    "write_scores_markdown",
+]

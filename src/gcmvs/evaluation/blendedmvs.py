@@ -21,8 +21,14 @@ from gcmvs.atomic import write_json
 from gcmvs.data.io import EVAL_NUM_DEPTH, read_cam, read_depth
 from gcmvs.metrics import IntervalErrorMetric
 
-__all__ = ["BLENDEDMVS_SIZE", "SCORES_FILE", "evaluate_depth_maps", "score_blendedmvs", "upsample_depth",
-           "write_blendedmvs_scores"]
+__all__ = [
+    "BLENDEDMVS_SIZE",
+    "SCORES_FILE",
+    "evaluate_depth_maps",
+    "score_blendedmvs",
+    "upsample_depth",
+    "write_blendedmvs_scores",
+]
 
 BLENDEDMVS_SIZE = (576, 768)  # H, W of the low-res BlendedMVS ground truth
 SCORES_FILE = "blendedmvs_scores.json"
@@ -33,8 +39,9 @@ ArrayLike = np.ndarray | torch.Tensor
 def _as_map(x: ArrayLike, what: str, index: int) -> torch.Tensor:
     t = torch.as_tensor(x)
     if t.ndim != 2:
-        raise ValueError(f"evaluate_depth_maps: {what} of pair {index} must be [H, W], "
-                         f"got shape {tuple(t.shape)}")
+        raise ValueError(
+            f"evaluate_depth_maps: {what} of pair {index} must be [H, W], got shape {tuple(t.shape)}"
+        )
     return t
 
 
@@ -46,8 +53,10 @@ def upsample_depth(depth: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     return F.interpolate(depth[None, None], size=size, mode="bilinear", align_corners=False)[0, 0]
 
 
-def evaluate_depth_maps(pairs: Iterable[tuple[ArrayLike, ArrayLike, ArrayLike, float]],
-                        out_size: tuple[int, int] = BLENDEDMVS_SIZE) -> dict[str, float]:
+def evaluate_depth_maps(
+    pairs: Iterable[tuple[ArrayLike, ArrayLike, ArrayLike, float]],
+    out_size: tuple[int, int] = BLENDEDMVS_SIZE,
+) -> dict[str, float]:
     """Score predicted depth maps against the BlendedMVS ground truth.
 
     Args:
@@ -63,20 +72,31 @@ def evaluate_depth_maps(pairs: Iterable[tuple[ArrayLike, ArrayLike, ArrayLike, f
     for i, (pred, gt, mask, interval) in enumerate(pairs):
         pred, gt, mask = _as_map(pred, "pred", i), _as_map(gt, "gt", i), _as_map(mask, "mask", i)
         if tuple(gt.shape) != tuple(out_size) or mask.shape != gt.shape:
-            raise ValueError(f"evaluate_depth_maps: pair {i}: gt {tuple(gt.shape)} and mask "
-                             f"{tuple(mask.shape)} must both be out_size {tuple(out_size)}")
+            raise ValueError(
+                f"evaluate_depth_maps: pair {i}: gt {tuple(gt.shape)} and mask "
+                f"{tuple(mask.shape)} must both be out_size {tuple(out_size)}"
+            )
         if not float(interval) > 0:
-            raise ValueError(f"evaluate_depth_maps: pair {i}: depth_interval must be positive, "
-                             f"got {interval}")
-        metric.update(upsample_depth(pred, out_size)[None], gt[None].to(torch.float64), mask[None].bool(),
-                      torch.tensor([float(interval)], dtype=torch.float64))
+            raise ValueError(
+                f"evaluate_depth_maps: pair {i}: depth_interval must be positive, got {interval}"
+            )
+        metric.update(
+            upsample_depth(pred, out_size)[None],
+            gt[None].to(torch.float64),
+            mask[None].bool(),
+            torch.tensor([float(interval)], dtype=torch.float64),
+        )
     out = {k: float(v) for k, v in metric.compute().items()}
     out["n_images"] = int(metric.n_images)
     return out
 
 
-def score_blendedmvs(pred: str | os.PathLike, root: str | os.PathLike, scenes: str = "validation_list.txt",
-                     num_depth: int = EVAL_NUM_DEPTH) -> dict:
+def score_blendedmvs(
+    pred: str | os.PathLike,
+    root: str | os.PathLike,
+    scenes: str = "validation_list.txt",
+    num_depth: int = EVAL_NUM_DEPTH,
+) -> dict:
     """Score the ``gcmvs.test`` depth maps ``pred/{scene}/depth_est/*.pfm`` of the scenes listed in
     ``root/scenes`` against the ground truth ``root/{scene}/rendered_depth_maps`` (:func:`evaluate_depth_maps`
     at the ground truth's size; mask ``depth_min < gt < depth_max``, interval ``(max - min) / num_depth``

@@ -152,20 +152,25 @@ def _pair_bound(points: np.ndarray, radius: float, limit: int) -> int:
     if n * (n - 1) // 2 <= limit:
         return n * (n - 1) // 2
     cells = np.floor((points - points.min(axis=0)) / (radius * (1 + 1e-6)))
-    keys, counts = np.unique(np.minimum(cells, 2.0 ** 40).astype(np.int64) @ _CELL_HASH, return_counts=True)
+    keys, counts = np.unique(np.minimum(cells, 2.0**40).astype(np.int64) @ _CELL_HASH, return_counts=True)
     loose = int(27 * counts @ counts - n) // 2
     if loose <= limit:
         return loose
     # 8-16 buckets per cell: a look-up lands in another cell's bucket about once in 8-16
     mask = max(1 << (8 * len(keys)).bit_length(), 1 << 10) - 1
     table = np.bincount(keys & mask, weights=counts, minlength=mask + 1)  # float64: exact below 2^53
-    around = sum(table[(keys + (np.array([di, dj, dk]) @ _CELL_HASH)) & mask]
-                 for di in (-1, 0, 1) for dj in (-1, 0, 1) for dk in (-1, 0, 1))
+    around = sum(
+        table[(keys + (np.array([di, dj, dk]) @ _CELL_HASH)) & mask]
+        for di in (-1, 0, 1)
+        for dj in (-1, 0, 1)
+        for dk in (-1, 0, 1)
+    )
     return int(counts @ around - n) // 2
 
 
-def _visiting_prefix(points: np.ndarray, by_rank: np.ndarray, bound: int, radius: float,
-                     max_pairs: int) -> np.ndarray:
+def _visiting_prefix(
+    points: np.ndarray, by_rank: np.ndarray, bound: int, radius: float, max_pairs: int
+) -> np.ndarray:
     """The first points of ``by_rank`` whose pairs within ``radius`` are at most ``max_pairs`` by
     :func:`_pair_bound`.
 
@@ -186,8 +191,14 @@ def _visiting_prefix(points: np.ndarray, by_rank: np.ndarray, bound: int, radius
     return by_rank[:size]
 
 
-def reduction_index(points: np.ndarray, min_dist: float = 0.2, seed: int = 0, chunk: int = _REDUCE_CHUNK,
-                    workers: int | None = None, max_pairs: int = _MAX_PAIRS) -> np.ndarray:
+def reduction_index(
+    points: np.ndarray,
+    min_dist: float = 0.2,
+    seed: int = 0,
+    chunk: int = _REDUCE_CHUNK,
+    workers: int | None = None,
+    max_pairs: int = _MAX_PAIRS,
+) -> np.ndarray:
     """Indices of the points that DTU's greedy minimum-spacing reduction (``reducePts_haa.m``) keeps.
 
     The points are visited in the order ``np.random.default_rng(seed).permutation(N)``; a point is kept unless
@@ -292,8 +303,11 @@ class DTUGroundTruth:
 def dtu_gt_files(gt_root: str | os.PathLike, scan: int) -> tuple[Path, Path, Path]:
     """The STL, ObsMask and Plane files of ``scan`` under ``gt_root`` (which need not exist)."""
     root = Path(gt_root)
-    return (root / "Points" / "stl" / f"stl{scan:03d}_total.ply", root / "ObsMask" / f"ObsMask{scan}_10.mat",
-            root / "ObsMask" / f"Plane{scan}.mat")
+    return (
+        root / "Points" / "stl" / f"stl{scan:03d}_total.ply",
+        root / "ObsMask" / f"ObsMask{scan}_10.mat",
+        root / "ObsMask" / f"Plane{scan}.mat",
+    )
 
 
 def require_file(path: Path, what: str) -> None:
@@ -326,16 +340,19 @@ def _load_mat(path: Path, names: Sequence[str], what: str) -> dict[str, np.ndarr
 
 def _check_obs_mask(path: Path, mask: np.ndarray, bb: np.ndarray, res: np.ndarray) -> tuple[np.ndarray, ...]:
     if mask.ndim != 3 or 0 in mask.shape:
-        raise MVSFormatError.at(path, f"ObsMask must be a 3-D voxel grid [nx, ny, nz], "
-                                      f"got shape {mask.shape}")
+        raise MVSFormatError.at(
+            path, f"ObsMask must be a 3-D voxel grid [nx, ny, nz], got shape {mask.shape}"
+        )
     if mask.dtype != bool and not np.issubdtype(mask.dtype, np.integer):
         raise MVSFormatError.at(path, f"ObsMask must be logical or integer, got {mask.dtype}")
     if bb.shape != (2, 3) or not np.issubdtype(bb.dtype, np.number) or not np.isfinite(bb).all():
-        raise MVSFormatError.at(path, f"BB must be 2x3 finite numbers (min; max corner), "
-                                      f"got shape {bb.shape}")
+        raise MVSFormatError.at(
+            path, f"BB must be 2x3 finite numbers (min; max corner), got shape {bb.shape}"
+        )
     if not (bb[1] > bb[0]).all():
-        raise MVSFormatError.at(path, f"BB's second row (max corner) must exceed its first, "
-                                      f"got {bb.tolist()}")
+        raise MVSFormatError.at(
+            path, f"BB's second row (max corner) must exceed its first, got {bb.tolist()}"
+        )
     if res.size != 1 or not np.issubdtype(res.dtype, np.number) or not (np.isfinite(res) & (res > 0)).all():
         raise MVSFormatError.at(path, f"Res must be one positive number, got {res.ravel().tolist()}")
     return mask.astype(bool), bb.astype(np.float64), float(res.ravel()[0])
@@ -354,8 +371,9 @@ def load_dtu_gt(gt_root: str | os.PathLike, scan: int) -> DTUGroundTruth:
     mask, bb, res = _check_obs_mask(mask_path, m["ObsMask"], m["BB"], m["Res"])
     plane = _load_mat(plane_path, ("P",), "ground plane")["P"]
     if plane.size != 4 or not np.issubdtype(plane.dtype, np.number) or not np.isfinite(plane).all():
-        raise MVSFormatError.at(plane_path, f"P must be 4 finite numbers, got shape {plane.shape} "
-                                            f"({plane.dtype})")
+        raise MVSFormatError.at(
+            plane_path, f"P must be 4 finite numbers, got shape {plane.shape} ({plane.dtype})"
+        )
     return DTUGroundTruth(stl, mask, bb, res, plane.astype(np.float64).ravel())
 
 
@@ -387,8 +405,10 @@ def find_reconstructions(recon: str | os.PathLike, scans: Iterable[int] | None =
     for path in matches:
         hit = name.fullmatch(path.name)
         if hit is None:
-            raise ValueError(f"{path}: matched {recon!r} but is not named {RECON_NAME.format(scan=1)!r} and "
-                             f"so gives no scan number")
+            raise ValueError(
+                f"{path}: matched {recon!r} but is not named {RECON_NAME.format(scan=1)!r} and "
+                f"so gives no scan number"
+            )
         scan = int(hit.group(1))
         if scan in found:
             raise ValueError(f"{path} and {found[scan]}: two reconstructions of scan {scan}")
@@ -396,8 +416,10 @@ def find_reconstructions(recon: str | os.PathLike, scans: Iterable[int] | None =
     if scans is not None:
         missing = sorted(set(scans) - set(found))
         if missing:
-            raise FileNotFoundError(f"{recon}: no reconstruction of scan(s) {', '.join(map(str, missing))} "
-                                    f"(expected files named {RECON_NAME.format(scan=missing[0])!r})")
+            raise FileNotFoundError(
+                f"{recon}: no reconstruction of scan(s) {', '.join(map(str, missing))} "
+                f"(expected files named {RECON_NAME.format(scan=missing[0])!r})"
+            )
         return {s: found[s] for s in scans}
     if not found:
         raise FileNotFoundError(f"{recon}: no reconstructions named {RECON_NAME.format(scan=1)!r} and alike")
@@ -460,8 +482,13 @@ def _mean_below(dist: np.ndarray, max_dist: float) -> float:
     return float(kept.mean()) if kept.size else math.nan
 
 
-def evaluate_dtu(points: np.ndarray, gt: DTUGroundTruth, max_dist: float = 20.0,
-                 downsample: float | None = 0.2, seed: int = 0) -> dict[str, float | int]:
+def evaluate_dtu(
+    points: np.ndarray,
+    gt: DTUGroundTruth,
+    max_dist: float = 20.0,
+    downsample: float | None = 0.2,
+    seed: int = 0,
+) -> dict[str, float | int]:
     """Score one reconstruction against its ground truth (module docstring: the protocol).
 
     Args:
@@ -497,15 +524,26 @@ def evaluate_dtu(points: np.ndarray, gt: DTUGroundTruth, max_dist: float = 20.0,
     above = (gt.stl @ gt.plane[:3] + gt.plane[3] > 0) & points_in_blocks(gt.stl, gt.bb)
     acc = _mean_below(nn_distances(recon_tree, in_mask, stl_tree), max_dist)
     comp = _mean_below(nn_distances(stl_tree, above, recon_tree), max_dist)
-    return {"acc": acc, "comp": comp, "overall": (acc + comp) / 2, "n_points": len(points),
-            "n_points_in_mask": int(in_mask.sum()), "n_gt_above_plane": int(above.sum()),
-            "n_nan_dropped": n_nan}
+    return {
+        "acc": acc,
+        "comp": comp,
+        "overall": (acc + comp) / 2,
+        "n_points": len(points),
+        "n_points_in_mask": int(in_mask.sum()),
+        "n_gt_above_plane": int(above.sum()),
+        "n_nan_dropped": n_nan,
+    }
 
 
-def evaluate_dtu_scans(recon: str | os.PathLike | Mapping[int, str | os.PathLike], gt_root: str | os.PathLike,
-                       scans: Iterable[int] | None = None, max_dist: float = 20.0,
-                       downsample: float | None = 0.2, seed: int = 0,
-                       on_scan: Callable[[dict], None] | None = None) -> list[dict]:
+def evaluate_dtu_scans(
+    recon: str | os.PathLike | Mapping[int, str | os.PathLike],
+    gt_root: str | os.PathLike,
+    scans: Iterable[int] | None = None,
+    max_dist: float = 20.0,
+    downsample: float | None = 0.2,
+    seed: int = 0,
+    on_scan: Callable[[dict], None] | None = None,
+) -> list[dict]:
     """Score several scans; every input file is checked to exist before the first (slow) evaluation.
 
     Args:
@@ -520,8 +558,9 @@ def evaluate_dtu_scans(recon: str | os.PathLike | Mapping[int, str | os.PathLike
         One row per scan, in scan order: ``{"scan": n, **evaluate_dtu(...)}``.
     """
     if not Path(gt_root).is_dir():
-        raise FileNotFoundError(f"{gt_root}: DTU evaluation root not found (expected a folder with "
-                                f"Points/stl and ObsMask)")
+        raise FileNotFoundError(
+            f"{gt_root}: DTU evaluation root not found (expected a folder with Points/stl and ObsMask)"
+        )
     scans = None if scans is None else list(scans)
     if isinstance(recon, Mapping):
         missing = sorted(set(scans or ()) - set(recon))
@@ -534,8 +573,9 @@ def evaluate_dtu_scans(recon: str | os.PathLike | Mapping[int, str | os.PathLike
         raise ValueError("no scans to evaluate")
     for scan, recon_path in paths.items():
         require_file(recon_path, f"reconstruction of scan {scan}")
-        for path, what in zip(dtu_gt_files(gt_root, scan), ("STL ground truth", "observation mask",
-                                                             "ground plane"), strict=True):
+        for path, what in zip(
+            dtu_gt_files(gt_root, scan), ("STL ground truth", "observation mask", "ground plane"), strict=True
+        ):
             require_file(path, f"{what} of scan {scan}")
     rows = []
     for scan, path in sorted(paths.items()):
@@ -562,6 +602,7 @@ def mean_scores(rows: Sequence[Mapping]) -> dict[str, float]:
 
 def _table(rows: Sequence[Mapping], digits: int) -> list[list[str]]:
     """Header, one line per scan and the mean line, as strings (counts left empty in the mean line)."""
+
     def cell(key: str, value) -> str:
         return str(value) if key.startswith("n_") else f"{value:.{digits}f}"
 

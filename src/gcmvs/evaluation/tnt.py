@@ -42,18 +42,47 @@ from gcmvs.data.errors import MVSFormatError
 from gcmvs.data.io import read_cam, read_pair
 from gcmvs.evaluation.dtu import read_points, require_file
 
-__all__ = ["ICP_CRITERIA", "TAU", "TNT_SCENES", "align_trajectory", "evaluate_tnt", "evaluate_tnt_scenes",
-           "find_clouds", "format_tnt_markdown", "package_submission", "ply_vertex_count", "pr_curves",
-           "read_crop", "read_log", "read_mapping", "read_transform", "refine_alignment", "resolve_gt",
-           "scene_extrinsics", "scene_outputs", "select_scenes", "tnt_distances", "tnt_gt_files", "write_log",
-           "write_tnt_scores"]
+__all__ = [
+    "ICP_CRITERIA",
+    "TAU",
+    "TNT_SCENES",
+    "align_trajectory",
+    "evaluate_tnt",
+    "evaluate_tnt_scenes",
+    "find_clouds",
+    "format_tnt_markdown",
+    "package_submission",
+    "ply_vertex_count",
+    "pr_curves",
+    "read_crop",
+    "read_log",
+    "read_mapping",
+    "read_transform",
+    "refine_alignment",
+    "resolve_gt",
+    "scene_extrinsics",
+    "scene_outputs",
+    "select_scenes",
+    "tnt_distances",
+    "tnt_gt_files",
+    "write_log",
+    "write_tnt_scores",
+]
 
-TAU = {"Barn": 0.01, "Caterpillar": 0.005, "Church": 0.025, "Courthouse": 0.025, "Ignatius": 0.003,
-       "Meetingroom": 0.01, "Truck": 0.005}
+TAU = {
+    "Barn": 0.01,
+    "Caterpillar": 0.005,
+    "Church": 0.025,
+    "Courthouse": 0.025,
+    "Ignatius": 0.003,
+    "Meetingroom": 0.01,
+    "Truck": 0.005,
+}
 #: The scenes of the online benchmark, by group.
-TNT_SCENES = {"intermediate": ("Family", "Francis", "Horse", "Lighthouse", "M60", "Panther", "Playground",
-                               "Train"),
-              "advanced": ("Auditorium", "Ballroom", "Courtroom", "Museum", "Palace", "Temple")}
+TNT_SCENES = {
+    "intermediate": ("Family", "Francis", "Horse", "Lighthouse", "M60", "Panther", "Playground", "Train"),
+    "advanced": ("Auditorium", "Ballroom", "Courtroom", "Museum", "Palace", "Temple"),
+}
 #: The toolbox's last ICP step thins both clouds uniformly to about this many points.
 _MAX_ICP_POINTS = 4_000_000
 #: The toolbox's ICP stopping rule. It calls ``ICPConvergenceCriteria(1e-6, 20)``: positional, so relative
@@ -90,9 +119,13 @@ def tnt_gt_files(gt_root: str | os.PathLike, scene: str) -> dict[str, Path]:
     """The toolbox's files of ``scene`` under ``gt_root`` (module docstring; they need not exist): keys
     ``points``, ``crop``, ``trans``, ``trajectory``, ``mapping``."""
     folder = Path(gt_root) / scene
-    return {"points": folder / f"{scene}.ply", "crop": folder / f"{scene}.json",
-            "trans": folder / f"{scene}_trans.txt", "trajectory": folder / f"{scene}_COLMAP_SfM.log",
-            "mapping": folder / f"{scene}_mapping_reference.txt"}
+    return {
+        "points": folder / f"{scene}.ply",
+        "crop": folder / f"{scene}.json",
+        "trans": folder / f"{scene}_trans.txt",
+        "trajectory": folder / f"{scene}_COLMAP_SfM.log",
+        "mapping": folder / f"{scene}_mapping_reference.txt",
+    }
 
 
 def resolve_gt(gt: str | os.PathLike) -> tuple[Path, str | None]:
@@ -100,8 +133,10 @@ def resolve_gt(gt: str | os.PathLike) -> tuple[Path, str | None]:
     recognised by its ``{name}.json`` or ``{name}.ply``), that scene's name; otherwise ``(gt, None)``."""
     gt = Path(gt)
     if not gt.is_dir():
-        raise FileNotFoundError(f"{gt}: Tanks and Temples ground truth not found (expected a scene folder "
-                                f"SCENE/ with SCENE.ply, SCENE.json, SCENE_trans.txt, or the folder above)")
+        raise FileNotFoundError(
+            f"{gt}: Tanks and Temples ground truth not found (expected a scene folder "
+            f"SCENE/ with SCENE.ply, SCENE.json, SCENE_trans.txt, or the folder above)"
+        )
     files = tnt_gt_files(gt.parent, gt.name)
     if files["crop"].is_file() or files["points"].is_file():
         return gt.parent, gt.name
@@ -115,8 +150,10 @@ def read_crop(path: str | os.PathLike) -> o3d.visualization.SelectionPolygonVolu
         raise FileNotFoundError(f"{path}: no such crop-volume file")
     volume = o3d.visualization.read_selection_polygon_volume(str(path))
     if len(volume.bounding_polygon) < 3:
-        raise ValueError(f"{path}: not a selection-polygon volume (needs a bounding_polygon of >= 3 points, "
-                         f"orthogonal_axis, axis_min, axis_max)")
+        raise ValueError(
+            f"{path}: not a selection-polygon volume (needs a bounding_polygon of >= 3 points, "
+            f"orthogonal_axis, axis_min, axis_max)"
+        )
     return volume
 
 
@@ -135,11 +172,13 @@ def read_transform(path: str | os.PathLike) -> np.ndarray:
     except ValueError:
         raise MVSFormatError.at(path, "expected 4 rows of 4 numbers (a 4x4 matrix)") from None
     if matrix.shape != (4, 4) or not np.isfinite(matrix).all():
-        raise MVSFormatError.at(path, f"expected 4 rows of 4 finite numbers, got {[len(r) for r in rows]} "
-                                      f"numbers per row")
+        raise MVSFormatError.at(
+            path, f"expected 4 rows of 4 finite numbers, got {[len(r) for r in rows]} numbers per row"
+        )
     if not np.allclose(matrix[3], [0, 0, 0, 1]) or abs(np.linalg.det(matrix[:3, :3])) < 1e-12:
-        raise MVSFormatError.at(path, f"not an invertible similarity (last row {matrix[3].tolist()}, "
-                                      f"expected 0 0 0 1)")
+        raise MVSFormatError.at(
+            path, f"not an invertible similarity (last row {matrix[3].tolist()}, expected 0 0 0 1)"
+        )
     return matrix
 
 
@@ -154,16 +193,20 @@ def read_log(path: str | os.PathLike) -> np.ndarray:
     require_file(path, "camera log")
     lines = [line.split() for line in path.read_text(errors="replace").splitlines() if line.strip()]
     if not lines or len(lines) % 5:
-        raise MVSFormatError.at(path, f"{len(lines)} non-empty lines: a camera log has 5 per pose (a line "
-                                      f"'id id frame' and 4 rows of the camera-to-world matrix)")
+        raise MVSFormatError.at(
+            path,
+            f"{len(lines)} non-empty lines: a camera log has 5 per pose (a line "
+            f"'id id frame' and 4 rows of the camera-to-world matrix)",
+        )
     poses = np.empty((len(lines) // 5, 4, 4))
     for k in range(len(poses)):
-        block = lines[5 * k + 1:5 * k + 5]
+        block = lines[5 * k + 1 : 5 * k + 5]
         try:
             poses[k] = np.array(block, dtype=np.float64)
         except ValueError:
-            raise MVSFormatError.at(path, "expected 4 rows of 4 numbers after the metadata line",
-                                    line=5 * k + 2) from None
+            raise MVSFormatError.at(
+                path, "expected 4 rows of 4 numbers after the metadata line", line=5 * k + 2
+            ) from None
     if not np.isfinite(poses).all():
         raise MVSFormatError.at(path, "non-finite numbers in a camera pose")
     return poses
@@ -189,8 +232,13 @@ def read_mapping(path: str | os.PathLike) -> np.ndarray:
 
 
 # --- alignment
-def align_trajectory(poses: np.ndarray, reference: np.ndarray, gt_trans: np.ndarray,
-                     mapping: np.ndarray | None = None, seed: int = 0) -> np.ndarray:
+def align_trajectory(
+    poses: np.ndarray,
+    reference: np.ndarray,
+    gt_trans: np.ndarray,
+    mapping: np.ndarray | None = None,
+    seed: int = 0,
+) -> np.ndarray:
     """The toolbox's ``trajectory_alignment``: the similarity taking the reconstruction's camera centres to
     the reference ones (moved into the GT frame by ``gt_trans``), from RANSAC over the pairs ``(i, i)``:
     point-to-point with scaling, 6-point samples, inliers within 0.2, up to 1e5 iterations.
@@ -211,25 +259,38 @@ def align_trajectory(poses: np.ndarray, reference: np.ndarray, gt_trans: np.ndar
     """
     if len(poses) > _MAX_LOG_POSES:
         if mapping is None:
-            raise ValueError(f"the log has {len(poses)} poses (> {_MAX_LOG_POSES}: every video frame) and no "
-                             f"frame mapping was given")
+            raise ValueError(
+                f"the log has {len(poses)} poses (> {_MAX_LOG_POSES}: every video frame) and no "
+                f"frame mapping was given"
+            )
         if mapping.max() >= len(poses):
             raise ValueError(f"the frame mapping names frame {mapping.max() + 1}, the log has {len(poses)}")
         poses = poses[mapping]
     if len(poses) < len(reference):
-        raise ValueError(f"the log has {len(poses)} poses, the reference trajectory {len(reference)}: the "
-                         f"toolbox pairs them by position, one per reference image")
+        raise ValueError(
+            f"the log has {len(poses)} poses, the reference trajectory {len(reference)}: the "
+            f"toolbox pairs them by position, one per reference image"
+        )
     reg = o3d.pipelines.registration
-    source = _cloud(poses[:len(reference), :3, 3])
+    source = _cloud(poses[: len(reference), :3, 3])
     target = _cloud(_apply(gt_trans, reference[:, :3, 3]))
     pairs = o3d.utility.Vector2iVector(np.repeat(np.arange(len(reference), dtype=np.int32)[:, None], 2, 1))
     o3d.utility.random.seed(seed)
     result = reg.registration_ransac_based_on_correspondence(
-        source, target, pairs, _RANSAC_DISTANCE, reg.TransformationEstimationPointToPoint(with_scaling=True),
-        _RANSAC_N, [], reg.RANSACConvergenceCriteria(max_iteration=_RANSAC_ITERATIONS))
+        source,
+        target,
+        pairs,
+        _RANSAC_DISTANCE,
+        reg.TransformationEstimationPointToPoint(with_scaling=True),
+        _RANSAC_N,
+        [],
+        reg.RANSACConvergenceCriteria(max_iteration=_RANSAC_ITERATIONS),
+    )
     if result.fitness == 0:
-        raise ValueError(f"no similarity brings the log's camera centres within {_RANSAC_DISTANCE} of the "
-                         f"reference trajectory's (is it this scene's log, in image order?)")
+        raise ValueError(
+            f"no similarity brings the log's camera centres within {_RANSAC_DISTANCE} of the "
+            f"reference trajectory's (is it this scene's log, in image order?)"
+        )
     return np.asarray(result.transformation)
 
 
@@ -335,14 +396,17 @@ def _icp(source: np.ndarray, target: np.ndarray, threshold: float) -> np.ndarray
         travel += np.sqrt(np.einsum("ij,ij->i", moved - previous_points, moved - previous_points))
         previous = fitness, rmse
         paired, index, fitness, rmse = match(moved)
-        if (abs(fitness - previous[0]) < ICP_CRITERIA["relative_fitness"]
-                and abs(rmse - previous[1]) < ICP_CRITERIA["relative_rmse"]):
+        if (
+            abs(fitness - previous[0]) < ICP_CRITERIA["relative_fitness"]
+            and abs(rmse - previous[1]) < ICP_CRITERIA["relative_rmse"]
+        ):
             break
     return transform
 
 
-def refine_alignment(points: np.ndarray, gt_points: np.ndarray, tau: float, crop,
-                     init: np.ndarray) -> np.ndarray:
+def refine_alignment(
+    points: np.ndarray, gt_points: np.ndarray, tau: float, crop, init: np.ndarray
+) -> np.ndarray:
     """The toolbox's three ICP refinements (point-to-point with scaling, each stopped by
     :data:`ICP_CRITERIA`, open3d's loop as :func:`_icp`): voxels τ with threshold 80τ, voxels
     τ/2 with 20τ, then the clouds thinned to ~4e6 points with 2τ. Each step moves the reconstruction by
@@ -366,15 +430,18 @@ def refine_alignment(points: np.ndarray, gt_points: np.ndarray, tau: float, crop
         else:
             source, tgt = source.voxel_down_sample(voxel * tau), target.voxel_down_sample(voxel * tau)
         if len(source.points) == 0 or len(tgt.points) == 0:
-            raise ValueError(f"nothing to align inside the crop volume: {len(source.points)} reconstruction "
-                             f"and {len(tgt.points)} ground-truth points")
+            raise ValueError(
+                f"nothing to align inside the crop volume: {len(source.points)} reconstruction "
+                f"and {len(tgt.points)} ground-truth points"
+            )
         transform = _icp(np.asarray(source.points), np.asarray(tgt.points), threshold * tau) @ transform
     return transform
 
 
 # --- scoring
-def tnt_distances(points: np.ndarray, gt_points: np.ndarray, tau: float, crop=None,
-                  transform: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, int]:
+def tnt_distances(
+    points: np.ndarray, gt_points: np.ndarray, tau: float, crop=None, transform: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, int]:
     """Nearest-neighbour distances both ways after the toolbox's preparation (move, crop, τ/2 voxels).
 
     Args:
@@ -397,8 +464,10 @@ def tnt_distances(points: np.ndarray, gt_points: np.ndarray, tau: float, crop=No
         recon, gt = crop.crop_point_cloud(recon), crop.crop_point_cloud(gt)
     recon, gt = recon.voxel_down_sample(tau / 2), gt.voxel_down_sample(tau / 2)
     if len(recon.points) == 0 or len(gt.points) == 0:
-        raise ValueError(f"nothing to score inside the crop volume: {len(recon.points)} reconstruction and "
-                         f"{len(gt.points)} ground-truth points")
+        raise ValueError(
+            f"nothing to score inside the crop volume: {len(recon.points)} reconstruction and "
+            f"{len(gt.points)} ground-truth points"
+        )
     d_recon = np.asarray(recon.compute_point_cloud_distance(gt))
     d_gt = np.asarray(gt.compute_point_cloud_distance(recon))
     return d_recon, d_gt, int((~finite).sum())
@@ -410,8 +479,9 @@ def _scores(d_recon: np.ndarray, d_gt: np.ndarray, tau: float) -> dict[str, floa
     return {"precision": precision, "recall": recall, "fscore": fscore}
 
 
-def evaluate_tnt(points: np.ndarray, gt_points: np.ndarray, tau: float, crop=None,
-                 transform: np.ndarray | None = None) -> dict[str, float]:
+def evaluate_tnt(
+    points: np.ndarray, gt_points: np.ndarray, tau: float, crop=None, transform: np.ndarray | None = None
+) -> dict[str, float]:
     """Precision, recall and F-score (fractions in [0, 1]) of a reconstruction at threshold ``tau``
     (arguments of :func:`tnt_distances`).
 
@@ -420,8 +490,12 @@ def evaluate_tnt(points: np.ndarray, gt_points: np.ndarray, tau: float, crop=Non
         ``n_nan_dropped``.
     """
     d_recon, d_gt, dropped = tnt_distances(points, gt_points, tau, crop, transform)
-    return {**_scores(d_recon, d_gt, tau), "n_points": len(d_recon), "n_gt": len(d_gt),
-            "n_nan_dropped": dropped}
+    return {
+        **_scores(d_recon, d_gt, tau),
+        "n_points": len(d_recon),
+        "n_gt": len(d_gt),
+        "n_nan_dropped": dropped,
+    }
 
 
 def pr_curves(d_recon: np.ndarray, d_gt: np.ndarray, tau: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -453,8 +527,9 @@ def find_clouds(source: str | os.PathLike) -> dict[str, Path]:
     elif glob.has_magic(source):
         matches = [Path(p) for p in sorted(glob.glob(source)) if Path(p).is_file()]
     else:
-        raise FileNotFoundError(f"{source}: no such point-cloud file or folder (and it is not a glob "
-                                f"pattern)")
+        raise FileNotFoundError(
+            f"{source}: no such point-cloud file or folder (and it is not a glob pattern)"
+        )
     found: dict[str, Path] = {}
     for path in matches:
         if path.stem in found:
@@ -467,8 +542,9 @@ def _scene_tau(scene: str, tau: float | None) -> float:
     if tau is not None:
         return tau
     if scene not in TAU:
-        raise ValueError(f"{scene}: no threshold known (τ is given for the training scenes "
-                         f"{', '.join(TAU)}); pass --tau")
+        raise ValueError(
+            f"{scene}: no threshold known (τ is given for the training scenes {', '.join(TAU)}); pass --tau"
+        )
     return TAU[scene]
 
 
@@ -484,9 +560,11 @@ def _check_inputs(clouds: Mapping[str, Path], gt_root: Path, logs: Mapping[str, 
         require_file(path, f"reconstruction of {scene}")
         if not files["points"].parent.is_dir():
             present = sorted(p.name for p in gt_root.iterdir() if p.is_dir())
-            raise FileNotFoundError(f"{files['points'].parent}: no ground-truth folder of {scene} (looked "
-                                    f"for {scene}/{scene}.ply under {gt_root}; scene folders there: "
-                                    f"{', '.join(present) or 'none'})")
+            raise FileNotFoundError(
+                f"{files['points'].parent}: no ground-truth folder of {scene} (looked "
+                f"for {scene}/{scene}.ply under {gt_root}; scene folders there: "
+                f"{', '.join(present) or 'none'})"
+            )
         needed = {"points": "ground-truth points", "crop": "crop volume", "trans": "alignment (COLMAP -> GT)"}
         if scene in logs:
             require_file(logs[scene], f"camera log of the reconstruction of {scene}")
@@ -494,14 +572,20 @@ def _check_inputs(clouds: Mapping[str, Path], gt_root: Path, logs: Mapping[str, 
         for key, what in needed.items():
             require_file(files[key], f"{what} of {scene}")
         if _same_file(path, files["points"]):
-            raise ValueError(f"{path}: the reconstruction of {scene} is the ground-truth file "
-                             f"{files['points']} itself; --recon must name the reconstructions, not --gt")
+            raise ValueError(
+                f"{path}: the reconstruction of {scene} is the ground-truth file "
+                f"{files['points']} itself; --recon must name the reconstructions, not --gt"
+            )
 
 
-def evaluate_tnt_scenes(clouds: Mapping[str, str | os.PathLike], gt_root: str | os.PathLike,
-                        tau: float | None = None, refine: bool = False,
-                        logs: Mapping[str, str | os.PathLike] | None = None,
-                        on_scene: Callable[[dict], None] | None = None) -> list[dict]:
+def evaluate_tnt_scenes(
+    clouds: Mapping[str, str | os.PathLike],
+    gt_root: str | os.PathLike,
+    tau: float | None = None,
+    refine: bool = False,
+    logs: Mapping[str, str | os.PathLike] | None = None,
+    on_scene: Callable[[dict], None] | None = None,
+) -> list[dict]:
     """Align and score several scenes as the toolbox's ``run.py`` does; every input file is checked before the
     first (slow) evaluation.
 
@@ -522,8 +606,10 @@ def evaluate_tnt_scenes(clouds: Mapping[str, str | os.PathLike], gt_root: str | 
     """
     gt_root = Path(gt_root)
     if not gt_root.is_dir():
-        raise FileNotFoundError(f"{gt_root}: Tanks and Temples ground-truth root not found (expected "
-                                f"{{scene}}/{{scene}}.ply, .json and _trans.txt)")
+        raise FileNotFoundError(
+            f"{gt_root}: Tanks and Temples ground-truth root not found (expected "
+            f"{{scene}}/{{scene}}.ply, .json and _trans.txt)"
+        )
     if not clouds:
         raise ValueError("no scenes to evaluate")
     clouds = {scene: Path(path) for scene, path in clouds.items()}
@@ -542,8 +628,9 @@ def evaluate_tnt_scenes(clouds: Mapping[str, str | os.PathLike], gt_root: str | 
         if scene in logs:
             mapping = read_mapping(files["mapping"]) if _log_length(logs[scene]) > _MAX_LOG_POSES else None
             try:
-                transform = align_trajectory(read_log(logs[scene]), read_log(files["trajectory"]), transform,
-                                             mapping)
+                transform = align_trajectory(
+                    read_log(logs[scene]), read_log(files["trajectory"]), transform, mapping
+                )
             except ValueError as err:
                 raise MVSFormatError.at(logs[scene], str(err)) from None
         if refine:
@@ -553,10 +640,20 @@ def evaluate_tnt_scenes(clouds: Mapping[str, str | os.PathLike], gt_root: str | 
         except ValueError as err:
             frame = "its camera log" if scene in logs else f"the frame of {files['trans'].name}"
             raise MVSFormatError.at(path, f"{err} (is it in {frame}?)") from None
-        rows.append({"scene": scene, "tau": taus[scene], **_scores(d_recon, d_gt, taus[scene]),
-                     "n_points": len(d_recon), "n_gt": len(d_gt), "n_nan_dropped": int((~finite).sum()),
-                     "transform": transform, "aligned": "trajectory" if scene in logs else "trans",
-                     "refined": refine, "curves": pr_curves(d_recon, d_gt, taus[scene])})
+        rows.append(
+            {
+                "scene": scene,
+                "tau": taus[scene],
+                **_scores(d_recon, d_gt, taus[scene]),
+                "n_points": len(d_recon),
+                "n_gt": len(d_gt),
+                "n_nan_dropped": int((~finite).sum()),
+                "transform": transform,
+                "aligned": "trajectory" if scene in logs else "trans",
+                "refined": refine,
+                "curves": pr_curves(d_recon, d_gt, taus[scene]),
+            }
+        )
         if on_scene is not None:
             on_scene(rows[-1])
     return rows
@@ -573,10 +670,18 @@ def _table(rows: Sequence[Mapping], digits: int) -> list[list[str]]:
     header = ["scene", "tau", "precision_pct", "recall_pct", "fscore_pct", "n_points", "n_gt"]
     lines = [header]
     for r in rows:
-        lines.append([r["scene"], f"{r['tau']:g}", *(f"{100 * r[k]:.{digits}f}" for k in _SCORE_KEYS),
-                      str(r["n_points"]), str(r["n_gt"])])
-    lines.append(["mean", "", *(f"{100 * np.mean([r[k] for r in rows]):.{digits}f}" for k in _SCORE_KEYS),
-                  "", ""])
+        lines.append(
+            [
+                r["scene"],
+                f"{r['tau']:g}",
+                *(f"{100 * r[k]:.{digits}f}" for k in _SCORE_KEYS),
+                str(r["n_points"]),
+                str(r["n_gt"]),
+            ]
+        )
+    lines.append(
+        ["mean", "", *(f"{100 * np.mean([r[k] for r in rows]):.{digits}f}" for k in _SCORE_KEYS), "", ""]
+    )
     return lines
 
 
@@ -590,9 +695,12 @@ def format_tnt_markdown(rows: Sequence[Mapping]) -> str:
 def scene_outputs(scene: str, tau: float) -> dict[str, str]:
     """File names of a scene's outputs beside the scores: the toolbox's curve files and plot name, and the
     transform the scene was scored with."""
-    return {"precision": f"{scene}.precision.txt", "recall": f"{scene}.recall.txt",
-            "plot": f"PR_{scene}_@d_th_0_{int(tau * 10000):04d}.png",  # the toolbox's "%04d" % (τ * 1e4)
-            "transform": f"{scene}_refined_trans.txt"}
+    return {
+        "precision": f"{scene}.precision.txt",
+        "recall": f"{scene}.recall.txt",
+        "plot": f"PR_{scene}_@d_th_0_{int(tau * 10000):04d}.png",  # the toolbox's "%04d" % (τ * 1e4)
+        "transform": f"{scene}_refined_trans.txt",
+    }
 
 
 def _plot_png(scene: str, row: Mapping) -> bytes:
@@ -607,9 +715,13 @@ def _plot_png(scene: str, row: Mapping) -> bytes:
     ax.plot(edges[1:], 100 * precision, c="red", lw=2, label="precision")
     ax.plot(edges[1:], 100 * recall, c="blue", lw=2, label="recall")
     ax.axvline(row["tau"], c="black", ls="--", lw=2)
-    ax.set(xlim=(0, row["tau"] * _PLOT_STRETCH), ylim=(0, 100), xlabel="distance (GT units, metres)",
-           ylabel="points within the distance (%)",
-           title=f"Precision and recall: {scene}, {100 * row['fscore']:.2f} F-score")
+    ax.set(
+        xlim=(0, row["tau"] * _PLOT_STRETCH),
+        ylim=(0, 100),
+        xlabel="distance (GT units, metres)",
+        ylabel="points within the distance (%)",
+        title=f"Precision and recall: {scene}, {100 * row['fscore']:.2f} F-score",
+    )
     ax.grid(True)
     ax.legend(loc="lower right")
     buffer = io.BytesIO()
@@ -692,9 +804,24 @@ def select_scenes(names: Iterable[str] | None) -> list[str]:
     return chosen
 
 
-_PLY_SIZES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2, "uint16": 2,
-              "int": 4, "uint": 4, "int32": 4, "uint32": 4, "float": 4, "float32": 4, "double": 8,
-              "float64": 8}
+_PLY_SIZES = {
+    "char": 1,
+    "uchar": 1,
+    "int8": 1,
+    "uint8": 1,
+    "short": 2,
+    "ushort": 2,
+    "int16": 2,
+    "uint16": 2,
+    "int": 4,
+    "uint": 4,
+    "int32": 4,
+    "uint32": 4,
+    "float": 4,
+    "float32": 4,
+    "double": 8,
+    "float64": 8,
+}
 
 
 def ply_vertex_count(path: str | os.PathLike) -> int:
@@ -728,8 +855,11 @@ def ply_vertex_count(path: str | os.PathLike) -> int:
         expected = header_end + sum(count * size for _, count, size in elements)
         actual = path.stat().st_size
         if actual != expected:
-            raise MVSFormatError.at(path, f"{actual} bytes, but its header declares {vertices} vertices "
-                                          f"({expected} bytes): truncated or corrupt")
+            raise MVSFormatError.at(
+                path,
+                f"{actual} bytes, but its header declares {vertices} vertices "
+                f"({expected} bytes): truncated or corrupt",
+            )
     return vertices
 
 
@@ -742,9 +872,12 @@ def scene_extrinsics(folder: str | os.PathLike) -> list[np.ndarray]:
     views = sorted(set(pairs) | {s for sources in pairs.values() for s, _ in sources})
     if views != list(range(len(views))):
         gaps = sorted(set(range(max(views) + 1)) - set(views))[:5]
-        raise MVSFormatError.at(folder / "pair.txt", f"view ids are not 0..{len(views) - 1} (e.g. "
-                                                     f"{', '.join(map(str, gaps))} absent): the log needs "
-                                                     f"one pose per image, in image order")
+        raise MVSFormatError.at(
+            folder / "pair.txt",
+            f"view ids are not 0..{len(views) - 1} (e.g. "
+            f"{', '.join(map(str, gaps))} absent): the log needs "
+            f"one pose per image, in image order",
+        )
     cams = [folder / "cams" / f"{v:08d}_cam.txt" for v in views]
     for v, cam in zip(views, cams, strict=True):
         require_file(cam, f"camera of view {v} (the log needs a pose for every view of pair.txt)")
@@ -758,9 +891,14 @@ def _scene_folder(depth_root: Path, scene: str) -> Path | None:
     return next((p for p in candidates if p.is_dir()), None)
 
 
-def package_submission(clouds: Mapping[str, Path], depth_root: str | os.PathLike, out: str | os.PathLike,
-                       scenes: Sequence[str], overwrite: bool = False,
-                       on_scene: Callable[[dict], None] | None = None) -> list[dict]:
+def package_submission(
+    clouds: Mapping[str, Path],
+    depth_root: str | os.PathLike,
+    out: str | os.PathLike,
+    scenes: Sequence[str],
+    overwrite: bool = False,
+    on_scene: Callable[[dict], None] | None = None,
+) -> list[dict]:
     """Write ``out/{scene}.ply`` (a copy of the fused cloud) and ``out/{scene}.log`` (:func:`write_log` of
     :func:`scene_extrinsics`) for each scene. Everything is checked before anything is written; files that
     already hold the same content are left alone.
@@ -791,22 +929,39 @@ def package_submission(clouds: Mapping[str, Path], depth_root: str | os.PathLike
         why = [f"no fused SCENE.ply for {', '.join(no_cloud)}"] if no_cloud else []
         where = f"{depth_root}/{{intermediate,advanced}}/SCENE or {depth_root}/SCENE"
         why += [f"no gcmvs.test folder {where} for {', '.join(no_folder)}"] if no_folder else []
-        raise FileNotFoundError(f"{len(set(no_cloud + no_folder))} of {len(scenes)} scene(s) missing for the "
-                                f"submission: {'; '.join(why)}")
+        raise FileNotFoundError(
+            f"{len(set(no_cloud + no_folder))} of {len(scenes)} scene(s) missing for the "
+            f"submission: {'; '.join(why)}"
+        )
     plan = []
     for scene in scenes:
         ply, log = out / f"{scene}.ply", out / f"{scene}.log"
         extrinsics = scene_extrinsics(folders[scene])
-        plan.append((scene, ply, log, ply_vertex_count(clouds[scene]), len(extrinsics),
-                     _log_bytes(extrinsics, os.fspath(log))))
-    same_ply = {scene: ply.is_file() and filecmp.cmp(clouds[scene], ply, shallow=False)
-                for scene, ply, *_ in plan}
+        plan.append(
+            (
+                scene,
+                ply,
+                log,
+                ply_vertex_count(clouds[scene]),
+                len(extrinsics),
+                _log_bytes(extrinsics, os.fspath(log)),
+            )
+        )
+    same_ply = {
+        scene: ply.is_file() and filecmp.cmp(clouds[scene], ply, shallow=False) for scene, ply, *_ in plan
+    }
     same_log = {scene: log.is_file() and log.read_bytes() == text for scene, _, log, *_, text in plan}
-    conflicts = [p.name for scene, ply, log, *_ in plan
-                 for p, same in ((ply, same_ply[scene]), (log, same_log[scene])) if p.exists() and not same]
+    conflicts = [
+        p.name
+        for scene, ply, log, *_ in plan
+        for p, same in ((ply, same_ply[scene]), (log, same_log[scene]))
+        if p.exists() and not same
+    ]
     if conflicts and not overwrite:
-        raise FileExistsError(f"{out}: {', '.join(conflicts)} already exist with other content; pass "
-                              f"--overwrite to replace them")
+        raise FileExistsError(
+            f"{out}: {', '.join(conflicts)} already exist with other content; pass "
+            f"--overwrite to replace them"
+        )
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for scene, ply, log, n_points, n_views, text in plan:
@@ -814,9 +969,15 @@ def package_submission(clouds: Mapping[str, Path], depth_root: str | os.PathLike
             atomic_write(ply, clouds[scene].read_bytes())
         if not same_log[scene]:
             atomic_write(log, text)
-        rows.append({"scene": scene, "n_points": n_points, "n_views": n_views,
-                     "ply": "unchanged" if same_ply[scene] else "written",
-                     "log": "unchanged" if same_log[scene] else "written"})
+        rows.append(
+            {
+                "scene": scene,
+                "n_points": n_points,
+                "n_views": n_views,
+                "ply": "unchanged" if same_ply[scene] else "written",
+                "log": "unchanged" if same_log[scene] else "written",
+            }
+        )
         if on_scene is not None:
             on_scene(rows[-1])
     return rows

@@ -9,5 +9,14 @@
 from gcmvs.experiments.collect import CSV_HEADER, collect, read_jobs, write_outputs
 from gcmvs.experiments.tables import PAPER_TABLES, Table, TableError, load_tables, sweep_overrides
 
-__all__ = ["CSV_HEADER", "PAPER_TABLES", "Table", "TableError", "collect", "load_tables", "read_jobs",
-           "sweep_overrides", "write_outputs"]
+__all__ = [
+    "CSV_HEADER",
+    "PAPER_TABLES",
+    "Table",
+    "TableError",
+    "collect",
+    "load_tables",
+    "read_jobs",
+    "sweep_overrides",
+    "write_outputs",
+]

@@ -38,31 +38,49 @@ def _needs(tables: dict[str, Table]) -> str:
     lines = []
     for name, table in tables.items():
         lines += [f"  {name}:", *(f"    {key}=...  {what}" for key, what in needed_overrides(table).items())]
-    return ("What a run without --tiny must be given, per table (with protocol.ckpt_path=CKPT nothing is "
-            "trained: no data.root, no init_ckpt):\n\n" + "\n".join(lines))
+    return (
+        "What a run without --tiny must be given, per table (with protocol.ckpt_path=CKPT nothing is "
+        "trained: no data.root, no init_ckpt):\n\n" + "\n".join(lines)
+    )
 
 
 def _parser(tables: dict[str, Table]) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m gcmvs.experiments",
-                                     description=plain(__doc__.splitlines()[0]),
-                                     formatter_class=HelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m gcmvs.experiments",
+        description=plain(__doc__.splitlines()[0]),
+        formatter_class=HelpFormatter,
+    )
     sub = parser.add_subparsers(dest="command", required=True)
-    run = sub.add_parser("run", help="run a table's jobs (Hydra multirun), then collect them",
-                         usage="python -m gcmvs.experiments run TABLE [--tiny] [--dry-run] [--dir DIR] "
-                               "[--out OUT] [KEY=VALUE ...]",
-                         description="Run every job of a paper table, then collect the table. KEY=VALUE "
-                                     "arguments are overrides of every job, e.g. data.root=/data/dtu.",
-                         epilog=_needs(tables), formatter_class=HelpFormatter)
+    run = sub.add_parser(
+        "run",
+        help="run a table's jobs (Hydra multirun), then collect them",
+        usage="python -m gcmvs.experiments run TABLE [--tiny] [--dry-run] [--dir DIR] "
+        "[--out OUT] [KEY=VALUE ...]",
+        description="Run every job of a paper table, then collect the table. KEY=VALUE "
+        "arguments are overrides of every job, e.g. data.root=/data/dtu.",
+        epilog=_needs(tables),
+        formatter_class=HelpFormatter,
+    )
     run.add_argument("table", choices=list(tables), metavar="TABLE", help=f"one of {', '.join(tables)}")
     run.add_argument("--tiny", action="store_true", help="the CPU-sized synthetic variant (machinery only)")
-    run.add_argument("--dry-run", action="store_true",
-                     help="start nothing, write nothing: print the sweep's command and every job's command")
-    run.add_argument("--dir", type=Path, help="multirun folder (default: outputs/experiments/tiny/TABLE with "
-                                              "--tiny, else outputs/experiments/TABLE/<time>)")
+    run.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="start nothing, write nothing: print the sweep's command and every job's command",
+    )
+    run.add_argument(
+        "--dir",
+        type=Path,
+        help="multirun folder (default: outputs/experiments/tiny/TABLE with "
+        "--tiny, else outputs/experiments/TABLE/<time>)",
+    )
     run.add_argument("--out", type=Path, help="folder for TABLE.csv and TABLE.md (default: --dir)")
-    col = sub.add_parser("collect", help="gather a multirun folder into TABLE.csv and TABLE.md",
-                         description="Gather every job of a table's multirun folder.",
-                         formatter_class=HelpFormatter)
+    col = sub.add_parser(
+        "collect",
+        help="gather a multirun folder into TABLE.csv and TABLE.md",
+        description="Gather every job of a table's multirun folder.",
+        formatter_class=HelpFormatter,
+    )
     col.add_argument("table", choices=list(tables), metavar="TABLE", help=f"one of {', '.join(tables)}")
     col.add_argument("multirun_dir", type=Path, help="the folder run swept into (its --dir)")
     col.add_argument("--out", type=Path, help="folder for TABLE.csv and TABLE.md (default: MULTIRUN_DIR)")
@@ -89,9 +107,18 @@ def job_command(table: Table, sweep_dir: Path, tiny: bool, overrides: list[str])
 
 def job_commands(table: Table, sweep_dir: Path, tiny: bool, overrides: list[str]) -> list[list[str]]:
     """Job ``i`` of :func:`job_command`'s sweep as a single run into ``sweep_dir/i``, for every job."""
-    return [[sys.executable, "-m", "gcmvs.experiments.job", *_shared(table, tiny), *job,
-             f"hydra.run.dir={(sweep_dir / str(i)).resolve()}", *overrides]
-            for i, job in enumerate(sweep_overrides(table.sweep))]
+    return [
+        [
+            sys.executable,
+            "-m",
+            "gcmvs.experiments.job",
+            *_shared(table, tiny),
+            *job,
+            f"hydra.run.dir={(sweep_dir / str(i)).resolve()}",
+            *overrides,
+        ]
+        for i, job in enumerate(sweep_overrides(table.sweep))
+    ]
 
 
 def _shown(command: list[str]) -> str:
@@ -105,8 +132,14 @@ def _tiny_model(table: Table, sweep_dir: Path) -> tuple[Path, list[str] | None]:
     model = (sweep_dir / "model").resolve()
     if is_finished(model):
         return model, None
-    return model, [sys.executable, "-m", "gcmvs.train", f"+size={table.tiny_size}", *table.checkpoint,
-                   f"hydra.run.dir={model}"]
+    return model, [
+        sys.executable,
+        "-m",
+        "gcmvs.train",
+        f"+size={table.tiny_size}",
+        *table.checkpoint,
+        f"hydra.run.dir={model}",
+    ]
 
 
 def _dry_run(table: Table, tiny: bool, sweep_dir: Path, overrides: list[str], train: list[str] | None) -> int:
@@ -124,22 +157,37 @@ def _dry_run(table: Table, tiny: bool, sweep_dir: Path, overrides: list[str], tr
     return 0
 
 
-def _run(table: Table, tiny: bool, sweep_dir: Path | None, out: Path | None, overrides: list[str],
-         dry_run: bool = False) -> int:
+def _run(
+    table: Table,
+    tiny: bool,
+    sweep_dir: Path | None,
+    out: Path | None,
+    overrides: list[str],
+    dry_run: bool = False,
+) -> int:
     if sweep_dir is None:
-        sweep_dir = (Path("outputs/experiments/tiny") / table.name if tiny else
-                     Path("outputs/experiments") / table.name / time.strftime("%Y-%m-%d_%H-%M-%S"))
+        sweep_dir = (
+            Path("outputs/experiments/tiny") / table.name
+            if tiny
+            else Path("outputs/experiments") / table.name / time.strftime("%Y-%m-%d_%H-%M-%S")
+        )
     plan_path = sweep_dir / PLAN
     if plan_path.is_file():
         plan = json.loads(plan_path.read_text())
         if (plan.get("table"), plan.get("tiny")) != (table.name, tiny):
-            raise TableError(f"{sweep_dir} holds a run of {plan.get('table')} (tiny={plan.get('tiny')}); "
-                             "not mixing: choose another --dir")
-    if table.experiment is None and not tiny and not any(o.startswith("protocol.ckpt_path=")
-                                                         for o in overrides):
+            raise TableError(
+                f"{sweep_dir} holds a run of {plan.get('table')} (tiny={plan.get('tiny')}); "
+                "not mixing: choose another --dir"
+            )
+    if (
+        table.experiment is None
+        and not tiny
+        and not any(o.startswith("protocol.ckpt_path=") for o in overrides)
+    ):
         trained = f" trained with {' '.join(table.checkpoint)}" if table.checkpoint else ""
-        raise TableError(f"{table.name} trains nothing: pass protocol.ckpt_path=CKPT (the model to test"
-                         f"{trained})")
+        raise TableError(
+            f"{table.name} trains nothing: pass protocol.ckpt_path=CKPT (the model to test{trained})"
+        )
     train = None
     if table.experiment is None and tiny:
         model, train = _tiny_model(table, sweep_dir)
@@ -176,8 +224,11 @@ def main(argv: list[str] | None = None) -> None:
         if args.command == "run":
             code = _run(table, args.tiny, args.dir, args.out, overrides, args.dry_run)
             if code != 0:
-                print(f"[experiments] {table.name}: the sweep exited with status {code} (failed jobs are "
-                      "listed above)", file=sys.stderr)
+                print(
+                    f"[experiments] {table.name}: the sweep exited with status {code} (failed jobs are "
+                    "listed above)",
+                    file=sys.stderr,
+                )
             raise SystemExit(code)
         csv_path, md_path, markdown = write_outputs(table, args.multirun_dir, args.out or args.multirun_dir)
         print(markdown, end="")

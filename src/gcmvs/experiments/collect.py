@@ -23,24 +23,36 @@ from gcmvs.atomic import atomic_write
 from gcmvs.experiments.tables import Row, Table, TableError
 from gcmvs.runs import RUN_RECORD, RecordError, read_record
 
-__all__ = ["CSV_HEADER", "EVAL_RECORD", "PLAN", "JobResult", "collect", "read_jobs", "to_csv", "to_markdown",
-           "write_outputs"]
+__all__ = [
+    "CSV_HEADER",
+    "EVAL_RECORD",
+    "PLAN",
+    "JobResult",
+    "collect",
+    "read_jobs",
+    "to_csv",
+    "to_markdown",
+    "write_outputs",
+]
 
 CSV_HEADER = ("table", "row", "job", "status", "metric", "value", "paper", "unit", "better", "synthetic")
 EVAL_RECORD = "eval.json"  # each job's record, written last by gcmvs.experiments.job
 PLAN = "table.json"  # written by `run` into the multirun folder: which table, tiny or not, the command
-SYNTHETIC_WARNING = ("**Synthetic numbers.** This is the tiny CPU-sized variant: a few training steps on "
-                     "generated scenes. Its values only test the table machinery (train, test, fuse, score, "
-                     "collect); they say nothing about the method and must not be compared with the paper.")
+SYNTHETIC_WARNING = (
+    "**Synthetic numbers.** This is the tiny CPU-sized variant: a few training steps on "
+    "generated scenes. Its values only test the table machinery (train, test, fuse, score, "
+    "collect); they say nothing about the method and must not be compared with the paper."
+)
 BETTER = {"lower": "↓", "higher": "↑"}
 PEER_STATUS = "paper"  # a peer's row: the paper's numbers, no job of ours
 PROTOCOL = ("fusion", "epoch_selection")  # eval.json keys the markdown states
 SELECTION_TEXT = {
     "test": "the optimal epoch (and the values reported) is the best of every epoch's checkpoint on the DTU "
-            "test scans themselves, as the paper did: the epoch is chosen on the test set, an optimistic "
-            "protocol",
+    "test scans themselves, as the paper did: the epoch is chosen on the test set, an optimistic "
+    "protocol",
     "val": "the optimal epoch is chosen on the DTU validation scans (every epoch scored there); only that "
-           "epoch is scored on the test scans (a clean protocol, not the paper's)"}
+    "epoch is scored on the test scans (a clean protocol, not the paper's)",
+}
 
 
 @dataclass(frozen=True)
@@ -59,8 +71,11 @@ def _json(path: Path) -> dict:
     try:
         return read_record(path, strict=True)
     except RecordError as err:
-        return {"status": "failed", "error": f"{path.name} {str(err).removeprefix(f'{path}: ')}",
-                "problem": str(err)}
+        return {
+            "status": "failed",
+            "error": f"{path.name} {str(err).removeprefix(f'{path}: ')}",
+            "problem": str(err),
+        }
 
 
 def _check_overrides(folder: Path, row_override: tuple[str, ...], row: str) -> None:
@@ -71,8 +86,10 @@ def _check_overrides(folder: Path, row_override: tuple[str, ...], row: str) -> N
     have = set(OmegaConf.to_container(OmegaConf.load(path)))
     lacking = [o for o in row_override if o not in have]
     if lacking:
-        raise TableError(f"{folder}: the job's overrides ({path}) lack {', '.join(lacking)} of row {row!r}: "
-                         "is this folder a sweep of another table?")
+        raise TableError(
+            f"{folder}: the job's overrides ({path}) lack {', '.join(lacking)} of row {row!r}: "
+            "is this folder a sweep of another table?"
+        )
 
 
 def _job(folder: Path, job: int) -> JobResult:
@@ -80,19 +97,28 @@ def _job(folder: Path, job: int) -> JobResult:
         return JobResult(job, "missing", {}, f"no job folder {folder}", None)
     record, train = _json(folder / EVAL_RECORD), _json(folder / RUN_RECORD)
     if record.get("status") == "ok":
-        metrics = {k: (None if v is None or not math.isfinite(v) else float(v))
-                   for k, v in (record.get("metrics") or {}).items()}
+        metrics = {
+            k: (None if v is None or not math.isfinite(v) else float(v))
+            for k, v in (record.get("metrics") or {}).items()
+        }
         protocol = {k: record[k] for k in PROTOCOL if record.get(k) is not None}
         bad = sorted(k for k, v in metrics.items() if v is None and record["metrics"][k] is not None)
         problem = f"{folder / EVAL_RECORD}: non-finite metric(s) {', '.join(bad)}" if bad else ""
         return JobResult(job, "ok", metrics, "", record.get("synthetic"), protocol, problem)
     if record.get("status") == "failed":
         reason = record.get("error") or f"{EVAL_RECORD}: failed"
-        return JobResult(job, "failed", {}, reason, record.get("synthetic"),
-                         problem=record.get("problem", ""))
+        return JobResult(
+            job, "failed", {}, reason, record.get("synthetic"), problem=record.get("problem", "")
+        )
     if train.get("status") == "failed":
-        return JobResult(job, "failed", {}, f"training failed: {train.get('error', '')}".strip(), None,
-                         problem=train.get("problem", ""))
+        return JobResult(
+            job,
+            "failed",
+            {},
+            f"training failed: {train.get('error', '')}".strip(),
+            None,
+            problem=train.get("problem", ""),
+        )
     if (folder / "error.log").is_file():
         lines = (folder / "error.log").read_text().strip().splitlines()
         return JobResult(job, "failed", {}, lines[-1] if lines else "error.log", None)
@@ -135,11 +161,20 @@ def collect(table: Table, multirun_dir: str | Path) -> tuple[list[dict], list[Jo
     records = []
     for row, job in _row_jobs(table, jobs):
         for metric in table.metrics.values():
-            records.append({"table": table.name, "row": row.name, "job": "" if job is None else job.job,
-                            "status": PEER_STATUS if job is None else job.status, "metric": metric.name,
-                            "value": None if job is None else job.metrics.get(metric.name),
-                            "paper": row.paper[metric.name], "unit": metric.unit, "better": metric.better,
-                            "synthetic": synthetic})
+            records.append(
+                {
+                    "table": table.name,
+                    "row": row.name,
+                    "job": "" if job is None else job.job,
+                    "status": PEER_STATUS if job is None else job.status,
+                    "metric": metric.name,
+                    "value": None if job is None else job.metrics.get(metric.name),
+                    "paper": row.paper[metric.name],
+                    "unit": metric.unit,
+                    "better": metric.better,
+                    "synthetic": synthetic,
+                }
+            )
     return records, jobs, synthetic
 
 
@@ -158,13 +193,26 @@ def to_csv(records: list[dict]) -> str:
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(CSV_HEADER)
     for r in records:
-        writer.writerow([r["table"], r["row"], r["job"], r["status"], r["metric"], _cell(r["value"]),
-                         _cell(r["paper"]), r["unit"], r["better"], str(r["synthetic"]).lower()])
+        writer.writerow(
+            [
+                r["table"],
+                r["row"],
+                r["job"],
+                r["status"],
+                r["metric"],
+                _cell(r["value"]),
+                _cell(r["paper"]),
+                r["unit"],
+                r["better"],
+                str(r["synthetic"]).lower(),
+            ]
+        )
     return buf.getvalue()
 
 
-def to_markdown(table: Table, records: list[dict], jobs: list[JobResult], synthetic: bool,
-                source: str | Path) -> str:
+def to_markdown(
+    table: Table, records: list[dict], jobs: list[JobResult], synthetic: bool, source: str | Path
+) -> str:
     """Ours beside the paper's value for every metric, one line per row; then the jobs that are not ok."""
     lines = [f"# {table.name}: {table.title}", "", f"{table.numbering}. Collected from `{source}`.", ""]
     if synthetic:
@@ -197,8 +245,9 @@ def to_markdown(table: Table, records: list[dict], jobs: list[JobResult], synthe
 def _protocol_lines(jobs: list[JobResult]) -> list[str]:
     """What the ok jobs fused with and how they chose their epoch, as their eval.json says."""
     lines = []
-    fusions = sorted({json.dumps(j.protocol["fusion"], sort_keys=True)
-                      for j in jobs if "fusion" in j.protocol})
+    fusions = sorted(
+        {json.dumps(j.protocol["fusion"], sort_keys=True) for j in jobs if "fusion" in j.protocol}
+    )
     if fusions:
         lines.append("Fusion (from the jobs' eval.json): " + "; ".join(f"`{f}`" for f in fusions) + ".")
     for selection in sorted({j.protocol["epoch_selection"] for j in jobs if "epoch_selection" in j.protocol}):

@@ -47,8 +47,15 @@ from gcmvs.config import CONF_DIR, ConfigError, register_resolvers
 from gcmvs.experiments.collect import EVAL_RECORD
 from gcmvs.runs import BEST_CHECKPOINT, CHECKPOINTS, is_finished, read_record
 
-__all__ = ["EPOCH_SELECTIONS", "EVAL_RECORD", "best_epoch", "epoch_checkpoints", "main", "run_job",
-           "score_epochs"]
+__all__ = [
+    "EPOCH_SELECTIONS",
+    "EVAL_RECORD",
+    "best_epoch",
+    "epoch_checkpoints",
+    "main",
+    "run_job",
+    "score_epochs",
+]
 
 log = logging.getLogger("gcmvs.experiments.job")
 TNT_GROUPS = ("intermediate", "advanced")
@@ -97,8 +104,9 @@ def epoch_checkpoints(folder: Path) -> list[Path]:
     """
     found = sorted(p for p in folder.glob("epoch[0-9][0-9][0-9].ckpt"))
     if not found:
-        raise FileNotFoundError(f"{folder}: no epochNNN.ckpt (the training saves one per epoch: "
-                                "callbacks.epochs)")
+        raise FileNotFoundError(
+            f"{folder}: no epochNNN.ckpt (the training saves one per epoch: callbacks.epochs)"
+        )
     expected = [folder / f"epoch{e:03d}.ckpt" for e in range(len(found))]
     if found != expected:
         missing = next(p for p in expected if p not in found)
@@ -106,8 +114,12 @@ def epoch_checkpoints(folder: Path) -> list[Path]:
     return found
 
 
-def score_epochs(ckpts: list[Path], folder: Path, score: Callable[[Path, Path], dict],
-                 after: Callable[[list[dict]], None] | None = None) -> list[dict]:
+def score_epochs(
+    ckpts: list[Path],
+    folder: Path,
+    score: Callable[[Path, Path], dict],
+    after: Callable[[list[dict]], None] | None = None,
+) -> list[dict]:
     """``score(ckpt, work_dir)`` of each checkpoint, kept in ``folder/{ckpt stem}.json`` (written atomically);
     an epoch with that file is read, not scored again. ``score`` returns ``{"metrics": ..., "scenes": ...}``
     (NaN metrics when an early epoch fuses no point: :mod:`gcmvs.reconstruct`) or raises ``ValueError``
@@ -184,8 +196,9 @@ def _score_dtu(ev: dict, test_cfg: DictConfig, depth: Path, gt_root: Path, out: 
     return {k: mean[k] for k in DTU_KEYS}, rows
 
 
-def _dtu_checkpoint(ev: dict, root: Path, gt_root: Path, ckpt: Path, out: Path,
-                    scenes: list[str] | None = None) -> dict:
+def _dtu_checkpoint(
+    ev: dict, root: Path, gt_root: Path, ckpt: Path, out: Path, scenes: list[str] | None = None
+) -> dict:
     """Depth maps, fusion and DTU scores of one checkpoint into ``out``; the depth maps are removed after."""
     test_cfg = _depth_maps(ev, root, ckpt, out / "depth", scenes)
     metrics, rows = _score_dtu(ev, test_cfg, out / "depth", gt_root, out)
@@ -217,13 +230,20 @@ def _select_dtu_epoch(ev: dict, root: Path, gt_root: Path, job_dir: Path) -> tup
     else:  # a generated (tiny) set holds its validation scans beside the test ones
         folder, scenes = out / "epochs_val", list(ev["val_scenes"])
         val_root = Path(ev["val_scenes_root"] or root)
-    records = score_epochs(ckpts, folder, lambda c, o: _dtu_checkpoint(ev, val_root, gt_root, c, o, scenes),
-                           after=lambda done: _keep_best_clouds(folder, done))
+    records = score_epochs(
+        ckpts,
+        folder,
+        lambda c, o: _dtu_checkpoint(ev, val_root, gt_root, c, o, scenes),
+        after=lambda done: _keep_best_clouds(folder, done),
+    )
     best = best_epoch(records)
     if selection == "test":
         return best, records
-    chosen = {"epoch": best["epoch"], "checkpoint": best["checkpoint"],
-              **_dtu_checkpoint(ev, root, gt_root, Path(best["checkpoint"]), out)}
+    chosen = {
+        "epoch": best["epoch"],
+        "checkpoint": best["checkpoint"],
+        **_dtu_checkpoint(ev, root, gt_root, Path(best["checkpoint"]), out),
+    }
     return chosen, records
 
 
@@ -233,8 +253,14 @@ def _score_blendedmvs(depth: Path, root: Path, out: Path) -> tuple[dict, list]:
 
     scores = score_blendedmvs(depth, root)
     write_blendedmvs_scores(scores, out)
-    return ({"epe": scores["epe_intervals"], "e1": scores["e1_pct_above_1_interval"],
-             "e3": scores["e3_pct_above_3_intervals"]}, [scores])
+    return (
+        {
+            "epe": scores["epe_intervals"],
+            "e1": scores["e1_pct_above_1_interval"],
+            "e3": scores["e3_pct_above_3_intervals"],
+        },
+        [scores],
+    )
 
 
 def _synthetic_tnt_gt(spec: dict) -> dict[str, object]:
@@ -249,8 +275,9 @@ def _synthetic_tnt_gt(spec: dict) -> dict[str, object]:
     for index in range(spec["scenes"]):
         scene, _ = synthetic_scene("tnt", spec["seed"], index, spec["views"], spec["height"], spec["width"])
         rng = np.random.default_rng(index)
-        gt["/".join(scene_name("tnt", spec["seed"], index))] = sample_surface(scene, rng, spacing_mm=5.0,
-                                                                               ground_radius_mm=200.0)
+        gt["/".join(scene_name("tnt", spec["seed"], index))] = sample_surface(
+            scene, rng, spacing_mm=5.0, ground_radius_mm=200.0
+        )
     return gt
 
 
@@ -307,11 +334,15 @@ def run_job(cfg: DictConfig, job_dir: Path) -> dict:
     extra = {}
     if ev["benchmark"] == "dtu" and not ev["ckpt_path"]:
         chosen, epochs = _select_dtu_epoch(ev, Path(root), Path(gt_root), job_dir)
-        metrics, scenes, ckpt = {**chosen["metrics"], "epoch": chosen["epoch"]}, chosen["scenes"], \
-            Path(chosen["checkpoint"])
-        extra = {"epoch_selection": ev["epoch_selection"],
-                 "epochs": [{"epoch": r["epoch"], **(r["metrics"] or {"error": r.get("error")})}
-                            for r in epochs]}
+        metrics, scenes, ckpt = (
+            {**chosen["metrics"], "epoch": chosen["epoch"]},
+            chosen["scenes"],
+            Path(chosen["checkpoint"]),
+        )
+        extra = {
+            "epoch_selection": ev["epoch_selection"],
+            "epochs": [{"epoch": r["epoch"], **(r["metrics"] or {"error": r.get("error")})} for r in epochs],
+        }
     elif ev["benchmark"] == "dtu":
         scored = _dtu_checkpoint(ev, Path(root), Path(gt_root), ckpt, out)
         metrics, scenes = scored["metrics"], scored["scenes"]
@@ -323,9 +354,17 @@ def run_job(cfg: DictConfig, job_dir: Path) -> dict:
             metrics, scenes = _score_tnt(ev, test_cfg, out / "depth", out)
         else:
             raise ConfigError(f"protocol.benchmark={ev['benchmark']}: expected dtu, blendedmvs or tnt")
-    record = {"status": "ok", "benchmark": ev["benchmark"], "metrics": metrics, "scenes": scenes,
-              "checkpoint": str(ckpt), "fusion": ev["fusion"], "synthetic": bool(ev["synthetic"]),
-              "overrides": list(HydraConfig.get().overrides.task), **extra}
+    record = {
+        "status": "ok",
+        "benchmark": ev["benchmark"],
+        "metrics": metrics,
+        "scenes": scenes,
+        "checkpoint": str(ckpt),
+        "fusion": ev["fusion"],
+        "synthetic": bool(ev["synthetic"]),
+        "overrides": list(HydraConfig.get().overrides.task),
+        **extra,
+    }
     _write_record(job_dir, record)
     log.info("%s: %s", EVAL_RECORD, ", ".join(f"{k} {v:.4g}" for k, v in metrics.items()))
     return record
@@ -341,10 +380,18 @@ def main(cfg: DictConfig) -> None:
         message = str(shown).strip().splitlines()[-1] if str(shown).strip() else type(shown).__name__
         job_dir.mkdir(parents=True, exist_ok=True)
         (job_dir / "error.log").write_text("".join(traceback.format_exception(err)))
-        _write_record(job_dir, {"status": "failed", "error": f"{type(shown).__name__}: {message}",
-                                "overrides": list(HydraConfig.get().overrides.task)})
-        print(f"gcmvs.experiments.job: error: {message}\n  (traceback in {job_dir / 'error.log'})",
-              file=sys.stderr)
+        _write_record(
+            job_dir,
+            {
+                "status": "failed",
+                "error": f"{type(shown).__name__}: {message}",
+                "overrides": list(HydraConfig.get().overrides.task),
+            },
+        )
+        print(
+            f"gcmvs.experiments.job: error: {message}\n  (traceback in {job_dir / 'error.log'})",
+            file=sys.stderr,
+        )
         if HydraConfig.get().mode != RunMode.MULTIRUN:
             raise SystemExit(1) from None
         # in a sweep the job is recorded as failed (eval.json) and the sweep goes on: `gcmvs.experiments run`

@@ -51,14 +51,28 @@ Curve = list[tuple[int, float]]  # (optimiser steps taken, validation value), in
 CURVES_HEADER = ["study", "variant", "seed", "step", "metric", "value"]
 
 # The miniature setting shared by every run of both studies (sizes chosen for a shared 2-core CPU).
-MINIATURE = ["data=synthetic_blendedmvs", "data.height=32", "data.width=64", "data.num_views_net=3",
-             "gc.num_gc_views=4", "model.ndepths=[16,8,8]", "data.batch_size=1", "data.num_workers=0",
-             "monitor=val/epe_intervals", "trainer.max_epochs=-1", "trainer.check_val_every_n_epoch=null",
-             "trainer.limit_val_batches=4", "trainer.num_sanity_val_steps=0",
-             "trainer.enable_model_summary=false", "module.lr_milestones=[1000]",
-             # only the newest step checkpoint (what resuming needs): 18 runs stay small on disk
-             "callbacks.epochs=null", "callbacks.best=null", "callbacks.figures=null",
-             "callbacks.progress=null"]
+MINIATURE = [
+    "data=synthetic_blendedmvs",
+    "data.height=32",
+    "data.width=64",
+    "data.num_views_net=3",
+    "gc.num_gc_views=4",
+    "model.ndepths=[16,8,8]",
+    "data.batch_size=1",
+    "data.num_workers=0",
+    "monitor=val/epe_intervals",
+    "trainer.max_epochs=-1",
+    "trainer.check_val_every_n_epoch=null",
+    "trainer.limit_val_batches=4",
+    "trainer.num_sanity_val_steps=0",
+    "trainer.enable_model_summary=false",
+    "module.lr_milestones=[1000]",
+    # only the newest step checkpoint (what resuming needs): 18 runs stay small on disk
+    "callbacks.epochs=null",
+    "callbacks.best=null",
+    "callbacks.figures=null",
+    "callbacks.progress=null",
+]
 
 
 class StudyError(Exception):
@@ -67,26 +81,35 @@ class StudyError(Exception):
 
 @dataclass(frozen=True)
 class Study:
-    metric: str                             # what the analysis and the figure's panels are about
-    variants: dict[str, list[str]]          # name -> its `gcmvs.train` overrides
-    panels: list[tuple[str, list[str]]]     # figure panels: (metric, variants drawn in it)
-    pairs: list[tuple[str, str]] = ()       # convergence: (GC variant, no-GC variant)
+    metric: str  # what the analysis and the figure's panels are about
+    variants: dict[str, list[str]]  # name -> its `gcmvs.train` overrides
+    panels: list[tuple[str, list[str]]]  # figure panels: (metric, variants drawn in it)
+    pairs: list[tuple[str, str]] = ()  # convergence: (GC variant, no-GC variant)
 
 
 STUDIES = {
     "convergence": Study(
         metric="val/epe_intervals",
-        variants={"gcmvsnet": ["+pipeline=gcmvsnet"], "gcmvsnet_no_gc": ["+pipeline=gcmvsnet_no_gc"],
-                  "transmvsnet_b_gc": ["+pipeline=transmvsnet_b_gc"],
-                  "transmvsnet_b": ["+pipeline=transmvsnet_b"]},
-        panels=[("val/epe_intervals", ["gcmvsnet", "gcmvsnet_no_gc"]),
-                ("val/epe_intervals", ["transmvsnet_b_gc", "transmvsnet_b"])],
-        pairs=[("gcmvsnet", "gcmvsnet_no_gc"), ("transmvsnet_b_gc", "transmvsnet_b")]),
+        variants={
+            "gcmvsnet": ["+pipeline=gcmvsnet"],
+            "gcmvsnet_no_gc": ["+pipeline=gcmvsnet_no_gc"],
+            "transmvsnet_b_gc": ["+pipeline=transmvsnet_b_gc"],
+            "transmvsnet_b": ["+pipeline=transmvsnet_b"],
+        },
+        panels=[
+            ("val/epe_intervals", ["gcmvsnet", "gcmvsnet_no_gc"]),
+            ("val/epe_intervals", ["transmvsnet_b_gc", "transmvsnet_b"]),
+        ],
+        pairs=[("gcmvsnet", "gcmvsnet_no_gc"), ("transmvsnet_b_gc", "transmvsnet_b")],
+    ),
     "stability": Study(
         metric="val/loss",
-        variants={"gn_ws": ["+pipeline=gcmvsnet", "model.norm=gn_ws"],
-                  "bn": ["+pipeline=gcmvsnet", "model.norm=bn"]},
-        panels=[("val/loss", ["gn_ws", "bn"]), ("val/epe_intervals", ["gn_ws", "bn"])]),
+        variants={
+            "gn_ws": ["+pipeline=gcmvsnet", "model.norm=gn_ws"],
+            "bn": ["+pipeline=gcmvsnet", "model.norm=bn"],
+        },
+        panels=[("val/loss", ["gn_ws", "bn"]), ("val/epe_intervals", ["gn_ws", "bn"])],
+    ),
 }
 
 
@@ -107,8 +130,13 @@ def reach_ratio(gc_curve: Curve, base_curve: Curve) -> dict:
         raise ValueError("reach_ratio: empty curve")
     base_steps, target = base_curve[-1]
     steps = steps_to_reach(gc_curve, target)
-    return {"target": target, "base_steps": base_steps, "gc_steps": steps, "reached": steps is not None,
-            "ratio": None if steps is None else steps / base_steps}
+    return {
+        "target": target,
+        "base_steps": base_steps,
+        "gc_steps": steps,
+        "reached": steps is not None,
+        "ratio": None if steps is None else steps / base_steps,
+    }
 
 
 def spread(values: Sequence[float | None]) -> dict:
@@ -118,8 +146,14 @@ def spread(values: Sequence[float | None]) -> dict:
     if kept.size == 0:
         return {"n": 0, "total": len(values), "mean": None, "std": None, "min": None, "max": None}
     std = float(kept.std(ddof=1)) if kept.size > 1 else 0.0
-    return {"n": int(kept.size), "total": len(values), "mean": float(kept.mean()), "std": std,
-            "min": float(kept.min()), "max": float(kept.max())}
+    return {
+        "n": int(kept.size),
+        "total": len(values),
+        "mean": float(kept.mean()),
+        "std": std,
+        "min": float(kept.min()),
+        "max": float(kept.max()),
+    }
 
 
 def seed_band(curves: Sequence[Curve]) -> dict[str, np.ndarray]:
@@ -138,11 +172,18 @@ def seed_band(curves: Sequence[Curve]) -> dict[str, np.ndarray]:
             by_step.setdefault(step, []).append(value if math.isfinite(value) else None)
     steps = sorted(by_step)
     stats = [spread(by_step[s]) for s in steps]
-    column = {k: np.array([math.nan if st[k] is None else st[k] for st in stats], dtype=np.float64)
-              for k in ("mean", "min", "max")}
-    return {"step": np.array(steps, dtype=np.int64), "mean": column["mean"],
-            "std": np.array([st["std"] or 0.0 for st in stats], dtype=np.float64),
-            "low": column["min"], "high": column["max"], "n": np.array([st["n"] for st in stats], dtype=int)}
+    column = {
+        k: np.array([math.nan if st[k] is None else st[k] for st in stats], dtype=np.float64)
+        for k in ("mean", "min", "max")
+    }
+    return {
+        "step": np.array(steps, dtype=np.int64),
+        "mean": column["mean"],
+        "std": np.array([st["std"] or 0.0 for st in stats], dtype=np.float64),
+        "low": column["min"],
+        "high": column["max"],
+        "n": np.array([st["n"] for st in stats], dtype=int),
+    }
 
 
 def _common(band: dict[str, np.ndarray], seeds: int) -> dict[str, np.ndarray]:
@@ -161,27 +202,39 @@ def curve_spread(curves: Sequence[Curve]) -> dict:
     band = _common(seed_band(curves), len(curves))
     stds = band["std"].tolist()
     final = spread([c[-1][1] for c in curves])
-    return {"steps": len(stds), "mean_std": float(np.mean(stds)) if stds else None,
-            "max_std": max(stds) if stds else None, "final": final,
-            "final_range": None if final["n"] == 0 else final["max"] - final["min"]}
+    return {
+        "steps": len(stds),
+        "mean_std": float(np.mean(stds)) if stds else None,
+        "max_std": max(stds) if stds else None,
+        "final": final,
+        "final_range": None if final["n"] == 0 else final["max"] - final["min"],
+    }
 
 
 # --- runs and logs
 def run_overrides(study: Study, variant: str, seed: int, steps: int) -> list[str]:
     """The ``gcmvs.train`` overrides of one run: validation (and a resumable checkpoint) every ~steps/10."""
     every = max(1, steps // 10)
-    return [*MINIATURE, *study.variants[variant], f"seed={seed}", f"data.seed={seed}",
-            f"trainer.max_steps={steps}", f"trainer.val_check_interval={every}",
-            f"trainer.log_every_n_steps={every}", f"callbacks.steps.every_n_train_steps={every}",
-            f"module.warmup_iters={every}"]
+    return [
+        *MINIATURE,
+        *study.variants[variant],
+        f"seed={seed}",
+        f"data.seed={seed}",
+        f"trainer.max_steps={steps}",
+        f"trainer.val_check_interval={every}",
+        f"trainer.log_every_n_steps={every}",
+        f"callbacks.steps.every_n_train_steps={every}",
+        f"module.warmup_iters={every}",
+    ]
 
 
 def run_logs(run_dir: Path) -> list[Path]:
     """The CSV logs of a run, oldest first: those kept from before each resume (see :func:`train`), then the
     current ``csv/metrics.csv``; only the files that exist."""
     current = run_dir / CSV_LOG
-    kept = sorted(current.parent.glob("metrics.before-resume-*.csv"),
-                  key=lambda p: int(p.stem.rsplit("-", 1)[1]))
+    kept = sorted(
+        current.parent.glob("metrics.before-resume-*.csv"), key=lambda p: int(p.stem.rsplit("-", 1)[1])
+    )
     logs = [*kept, current] if current.is_file() else kept
     if not logs:
         raise StudyError(f"{current}: cannot read the training log (no such file)")
@@ -198,8 +251,11 @@ def train(run_dir: Path, overrides: list[str]) -> None:
         kept = len(list(log.parent.glob("metrics.before-resume-*.csv")))
         os.replace(log, log.with_name(f"metrics.before-resume-{kept}.csv"))
     print(f"training {run_dir}", flush=True)
-    proc = subprocess.run([sys.executable, "-m", "gcmvs.train", *overrides, f"hydra.run.dir={run_dir}"],
-                          capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "gcmvs.train", *overrides, f"hydra.run.dir={run_dir}"],
+        capture_output=True,
+        text=True,
+    )
     if proc.returncode != 0 or not is_finished(run_dir):
         tail = "\n".join((proc.stdout + proc.stderr).strip().splitlines()[-15:])
         raise StudyError(f"training in {run_dir} failed (exit {proc.returncode}):\n{tail}")
@@ -224,8 +280,9 @@ def read_curves(*csv_paths: Path) -> dict[str, Curve]:
                     try:
                         found.setdefault(key, {})[int(row["step"]) + 1] = float(text)
                     except (KeyError, TypeError, ValueError):
-                        raise StudyError(f"{csv_path}, line {line}: no integer step or a non-number "
-                                         f"{key}={text!r}") from None
+                        raise StudyError(
+                            f"{csv_path}, line {line}: no integer step or a non-number {key}={text!r}"
+                        ) from None
     if not found:
         raise StudyError(f"{csv_paths[-1]}: no validation metrics (val/...) logged")
     return {key: sorted(values.items()) for key, values in found.items()}
@@ -244,50 +301,77 @@ def curves_csv(name: str, curves: Mapping[tuple[str, int], Mapping[str, Curve]])
     return out.getvalue().encode()
 
 
-def summarise(name: str, study: Study, curves: Mapping[tuple[str, int], Mapping[str, Curve]],
-              seeds: Sequence[int], steps: int) -> dict:
+def summarise(
+    name: str,
+    study: Study,
+    curves: Mapping[tuple[str, int], Mapping[str, Curve]],
+    seeds: Sequence[int],
+    steps: int,
+) -> dict:
     """``summary.json``: settings, each variant's final values and the study's own analysis."""
+
     def of(variant: str, metric: str) -> list[Curve]:
         return [curves[(variant, s)][metric] for s in seeds]
 
-    summary = {"study": name, "metric": study.metric, "seeds": list(seeds), "steps": steps,
-               "settings": MINIATURE, "variants": {v: study.variants[v] for v in study.variants},
-               "final": {v: spread([c[-1][1] for c in of(v, study.metric)]) for v in study.variants}}
+    summary = {
+        "study": name,
+        "metric": study.metric,
+        "seeds": list(seeds),
+        "steps": steps,
+        "settings": MINIATURE,
+        "variants": {v: study.variants[v] for v in study.variants},
+        "final": {v: spread([c[-1][1] for c in of(v, study.metric)]) for v in study.variants},
+    }
     if study.pairs:
         summary["ratio_definition"] = " ".join(reach_ratio.__doc__.split("\n\n")[1].split())
         summary["pairs"] = {}
         for gc, base in study.pairs:
-            per_seed = {str(s): reach_ratio(curves[(gc, s)][study.metric], curves[(base, s)][study.metric])
-                        for s in seeds}
-            summary["pairs"][f"{gc} vs {base}"] = {"per_seed": per_seed,
-                                                   "ratio": spread([r["ratio"] for r in per_seed.values()])}
+            per_seed = {
+                str(s): reach_ratio(curves[(gc, s)][study.metric], curves[(base, s)][study.metric])
+                for s in seeds
+            }
+            summary["pairs"][f"{gc} vs {base}"] = {
+                "per_seed": per_seed,
+                "ratio": spread([r["ratio"] for r in per_seed.values()]),
+            }
     else:
-        summary["spread"] = {v: {m: curve_spread(of(v, m)) for m in sorted({p[0] for p in study.panels})}
-                             for v in study.variants}
+        summary["spread"] = {
+            v: {m: curve_spread(of(v, m)) for m in sorted({p[0] for p in study.panels})}
+            for v in study.variants
+        }
     return summary
 
 
-def _band_panel(ax, curves: Mapping[tuple[str, int], Mapping[str, Curve]], variants: Sequence[str],
-                seeds: Sequence[int], metric: str, xlabel: str) -> None:
+def _band_panel(
+    ax,
+    curves: Mapping[tuple[str, int], Mapping[str, Curve]],
+    variants: Sequence[str],
+    seeds: Sequence[int],
+    metric: str,
+    xlabel: str,
+) -> None:
     """Each variant's mean curve of ``metric`` over ``seeds`` with its min-max band, on ``ax``."""
     for variant in variants:
         band = _common(seed_band([curves[(variant, s)][metric] for s in seeds]), len(seeds))
-        line, = ax.plot(band["step"], band["mean"], marker=".", label=variant)
-        ax.fill_between(band["step"], band["low"], band["high"], color=line.get_color(), alpha=0.2,
-                        linewidth=0)
+        (line,) = ax.plot(band["step"], band["mean"], marker=".", label=variant)
+        ax.fill_between(
+            band["step"], band["low"], band["high"], color=line.get_color(), alpha=0.2, linewidth=0
+        )
     ax.set_xlabel(xlabel)
     ax.set_ylabel(metric)
     ax.grid(alpha=0.3)
     ax.legend()
 
 
-def figure(name: str, study: Study, curves: Mapping[tuple[str, int], Mapping[str, Curve]],
-           seeds: Sequence[int]) -> bytes:
+def figure(
+    name: str, study: Study, curves: Mapping[tuple[str, int], Mapping[str, Curve]], seeds: Sequence[int]
+) -> bytes:
     """One panel per (metric, variants): each variant's mean curve over seeds and the min-max band (PNG)."""
     fig = Figure(figsize=(5.0 * len(study.panels), 3.6))
     for i, (metric, variants) in enumerate(study.panels):
-        _band_panel(fig.add_subplot(1, len(study.panels), i + 1), curves, variants, seeds, metric,
-                    "training steps")
+        _band_panel(
+            fig.add_subplot(1, len(study.panels), i + 1), curves, variants, seeds, metric, "training steps"
+        )
     fig.suptitle(f"{name}: mean over seeds {list(seeds)}, band = min-max across seeds")
     fig.tight_layout()
     buf = io.BytesIO()
@@ -317,8 +401,13 @@ def run_study(name: str, seeds: Sequence[int], out: Path, steps: int) -> dict:
 # --- warm start: GC where the network is already consistent on most pixels
 # Easy scenes (gcmvs.data.synthetic.layouts.STYLES) on which the no-GC network gets within ~2 depth intervals
 # and >= 50 % consistent stage-3 pixels on this CPU; 9 scenes (8 training, 1 validation) against overfitting.
-WARMSTART = [*(o for o in MINIATURE if not o.startswith("trainer.limit_val_batches")), "data.style=easy",
-             "data.scenes=9", "trainer.limit_val_batches=8", "+pipeline=gcmvsnet"]
+WARMSTART = [
+    *(o for o in MINIATURE if not o.startswith("trainer.limit_val_batches")),
+    "data.style=easy",
+    "data.scenes=9",
+    "trainer.limit_val_batches=8",
+    "+pipeline=gcmvsnet",
+]
 #: ξp ≡ 1: exactly the loss of ``gc=off``, but the GC module still runs, so the no-GC runs log how consistent
 #: they are (``val/stage{k}/inconsistent_pct``) like the GC runs.
 NO_GC = ["gc.max_penalty=1"]
@@ -334,14 +423,24 @@ CONSISTENT = "val/stage3/consistent_pct"
 
 def _validation_every(steps: int) -> list[str]:
     every = max(1, steps // 10)
-    return [f"trainer.max_steps={steps}", f"trainer.val_check_interval={every}",
-            f"trainer.log_every_n_steps={every}", f"callbacks.steps.every_n_train_steps={every}"]
+    return [
+        f"trainer.max_steps={steps}",
+        f"trainer.val_check_interval={every}",
+        f"trainer.log_every_n_steps={every}",
+        f"callbacks.steps.every_n_train_steps={every}",
+    ]
 
 
 def pretrain_overrides(steps: int) -> list[str]:
     """The no-GC run the arms start from (seed 0, its own warm-up)."""
-    return [*WARMSTART, *NO_GC, "seed=0", "data.seed=0", *_validation_every(steps),
-            f"module.warmup_iters={max(1, steps // 10)}"]
+    return [
+        *WARMSTART,
+        *NO_GC,
+        "seed=0",
+        "data.seed=0",
+        *_validation_every(steps),
+        f"module.warmup_iters={max(1, steps // 10)}",
+    ]
 
 
 def arm_overrides(arm: str, seed: int, steps: int, warm_ckpt: Path) -> list[str]:
@@ -349,8 +448,15 @@ def arm_overrides(arm: str, seed: int, steps: int, warm_ckpt: Path) -> list[str]
 
     The two arms of a seed differ only in the GC keys of :data:`ARMS`.
     """
-    return [*WARMSTART, *ARMS[arm], f"seed={seed}", f"data.seed={seed}", f"init_ckpt={warm_ckpt.resolve()}",
-            *_validation_every(steps), f"module.warmup_iters={WARMSTART_WARMUP}"]
+    return [
+        *WARMSTART,
+        *ARMS[arm],
+        f"seed={seed}",
+        f"data.seed={seed}",
+        f"init_ckpt={warm_ckpt.resolve()}",
+        *_validation_every(steps),
+        f"module.warmup_iters={WARMSTART_WARMUP}",
+    ]
 
 
 def with_consistent(curves: Mapping[str, Curve]) -> dict[str, Curve]:
@@ -361,12 +467,19 @@ def with_consistent(curves: Mapping[str, Curve]) -> dict[str, Curve]:
     return out
 
 
-def regime_step(curves: Mapping[str, Curve], epe: float = REGIME_EPE,
-                consistent_pct: float = REGIME_CONSISTENT_PCT) -> int | None:
+def regime_step(
+    curves: Mapping[str, Curve], epe: float = REGIME_EPE, consistent_pct: float = REGIME_CONSISTENT_PCT
+) -> int | None:
     """The first validation step with EPE <= ``epe`` and consistent pairs >= ``consistent_pct`` (or None)."""
     ok = dict(curves.get(CONSISTENT, []))
-    return next((step for step, value in curves["val/epe_intervals"]
-                 if value <= epe and ok.get(step, -math.inf) >= consistent_pct), None)
+    return next(
+        (
+            step
+            for step, value in curves["val/epe_intervals"]
+            if value <= epe and ok.get(step, -math.inf) >= consistent_pct
+        ),
+        None,
+    )
 
 
 def error_histogram(err: np.ndarray, count: np.ndarray, max_penalty: float, num_views: int) -> dict:
@@ -388,9 +501,12 @@ def error_histogram(err: np.ndarray, count: np.ndarray, max_penalty: float, num_
     out = {"edges": HIST_EDGES.tolist()}
     for name, sel in (("consistent", count == 0), ("inconsistent", count > 0)):
         e = err[sel]
-        out[name] = {"counts": np.bincount(bins[sel], minlength=len(HIST_EDGES) - 1).tolist(),
-                     "pixels": int(sel.sum()), "mean_err": float(e.mean()) if e.size else None,
-                     "median_err": float(np.median(e)) if e.size else None}
+        out[name] = {
+            "counts": np.bincount(bins[sel], minlength=len(HIST_EDGES) - 1).tolist(),
+            "pixels": int(sel.sum()),
+            "mean_err": float(e.mean()) if e.size else None,
+            "median_err": float(np.median(e)) if e.size else None,
+        }
     out["consistent_pixel_pct"] = 100.0 * out["consistent"]["pixels"] / max(1, err.size)
     out["weight_share_inconsistent"] = float(xi[count > 0].sum() / xi.sum()) if err.size else None
     return out
@@ -431,8 +547,9 @@ def _validation_errors(run_dir: Path, ckpt: Path, batches: int) -> tuple[np.ndar
     return np.concatenate(errs), np.concatenate(counts), m
 
 
-def run_warmstart(seeds: Sequence[int], out: Path, pretrain_steps: int, steps: int,
-                  hist_batches: int = 8) -> dict:
+def run_warmstart(
+    seeds: Sequence[int], out: Path, pretrain_steps: int, steps: int, hist_batches: int = 8
+) -> dict:
     """Pretrain, warm-start both arms per seed; write ``curves.csv``, ``summary.json``, ``warmstart.png``."""
     pre_dir = out / "runs" / "pretrain"
     train(pre_dir, pretrain_overrides(pretrain_steps))
@@ -455,16 +572,22 @@ def run_warmstart(seeds: Sequence[int], out: Path, pretrain_steps: int, steps: i
 
     def measured(runs: Sequence[tuple[Path, Path]]) -> dict:  # (run folder, checkpoint) pooled
         got = [_validation_errors(run_dir, ckpt, hist_batches) for run_dir, ckpt in runs]
-        return error_histogram(np.concatenate([g[0] for g in got]), np.concatenate([g[1] for g in got]),
-                               GC_MAX_PENALTY, got[0][2])
+        return error_histogram(
+            np.concatenate([g[0] for g in got]),
+            np.concatenate([g[1] for g in got]),
+            GC_MAX_PENALTY,
+            got[0][2],
+        )
 
     hists = {"warm_start": measured([(pre_dir, warm)])}
     for arm in ARMS:
         arm_dirs = [out / "runs" / f"{arm}_seed{s}" for s in seeds]
         hists[arm] = measured([(d, newest_checkpoint(d)) for d in arm_dirs])
     summary = summarise_warmstart(pre_curves, curves, hists, seeds, pretrain_steps, steps)
-    summary["minutes"] = {d.name: log_minutes(d / "train.log")
-                          for d in [pre_dir, *(out / "runs" / f"{a}_seed{s}" for s in seeds for a in ARMS)]}
+    summary["minutes"] = {
+        d.name: log_minutes(d / "train.log")
+        for d in [pre_dir, *(out / "runs" / f"{a}_seed{s}" for s in seeds for a in ARMS)]
+    }
     atomic_write(out / "curves.csv", curves_csv("warmstart", {("pretrain", 0): pre_curves, **curves}))
     atomic_write(out / "summary.json", (json.dumps(summary, indent=2, allow_nan=False) + "\n").encode())
     atomic_write(out / "warmstart.png", warmstart_figure(curves, hists, seeds))
@@ -488,32 +611,51 @@ def log_minutes(log_path: Path) -> float | None:
     return (stamps[-1] - stamps[0]).total_seconds() / 60 if len(stamps) > 1 else None
 
 
-def summarise_warmstart(pre_curves: Mapping[str, Curve],
-                        curves: Mapping[tuple[str, int], Mapping[str, Curve]], hists: Mapping[str, dict],
-                        seeds: Sequence[int], pretrain_steps: int, steps: int) -> dict:
+def summarise_warmstart(
+    pre_curves: Mapping[str, Curve],
+    curves: Mapping[tuple[str, int], Mapping[str, Curve]],
+    hists: Mapping[str, dict],
+    seeds: Sequence[int],
+    pretrain_steps: int,
+    steps: int,
+) -> dict:
     """``summary.json`` of the warm-start study."""
     metric = "val/epe_intervals"
     per_seed = {str(s): reach_ratio(curves[("gc", s)][metric], curves[("no_gc", s)][metric]) for s in seeds}
     pre_final = {m: c[-1][1] for m, c in pre_curves.items() if m in (metric, CONSISTENT)}
     return {
-        "study": "warmstart", "metric": metric, "seeds": list(seeds), "steps": steps,
-        "pretrain_steps": pretrain_steps, "settings": WARMSTART, "arms": ARMS,
-        "regime": {"epe_max": REGIME_EPE, "consistent_pct_min": REGIME_CONSISTENT_PCT,
-                   "pretrain_first_step": regime_step(pre_curves), "pretrain_final": pre_final,
-                   "warm_start_in_regime": (
-                       pre_final.get(metric, math.inf) <= REGIME_EPE
-                       and pre_final.get(CONSISTENT, -math.inf) >= REGIME_CONSISTENT_PCT)},
-        "final": {arm: {m: spread([curves[(arm, s)][m][-1][1] for s in seeds]) for m in (metric, CONSISTENT)}
-                  for arm in ARMS},
+        "study": "warmstart",
+        "metric": metric,
+        "seeds": list(seeds),
+        "steps": steps,
+        "pretrain_steps": pretrain_steps,
+        "settings": WARMSTART,
+        "arms": ARMS,
+        "regime": {
+            "epe_max": REGIME_EPE,
+            "consistent_pct_min": REGIME_CONSISTENT_PCT,
+            "pretrain_first_step": regime_step(pre_curves),
+            "pretrain_final": pre_final,
+            "warm_start_in_regime": (
+                pre_final.get(metric, math.inf) <= REGIME_EPE
+                and pre_final.get(CONSISTENT, -math.inf) >= REGIME_CONSISTENT_PCT
+            ),
+        },
+        "final": {
+            arm: {m: spread([curves[(arm, s)][m][-1][1] for s in seeds]) for m in (metric, CONSISTENT)}
+            for arm in ARMS
+        },
         "ratio_definition": " ".join(reach_ratio.__doc__.split("\n\n")[1].split()),
-        "pairs": {"gc vs no_gc": {"per_seed": per_seed,
-                                  "ratio": spread([r["ratio"] for r in per_seed.values()])}},
+        "pairs": {
+            "gc vs no_gc": {"per_seed": per_seed, "ratio": spread([r["ratio"] for r in per_seed.values()])}
+        },
         "histograms": dict(hists),
     }
 
 
-def warmstart_figure(curves: Mapping[tuple[str, int], Mapping[str, Curve]], hists: Mapping[str, dict],
-                     seeds: Sequence[int]) -> bytes:
+def warmstart_figure(
+    curves: Mapping[tuple[str, int], Mapping[str, Curve]], hists: Mapping[str, dict], seeds: Sequence[int]
+) -> bytes:
     """Val EPE and consistent share per arm (mean, min-max band), and the error histograms (PNG)."""
     fig = Figure(figsize=(14.0, 3.8))
     for i, metric in enumerate(("val/epe_intervals", CONSISTENT)):
@@ -523,8 +665,13 @@ def warmstart_figure(curves: Mapping[tuple[str, int], Mapping[str, Curve]], hist
     for name, style in (("warm_start", "-"), ("gc", "--"), ("no_gc", ":")):
         for group, colour in (("consistent", "tab:green"), ("inconsistent", "tab:red")):
             total = max(1, hists[name]["consistent"]["pixels"] + hists[name]["inconsistent"]["pixels"])
-            ax.plot(centres, np.asarray(hists[name][group]["counts"]) / total, style, color=colour,
-                    label=f"{name}, {group}")
+            ax.plot(
+                centres,
+                np.asarray(hists[name][group]["counts"]) / total,
+                style,
+                color=colour,
+                label=f"{name}, {group}",
+            )
     ax.set_xscale("log")
     ax.set_xlabel("stage-3 |error| (depth intervals)")
     ax.set_ylabel("share of valid pixels")
@@ -544,45 +691,72 @@ def _report(summary: dict) -> str:
     lines = [f"{summary['study']} ({summary['metric']}, seeds {summary['seeds']}, {summary['steps']} steps)"]
     if "regime" in summary:
         r = summary["regime"]
-        lines.append(f"  pretrain ({summary['pretrain_steps']} steps): final {r['pretrain_final']}; in the "
-                     f"regime from step {r['pretrain_first_step']}")
+        lines.append(
+            f"  pretrain ({summary['pretrain_steps']} steps): final {r['pretrain_final']}; in the "
+            f"regime from step {r['pretrain_first_step']}"
+        )
     for variant, final in summary["final"].items():
         final = final.get(summary["metric"], final)
-        lines.append(f"  {variant}: final {num(final['mean'])} (min {num(final['min'])}, "
-                     f"max {num(final['max'])})")
+        lines.append(
+            f"  {variant}: final {num(final['mean'])} (min {num(final['min'])}, max {num(final['max'])})"
+        )
     for name, h in summary.get("histograms", {}).items():
-        lines.append(f"  {name}: {num(h['consistent_pixel_pct'])} % consistent pixels, mean error "
-                     f"consistent {num(h['consistent']['mean_err'])} / inconsistent "
-                     f"{num(h['inconsistent']['mean_err'])} intervals, GC weight share of inconsistent "
-                     f"pixels {num(h['weight_share_inconsistent'])}")
+        lines.append(
+            f"  {name}: {num(h['consistent_pixel_pct'])} % consistent pixels, mean error "
+            f"consistent {num(h['consistent']['mean_err'])} / inconsistent "
+            f"{num(h['inconsistent']['mean_err'])} intervals, GC weight share of inconsistent "
+            f"pixels {num(h['weight_share_inconsistent'])}"
+        )
     for pair, result in summary.get("pairs", {}).items():
-        per_seed = ", ".join(num(r["ratio"]) if r["reached"] else "not reached"
-                             for r in result["per_seed"].values())
+        per_seed = ", ".join(
+            num(r["ratio"]) if r["reached"] else "not reached" for r in result["per_seed"].values()
+        )
         r = result["ratio"]
-        lines.append(f"  {pair}: ratio {num(r['mean'])} ± {num(r['std'])} (min {num(r['min'])}, max "
-                     f"{num(r['max'])}; reached in {r['n']}/{r['total']} seeds: {per_seed})")
+        lines.append(
+            f"  {pair}: ratio {num(r['mean'])} ± {num(r['std'])} (min {num(r['min'])}, max "
+            f"{num(r['max'])}; reached in {r['n']}/{r['total']} seeds: {per_seed})"
+        )
     for variant, metrics in summary.get("spread", {}).items():
         for metric, s in metrics.items():
-            lines.append(f"  {variant} {metric}: mean across-seed std {num(s['mean_std'])}, final range "
-                         f"{num(s['final_range'])}")
+            lines.append(
+                f"  {variant} {metric}: mean across-seed std {num(s['mean_std'])}, final range "
+                f"{num(s['final_range'])}"
+            )
     return "\n".join(lines)
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m gcmvs.experiments.studies",
-                                     description=plain(__doc__.split("\n\n")[0]),
-                                     formatter_class=HelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m gcmvs.experiments.studies",
+        description=plain(__doc__.split("\n\n")[0]),
+        formatter_class=HelpFormatter,
+    )
     parser.add_argument("study", choices=sorted([*STUDIES, "warmstart"]), help="the study (module docstring)")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2],
-                        help="one run per variant and seed (initialisation and data order)")
-    parser.add_argument("--out", type=Path, default=None,
-                        help="the study's folder: runs, curves, summary, figure (default: "
-                             "outputs/studies/<study>)")
-    parser.add_argument("--steps", type=int, default=None,
-                        help="training steps per run (default 60; warmstart: per arm, default 30)")
-    parser.add_argument("--pretrain-steps", type=int, default=WARMSTART_PRETRAIN,
-                        help="warmstart: steps of the no-GC run the arms start from "
-                             f"(default {WARMSTART_PRETRAIN})")
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        default=[0, 1, 2],
+        help="one run per variant and seed (initialisation and data order)",
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="the study's folder: runs, curves, summary, figure (default: outputs/studies/<study>)",
+    )
+    parser.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="training steps per run (default 60; warmstart: per arm, default 30)",
+    )
+    parser.add_argument(
+        "--pretrain-steps",
+        type=int,
+        default=WARMSTART_PRETRAIN,
+        help=f"warmstart: steps of the no-GC run the arms start from (default {WARMSTART_PRETRAIN})",
+    )
     return parser
 
 

@@ -18,8 +18,17 @@ from omegaconf import OmegaConf
 
 from gcmvs.config import CONF_DIR, PAPER_TABLES
 
-__all__ = ["BENCHMARKS", "PAPER_TABLES", "Metric", "Row", "Table", "TableError", "load_tables",
-           "needed_overrides", "sweep_overrides"]
+__all__ = [
+    "BENCHMARKS",
+    "PAPER_TABLES",
+    "Metric",
+    "Row",
+    "Table",
+    "TableError",
+    "load_tables",
+    "needed_overrides",
+    "sweep_overrides",
+]
 
 BENCHMARKS = ("dtu", "blendedmvs", "tnt")
 _REQUIRED = re.compile(r"\$\{required:([\w.]+),([^}]*)\}")  # conf: ${required:KEY,WHAT}
@@ -103,13 +112,19 @@ def _row(node, metrics: dict[str, Metric], where: str) -> Row:
     override = () if paper_only else _strings(node, "override", where)
     paper = _need(node, "paper", where, dict)
     if set(paper) != set(metrics):
-        raise TableError(f"{where}.paper: keys {sorted(paper)} differ from the table's metrics "
-                         f"{sorted(metrics)}")
+        raise TableError(
+            f"{where}.paper: keys {sorted(paper)} differ from the table's metrics {sorted(metrics)}"
+        )
     for key, value in paper.items():
         if value is not None and (isinstance(value, bool) or not isinstance(value, int | float)):
             raise TableError(f"{where}.paper.{key}: expected a number or null, got {value!r}")
-    return Row(_need(node, "name", where, str), override,
-               {k: None if v is None else float(v) for k, v in paper.items()}, node.get("note"), paper_only)
+    return Row(
+        _need(node, "name", where, str),
+        override,
+        {k: None if v is None else float(v) for k, v in paper.items()},
+        node.get("note"),
+        paper_only,
+    )
 
 
 def _table(name: str, node, where: str) -> Table:
@@ -128,18 +143,31 @@ def _table(name: str, node, where: str) -> Table:
         raise TableError(f"{where}.rows: no job row (every row is paper_only)")
     tiny = _need(node, "tiny", where, dict)
     experiment, sweep = node.get("experiment"), node.get("sweep")
-    for key, value, group in (("experiment", experiment, "experiment"), ("sweep", sweep, "sweep"),
-                              ("protocol", node.get("protocol"), "protocol"),
-                              ("tiny.size", tiny.get("size"), "size"),
-                              ("tiny.protocol", tiny.get("protocol"), "protocol")):
+    for key, value, group in (
+        ("experiment", experiment, "experiment"),
+        ("sweep", sweep, "sweep"),
+        ("protocol", node.get("protocol"), "protocol"),
+        ("tiny.size", tiny.get("size"), "size"),
+        ("tiny.protocol", tiny.get("protocol"), "protocol"),
+    ):
         if value is not None and not (CONF_DIR / group / f"{value}.yaml").is_file():
             raise TableError(f"{where}.{key}: no config conf/{group}/{value}.yaml")
-    return Table(name, _need(node, "title", where, str), _need(node, "numbering", where, str), benchmark,
-                 experiment, sweep, _need(node, "protocol", where, str),
-                 _need(tiny, "size", f"{where}.tiny", str), _need(tiny, "protocol", f"{where}.tiny", str),
-                 metrics, parsed, tuple(node.get("notes") or ()),
-                 _strings(tiny, "overrides", f"{where}.tiny") if "overrides" in tiny else (),
-                 _strings(node, "checkpoint", where) if node.get("checkpoint") is not None else ())
+    return Table(
+        name,
+        _need(node, "title", where, str),
+        _need(node, "numbering", where, str),
+        benchmark,
+        experiment,
+        sweep,
+        _need(node, "protocol", where, str),
+        _need(tiny, "size", f"{where}.tiny", str),
+        _need(tiny, "protocol", f"{where}.tiny", str),
+        metrics,
+        parsed,
+        tuple(node.get("notes") or ()),
+        _strings(tiny, "overrides", f"{where}.tiny") if "overrides" in tiny else (),
+        _strings(node, "checkpoint", where) if node.get("checkpoint") is not None else (),
+    )
 
 
 def load_tables(path: str | os.PathLike = PAPER_TABLES) -> dict[str, Table]:
@@ -214,8 +242,14 @@ def needed_overrides(table: Table) -> dict[str, str]:
     else:
         data = None
         for path in _experiment_files(table.experiment):
-            data = next((d["override /data"] for d in _defaults(path) if isinstance(d, dict)
-                         and "override /data" in d), data)
+            data = next(
+                (
+                    d["override /data"]
+                    for d in _defaults(path)
+                    if isinstance(d, dict) and "override /data" in d
+                ),
+                data,
+            )
             needed.update(_required(path))
         if data is not None and OmegaConf.load(CONF_DIR / "data" / f"{data}.yaml").get("root", "") is None:
             needed = {"data.root": f"the training set of conf/data/{data}.yaml", **needed}

@@ -13,8 +13,29 @@ from gcmvs.fusion.ply import ply_name, write_ply
 from gcmvs.fusion.reproject import Reprojection, pixel_points, reproject, reproject_pixels, world_points
 from gcmvs.fusion.scene import METHODS, FusedCloud, SceneFiles, fuse_scene, fusion_params, scene_files
 
-__all__ = ["DYNAMIC_DEFAULTS", "FUSIBILE_DEFAULTS", "GIPUMA_DEFAULTS", "METHODS", "NORMAL_DEFAULTS",
-           "FusedCloud", "FusibileScene", "Reprojection", "SceneFiles", "dynamic_filter", "export_gipuma",
-           "fuse_scene", "fusibile_scene", "fusibile_view", "fusion_params", "gipuma_fuse",
-           "normal_filter", "pixel_points", "ply_name", "reproject", "reproject_pixels", "scene_files",
-           "world_points", "write_ply"]
+__all__ = [
+    "DYNAMIC_DEFAULTS",
+    "FUSIBILE_DEFAULTS",
+    "GIPUMA_DEFAULTS",
+    "METHODS",
+    "NORMAL_DEFAULTS",
+    "FusedCloud",
+    "FusibileScene",
+    "Reprojection",
+    "SceneFiles",
+    "dynamic_filter",
+    "export_gipuma",
+    "fuse_scene",
+    "fusibile_scene",
+    "fusibile_view",
+    "fusion_params",
+    "gipuma_fuse",
+    "normal_filter",
+    "pixel_points",
+    "ply_name",
+    "reproject",
+    "reproject_pixels",
+    "scene_files",
+    "world_points",
+    "write_ply",
+]

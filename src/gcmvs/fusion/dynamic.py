@@ -47,9 +47,16 @@ DYNAMIC_DEFAULTS = {
 }
 
 
-def dynamic_filter(rp: Reprojection, ref_depth: Tensor, confidence: Tensor, *, photo_threshold: float = 0.3,
-                   thres_view: int = 5, dist_base: float = 0.25, rel_base: float = 1 / 1300
-                   ) -> tuple[Tensor, Tensor]:
+def dynamic_filter(
+    rp: Reprojection,
+    ref_depth: Tensor,
+    confidence: Tensor,
+    *,
+    photo_threshold: float = 0.3,
+    thres_view: int = 5,
+    dist_base: float = 0.25,
+    rel_base: float = 1 / 1300,
+) -> tuple[Tensor, Tensor]:
     """Keep mask and fused depth of reference pixels (module docstring).
 
     Args:

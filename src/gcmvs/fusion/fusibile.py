@@ -99,10 +99,22 @@ __all__ = ["FUSIBILE_DEFAULTS", "FusibileScene", "fusibile_scene", "fusibile_vie
 #: ``--normal_thresh=360 --depth_min=0.001 --depth_max=100000``; ``tnt``: GC-MVSNet ``test.py``'s own
 #: defaults (0.01, 0.25, 3; its Tanks and Temples script fuses with ``dynamic`` instead).
 FUSIBILE_DEFAULTS = {
-    "dtu": {"prob_threshold": 0.0, "disp_thresh": 0.09, "num_consistent": 2, "normal_thresh": 360.0,
-            "depth_min": 0.001, "depth_max": 100000.0},
-    "tnt": {"prob_threshold": 0.01, "disp_thresh": 0.25, "num_consistent": 3, "normal_thresh": 360.0,
-            "depth_min": 0.001, "depth_max": 100000.0},
+    "dtu": {
+        "prob_threshold": 0.0,
+        "disp_thresh": 0.09,
+        "num_consistent": 2,
+        "normal_thresh": 360.0,
+        "depth_min": 0.001,
+        "depth_max": 100000.0,
+    },
+    "tnt": {
+        "prob_threshold": 0.01,
+        "disp_thresh": 0.25,
+        "num_consistent": 3,
+        "normal_thresh": 360.0,
+        "depth_min": 0.001,
+        "depth_max": 100000.0,
+    },
 }
 
 
@@ -163,20 +175,35 @@ def lookup_texture(maps: Tensor) -> Tensor:
     return out
 
 
-def fusibile_scene(depths: Tensor, confidences: Tensor, images: Tensor, K: Tensor, E: Tensor, *,
-                   prob_threshold: float, normal_thresh: float) -> FusibileScene:
+def fusibile_scene(
+    depths: Tensor,
+    confidences: Tensor,
+    images: Tensor,
+    K: Tensor,
+    E: Tensor,
+    *,
+    prob_threshold: float,
+    normal_thresh: float,
+) -> FusibileScene:
     """:class:`FusibileScene` of ``[V, H, W]`` depths and confidences and ``[V, H, W, 3]`` uint8 images, on
     the depths' device and in their dtype; depths probability-filtered, normal threshold in degrees."""
     if min(depths.shape[1:]) < 2:
-        raise ValueError(f"fusibile fusion: depth maps must be at least 2×2 pixels, got "
-                         f"{depths.shape[1]}×{depths.shape[2]}")
+        raise ValueError(
+            f"fusibile fusion: depth maps must be at least 2×2 pixels, got "
+            f"{depths.shape[1]}×{depths.shape[2]}"
+        )
     dev, dtype = depths.device, depths.dtype
     depth = prob_filter(depths, confidences.to(dev, dtype), prob_threshold)[:, None]
     thresh = math.radians(normal_thresh)
     active = thresh <= math.pi  # acos <= 180°: a larger threshold passes everything
     maps = torch.cat((depth, (depth > 0).to(dtype)), 1) if active else depth
-    return FusibileScene(lookup_texture(maps), images.to(dev), K.to(dev, torch.float64),
-                         E.to(dev, torch.float64), math.cos(thresh) if active else None)
+    return FusibileScene(
+        lookup_texture(maps),
+        images.to(dev),
+        K.to(dev, torch.float64),
+        E.to(dev, torch.float64),
+        math.cos(thresh) if active else None,
+    )
 
 
 class _ViewConstants(NamedTuple):
@@ -215,8 +242,9 @@ def _view_constants(scene: FusibileScene, ref: int, disp_thresh: float) -> _View
     to_texture = torch.eye(3, dtype=K.dtype, device=K.device)
     to_texture[:2, 2] = 1  # texture pixel u + 1
     to_texture = to_texture @ K
-    project = torch.cat((to_texture @ ref_to_src[:, :3, :3] @ lift_ref, to_texture @ ref_to_src[:, :3, 3:]),
-                        -1)  # [V, 3, 4]
+    project = torch.cat(
+        (to_texture @ ref_to_src[:, :3, :3] @ lift_ref, to_texture @ ref_to_src[:, :3, 3:]), -1
+    )  # [V, 3, 4]
     project = torch.cat((project[:, :2].reshape(2 * v, 4), project[:, 2]))
     own = torch.cat((cam_to_world[ref, :3, :3] @ lift_ref, centres[ref, :, None]), -1)  # X = C + d·(K R)⁻¹ p
     own = torch.cat((own, own.new_zeros(1, 4)))
@@ -225,16 +253,30 @@ def _view_constants(scene: FusibileScene, ref: int, disp_thresh: float) -> _View
     disp[ref] = -1
     lift = cam_to_world[:, :3, :3] @ torch.linalg.inv(K)  # [V, 3, 3] = (K R)⁻¹
     # columns as the rows of _fuse_band's rays: ⌊u + 1⌋ and ⌊v + 1⌋ of each view, 1 of each view, consistency
-    lift = torch.cat((lift[:, :, :2].permute(1, 0, 2).reshape(3, 2 * v),
-                      (lift[:, :, 2] - lift[:, :, :2].sum(2)).T, centres.T), 1)
+    lift = torch.cat(
+        (
+            lift[:, :, :2].permute(1, 0, 2).reshape(3, 2 * v),
+            (lift[:, :, 2] - lift[:, :, :2].sum(2)).T,
+            centres.T,
+        ),
+        1,
+    )
     lift = torch.cat((lift, torch.cat((lift.new_zeros(3 * v), lift.new_ones(v)))[None]))
     dtype = scene.textures.dtype
     to_grid = tuple(torch.tensor(2 / (size + 2), dtype=dtype, device=K.device) for size in (w, h))
     return _ViewConstants(project.to(dtype), own.to(dtype), disp[:, None].to(dtype), lift.to(dtype), to_grid)
 
 
-def _fuse_band(scene: FusibileScene, c: _ViewConstants, x: Tensor, y: Tensor, d: Tensor, work: Tensor, *,
-               num_consistent: int) -> tuple[Tensor, Tensor]:
+def _fuse_band(
+    scene: FusibileScene,
+    c: _ViewConstants,
+    x: Tensor,
+    y: Tensor,
+    d: Tensor,
+    work: Tensor,
+    *,
+    num_consistent: int,
+) -> tuple[Tensor, Tensor]:
     """The pixels of a band of reference pixels that give a point, and their points.
 
     Args:
@@ -284,9 +326,16 @@ def _tile_order(h: int, w: int, device: torch.device) -> Tensor:
     return ids[ids >= 0]
 
 
-def fusibile_view(scene: FusibileScene, ref: int, *, disp_thresh: float = 0.09, num_consistent: int = 2,
-                  depth_min: float = 0.001, depth_max: float = 100000.0, band: int = 2**17
-                  ) -> tuple[Tensor, Tensor, Tensor]:
+def fusibile_view(
+    scene: FusibileScene,
+    ref: int,
+    *,
+    disp_thresh: float = 0.09,
+    num_consistent: int = 2,
+    depth_min: float = 0.001,
+    depth_max: float = 100000.0,
+    band: int = 2**17,
+) -> tuple[Tensor, Tensor, Tensor]:
     """The points of one reference view (module docstring).
 
     Args:
@@ -311,9 +360,17 @@ def fusibile_view(scene: FusibileScene, ref: int, *, disp_thresh: float = 0.09, 
     ds = depth.index_select(0, index)
     step = min(max(1, band // len(c.disp)), len(index))
     work = depth.new_empty(7 * len(c.disp) * step)
-    keep, points = zip(*(_fuse_band(scene, c, x, y, d, work, num_consistent=num_consistent)
-                         for x, y, d in zip(xs.split(step), ys.split(step), ds.split(step), strict=True)),
-                       strict=True) if len(index) else ((), ())
+    keep, points = (
+        zip(
+            *(
+                _fuse_band(scene, c, x, y, d, work, num_consistent=num_consistent)
+                for x, y, d in zip(xs.split(step), ys.split(step), ds.split(step), strict=True)
+            ),
+            strict=True,
+        )
+        if len(index)
+        else ((), ())
+    )
     if not keep:
         return index, depth.new_empty((0, 3)), scene.images.new_empty((0, 3))
     keep, points = torch.cat(keep), torch.cat(points, 1)

@@ -32,8 +32,16 @@ from gcmvs.data.errors import MVSFormatError
 from gcmvs.data.io import read_cam, read_depth, read_pfm
 from gcmvs.fusion.scene import SceneFiles, scene_files
 
-__all__ = ["FUSIBILE_ENV", "GIPUMA_DEFAULTS", "dmb_bytes", "export_gipuma", "fusibile_command", "gipuma_fuse",
-           "projection_text", "resolve_fusibile"]
+__all__ = [
+    "FUSIBILE_ENV",
+    "GIPUMA_DEFAULTS",
+    "dmb_bytes",
+    "export_gipuma",
+    "fusibile_command",
+    "gipuma_fuse",
+    "projection_text",
+    "resolve_fusibile",
+]
 
 #: GC-MVSNet ``test_dtu.sh``: no probability filtering, disparity threshold 0.09 px, 2 consistent views.
 GIPUMA_DEFAULTS = {"prob_threshold": 0.0, "disp_thresh": 0.09, "num_consistent": 2}
@@ -102,9 +110,11 @@ def resolve_fusibile(executable: str | os.PathLike | None) -> Path:
     """
     chosen = executable if executable is not None else os.environ.get(FUSIBILE_ENV)
     if not chosen:
-        raise FileNotFoundError(f"gipuma fusion needs the fusibile executable (CUDA; build YoYo000/fusibile, "
-                                f"gcmvs does not ship it): pass its path (--fusibile PATH) or set "
-                                f"{FUSIBILE_ENV}")
+        raise FileNotFoundError(
+            f"gipuma fusion needs the fusibile executable (CUDA; build YoYo000/fusibile, "
+            f"gcmvs does not ship it): pass its path (--fusibile PATH) or set "
+            f"{FUSIBILE_ENV}"
+        )
     path = Path(chosen)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: fusibile executable not found")
@@ -113,19 +123,41 @@ def resolve_fusibile(executable: str | os.PathLike | None) -> Path:
     return path
 
 
-def fusibile_command(executable: str | os.PathLike, work_dir: str | os.PathLike, *, disp_thresh: float = 0.09,
-                     num_consistent: int = 2) -> list[str]:
+def fusibile_command(
+    executable: str | os.PathLike,
+    work_dir: str | os.PathLike,
+    *,
+    disp_thresh: float = 0.09,
+    num_consistent: int = 2,
+) -> list[str]:
     """The reference's fusibile call (module docstring, step 3); folders end with a separator as there."""
     work = os.path.join(os.fspath(work_dir), "")
-    return [os.fspath(executable), "-input_folder", work, "-p_folder", os.path.join(work, "cams", ""),
-            "-images_folder", os.path.join(work, "images", ""), "--depth_min=0.001", "--depth_max=100000",
-            "--normal_thresh=360", f"--disp_thresh={disp_thresh}", f"--num_consistent={int(num_consistent)}"]
+    return [
+        os.fspath(executable),
+        "-input_folder",
+        work,
+        "-p_folder",
+        os.path.join(work, "cams", ""),
+        "-images_folder",
+        os.path.join(work, "images", ""),
+        "--depth_min=0.001",
+        "--depth_max=100000",
+        "--normal_thresh=360",
+        f"--disp_thresh={disp_thresh}",
+        f"--num_consistent={int(num_consistent)}",
+    ]
 
 
-def gipuma_fuse(folder: str | os.PathLike, out: str | os.PathLike, *,
-                fusibile: str | os.PathLike | None = None, prob_threshold: float = 0.0,
-                disp_thresh: float = 0.09, num_consistent: int = 2,
-                work_dir: str | os.PathLike | None = None) -> Path:
+def gipuma_fuse(
+    folder: str | os.PathLike,
+    out: str | os.PathLike,
+    *,
+    fusibile: str | os.PathLike | None = None,
+    prob_threshold: float = 0.0,
+    disp_thresh: float = 0.09,
+    num_consistent: int = 2,
+    work_dir: str | os.PathLike | None = None,
+) -> Path:
     """Fuse a scene with fusibile (module docstring); defaults are GC-MVSNet's DTU settings.
 
     Args:
@@ -141,8 +173,11 @@ def gipuma_fuse(folder: str | os.PathLike, out: str | os.PathLike, *,
     """
     executable = resolve_fusibile(fusibile)
     files = scene_files(folder)
-    work = export_gipuma(files, work_dir if work_dir is not None else files.folder / "points_mvsnet",
-                         prob_threshold=prob_threshold)
+    work = export_gipuma(
+        files,
+        work_dir if work_dir is not None else files.folder / "points_mvsnet",
+        prob_threshold=prob_threshold,
+    )
     cmd = fusibile_command(executable, work, disp_thresh=disp_thresh, num_consistent=num_consistent)
     proc = subprocess.run(cmd, capture_output=True, text=True)
     tail = (proc.stdout + proc.stderr)[-2000:]
@@ -150,8 +185,10 @@ def gipuma_fuse(folder: str | os.PathLike, out: str | os.PathLike, *,
         raise RuntimeError(f"{executable} failed with exit status {proc.returncode}:\n{tail}")
     results = sorted(work.glob("consistencyCheck-*/final3d_model.ply"), key=lambda p: p.stat().st_mtime)
     if not results:
-        raise RuntimeError(f"{executable} wrote no {work}/consistencyCheck-*/final3d_model.ply (a fusibile "
-                           f"built for another GPU architecture reports 0 points):\n{tail}")
+        raise RuntimeError(
+            f"{executable} wrote no {work}/consistencyCheck-*/final3d_model.ply (a fusibile "
+            f"built for another GPU architecture reports 0 points):\n{tail}"
+        )
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     shutil.move(results[-1], out)

@@ -31,9 +31,16 @@ def count_true(mask: Tensor) -> Tensor:
     return mask.view(torch.uint8).sum(1, dtype=torch.uint8).to(torch.int16)
 
 
-def normal_filter(rp: Reprojection, ref_depth: Tensor, confidence: Tensor, *, conf: float = 0.03,
-                  thres_view: int = 5, pixel_thresh: float = 1.0, rel_thresh: float = 0.01
-                  ) -> tuple[Tensor, Tensor]:
+def normal_filter(
+    rp: Reprojection,
+    ref_depth: Tensor,
+    confidence: Tensor,
+    *,
+    conf: float = 0.03,
+    thres_view: int = 5,
+    pixel_thresh: float = 1.0,
+    rel_thresh: float = 0.01,
+) -> tuple[Tensor, Tensor]:
     """Keep mask and fused depth of reference pixels.
 
     Args:

@@ -14,8 +14,9 @@ from gcmvs.atomic import atomic_path
 __all__ = ["PLY_VERTEX", "ply_name", "write_ply"]
 
 #: One vertex, packed (15 bytes), little-endian.
-PLY_VERTEX = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"),
-                       ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+PLY_VERTEX = np.dtype(
+    [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")]
+)
 _PLY_TYPES = {"<f4": "float", "|u1": "uchar"}
 _CHUNK = 2**20  # vertices packed and written at a time
 
@@ -30,8 +31,10 @@ def write_ply(path: str | os.PathLike, points: np.ndarray, colours: np.ndarray) 
     """
     points, colours = np.asarray(points), np.asarray(colours)
     if points.ndim != 2 or points.shape[1] != 3 or colours.shape != points.shape:
-        raise ValueError(f"{os.fspath(path)}: need [P, 3] points and [P, 3] colours, got {points.shape} and "
-                         f"{colours.shape}")
+        raise ValueError(
+            f"{os.fspath(path)}: need [P, 3] points and [P, 3] colours, got {points.shape} and "
+            f"{colours.shape}"
+        )
     if colours.dtype != np.uint8:
         raise ValueError(f"{os.fspath(path)}: colours must be uint8, got {colours.dtype}")
     properties = "".join(f"property {_PLY_TYPES[PLY_VERTEX[n].str]} {n}\n" for n in PLY_VERTEX.names)

@@ -51,23 +51,38 @@ class Reprojection(NamedTuple):
 
 def _check(ref_depth, ref_K, ref_E, src_depths, src_K, src_E) -> None:
     if ref_depth.ndim != 3 or src_depths.ndim != 4:
-        raise ValueError(f"reproject: ref_depth must be [B, H, W] and src_depths [B, S, H, W], got "
-                         f"{list(ref_depth.shape)} and {list(src_depths.shape)}")
+        raise ValueError(
+            f"reproject: ref_depth must be [B, H, W] and src_depths [B, S, H, W], got "
+            f"{list(ref_depth.shape)} and {list(src_depths.shape)}"
+        )
     b, s = ref_depth.shape[0], src_depths.shape[1]
-    want = {"ref_K": (ref_K, (b, 3, 3)), "ref_E": (ref_E, (b, 4, 4)),
-            "src_depths": (src_depths, (b, s, *ref_depth.shape[1:])), "src_K": (src_K, (b, s, 3, 3)),
-            "src_E": (src_E, (b, s, 4, 4))}
+    want = {
+        "ref_K": (ref_K, (b, 3, 3)),
+        "ref_E": (ref_E, (b, 4, 4)),
+        "src_depths": (src_depths, (b, s, *ref_depth.shape[1:])),
+        "src_K": (src_K, (b, s, 3, 3)),
+        "src_E": (src_E, (b, s, 4, 4)),
+    }
     for name, (t, shape) in want.items():
         if tuple(t.shape) != shape:
             raise ValueError(f"reproject: {name} must have shape {list(shape)}, got {list(t.shape)}")
     if min(ref_depth.shape[1:]) < 2:
-        raise ValueError(f"reproject: depth maps must be at least 2×2 pixels, got "
-                         f"{list(ref_depth.shape[1:])}")
+        raise ValueError(
+            f"reproject: depth maps must be at least 2×2 pixels, got {list(ref_depth.shape[1:])}"
+        )
 
 
 @torch.no_grad()
-def reproject(ref_depth: Tensor, ref_K: Tensor, ref_E: Tensor, src_depths: Tensor, src_K: Tensor,
-              src_E: Tensor, *, rows: tuple[int, int] | None = None) -> Reprojection:
+def reproject(
+    ref_depth: Tensor,
+    ref_K: Tensor,
+    ref_E: Tensor,
+    src_depths: Tensor,
+    src_K: Tensor,
+    src_E: Tensor,
+    *,
+    rows: tuple[int, int] | None = None,
+) -> Reprojection:
     """Reproject every reference pixel through every source view at once (module docstring).
 
     Args:
@@ -92,8 +107,15 @@ def reproject(ref_depth: Tensor, ref_K: Tensor, ref_E: Tensor, src_depths: Tenso
 
 
 @torch.no_grad()
-def reproject_pixels(ref_depth: Tensor, index: Tensor, ref_K: Tensor, ref_E: Tensor, src_depths: Tensor,
-                     src_K: Tensor, src_E: Tensor) -> Reprojection:
+def reproject_pixels(
+    ref_depth: Tensor,
+    index: Tensor,
+    ref_K: Tensor,
+    ref_E: Tensor,
+    src_depths: Tensor,
+    src_K: Tensor,
+    src_E: Tensor,
+) -> Reprojection:
     """:func:`reproject` of the reference pixels ``index`` only (fusion skips the pixels it cannot keep).
 
     Args:
@@ -108,8 +130,10 @@ def reproject_pixels(ref_depth: Tensor, index: Tensor, ref_K: Tensor, ref_E: Ten
     b, h, w = ref_depth.shape
     s, n = src_depths.shape[1], len(index)
     if index.ndim != 1 or (n and not 0 <= int(index.min()) <= int(index.max()) < h * w):
-        raise ValueError(f"reproject_pixels: index must be [n] pixel indices in [0, {h * w}), "
-                         f"got shape {list(index.shape)}")
+        raise ValueError(
+            f"reproject_pixels: index must be [n] pixel indices in [0, {h * w}), "
+            f"got shape {list(index.shape)}"
+        )
     dtype = torch.promote_types(ref_depth.dtype, torch.float32)
     dev = ref_depth.device
     if s == 0:
@@ -124,8 +148,17 @@ def reproject_pixels(ref_depth: Tensor, index: Tensor, ref_K: Tensor, ref_E: Ten
     to_grid[0, 0], to_grid[1, 1] = 2 / (w - 1), 2 / (h - 1)
     to_grid[:2, 2] = -1
     # [d·x, d·y, d, 1] ↦ [z·gx, z·gy, z]: (gx, gy) the grid_sample coordinate of (u, v), z the source depth.
-    fwd = torch.cat((to_grid @ K_src @ ref_to_src[..., :3, :3] @ torch.linalg.inv(K_ref)[:, None],
-                     to_grid @ K_src @ ref_to_src[..., :3, 3:]), dim=-1).to(dtype).reshape(b, 3 * s, 4)
+    fwd = (
+        torch.cat(
+            (
+                to_grid @ K_src @ ref_to_src[..., :3, :3] @ torch.linalg.inv(K_ref)[:, None],
+                to_grid @ K_src @ ref_to_src[..., :3, 3:],
+            ),
+            dim=-1,
+        )
+        .to(dtype)
+        .reshape(b, 3 * s, 4)
+    )
     centre = (K_ref[:, None] @ torch.linalg.inv(ref_to_src)[..., :3, 3:]).to(dtype)  # c = K_ref·C, [B,S,3,1]
 
     d = ref_depth.reshape(b, h * w)[:, index].to(dtype).reshape(b, 1, n)
@@ -136,8 +169,9 @@ def reproject_pixels(ref_depth: Tensor, index: Tensor, ref_K: Tensor, ref_E: Ten
     inv_z = F.threshold(q[:, :, 2], MIN_SRC_DEPTH, float("inf")).reciprocal_()
     grid = (q[:, :, :2] * inv_z.unsqueeze(2)).transpose(2, 3).reshape(b * s, 1, n, 2)
     del q
-    sampled = F.grid_sample(src_depths.to(dtype).reshape(b * s, 1, h, w), grid, "bilinear", "zeros",
-                            align_corners=True).reshape(b, s, n)
+    sampled = F.grid_sample(
+        src_depths.to(dtype).reshape(b * s, 1, h, w), grid, "bilinear", "zeros", align_corners=True
+    ).reshape(b, s, n)
     del grid
     shrink = torch.addcmul(torch.ones((), dtype=dtype, device=dev), sampled, inv_z, value=-1)  # s = 1 − λ
     del sampled, inv_z

@@ -82,8 +82,10 @@ class SceneFiles:
         for v in self.views:
             for path in (self.confidence(v), self.image(v)):
                 if not path.is_file():
-                    raise FileNotFoundError(f"{path}: missing; {method} fusion needs every view of "
-                                            f"{self.folder / 'pair.txt'} with its confidence and image")
+                    raise FileNotFoundError(
+                        f"{path}: missing; {method} fusion needs every view of "
+                        f"{self.folder / 'pair.txt'} with its confidence and image"
+                    )
 
 
 def scene_files(folder: PathLike) -> SceneFiles:
@@ -118,9 +120,12 @@ def scene_files(folder: PathLike) -> SceneFiles:
 
 def _check_size(path: Path, shape: tuple[int, ...], want: tuple[int, int], what: str) -> None:
     if tuple(shape[:2]) != want:
-        raise MVSFormatError.at(path, f"{what} is {shape[1]}x{shape[0]}, but the scene's depth maps are "
-                                      f"{want[1]}x{want[0]} (width x height); all maps and images of a scene "
-                                      f"must share the network-input size")
+        raise MVSFormatError.at(
+            path,
+            f"{what} is {shape[1]}x{shape[0]}, but the scene's depth maps are "
+            f"{want[1]}x{want[0]} (width x height); all maps and images of a scene "
+            f"must share the network-input size",
+        )
 
 
 def _read_confidence(path: Path, size: tuple[int, int]) -> np.ndarray:
@@ -177,23 +182,28 @@ def fusion_params(method: str, **params) -> tuple[Callable, dict]:
         filt, defaults = normal_filter, dict(NORMAL_DEFAULTS)
     elif method in ("dynamic", "fusibile"):
         dataset = params.pop("dataset", "dtu")
-        filt, per_dataset = ((dynamic_filter, DYNAMIC_DEFAULTS) if method == "dynamic" else
-                             (fusibile_view, FUSIBILE_DEFAULTS))
+        filt, per_dataset = (
+            (dynamic_filter, DYNAMIC_DEFAULTS) if method == "dynamic" else (fusibile_view, FUSIBILE_DEFAULTS)
+        )
         if dataset not in per_dataset:
-            raise ValueError(f"{method} fusion: unknown dataset {dataset!r}; expected one of "
-                             f"{', '.join(per_dataset)}")
+            raise ValueError(
+                f"{method} fusion: unknown dataset {dataset!r}; expected one of {', '.join(per_dataset)}"
+            )
         defaults = dict(per_dataset[dataset])
     else:
-        raise ValueError(f"unknown fusion method {method!r}; expected one of {', '.join(METHODS)} "
-                         f"(gipuma: gcmvs.fusion.gipuma.gipuma_fuse)")
+        raise ValueError(
+            f"unknown fusion method {method!r}; expected one of {', '.join(METHODS)} "
+            f"(gipuma: gcmvs.fusion.gipuma.gipuma_fuse)"
+        )
     if filt is fusibile_view:  # its thresholds, and the probability filter applied before it
         accepted = list(defaults)
     else:
         accepted = [p.name for p in inspect.signature(filt).parameters.values() if p.kind == p.KEYWORD_ONLY]
     unknown = sorted(set(params) - set(accepted))
     if unknown:
-        raise TypeError(f"{method} fusion: unknown parameter(s) {', '.join(unknown)}; accepted: "
-                        f"{', '.join(accepted)}")
+        raise TypeError(
+            f"{method} fusion: unknown parameter(s) {', '.join(unknown)}; accepted: {', '.join(accepted)}"
+        )
     return filt, {**defaults, **params}
 
 
@@ -213,8 +223,9 @@ class _Scene:
     depths: torch.Tensor
 
 
-def _fuse_view(scene: _Scene, ref: int, filt: Callable, kwargs: dict, band: int | None
-               ) -> tuple[np.ndarray, np.ndarray]:
+def _fuse_view(
+    scene: _Scene, ref: int, filt: Callable, kwargs: dict, band: int | None
+) -> tuple[np.ndarray, np.ndarray]:
     """Points ``[P, 3]`` float32 and colours ``[P, 3]`` uint8 of one reference view.
 
     Only the pixels with depth and above the photometric threshold are reprojected (the filters keep no
@@ -275,8 +286,9 @@ def _cloud(refs: list[int], results: Iterable[tuple[np.ndarray, np.ndarray]], ca
     return FusedCloud(points[:n], colours[:n], kept)
 
 
-def _fuse_fusibile(files: SceneFiles, dev: torch.device, dtype: torch.dtype, kwargs: dict,
-                   progress: bool) -> FusedCloud:
+def _fuse_fusibile(
+    files: SceneFiles, dev: torch.device, dtype: torch.dtype, kwargs: dict, progress: bool
+) -> FusedCloud:
     """Fusibile fusion of a scene (:mod:`gcmvs.fusion.fusibile`): every view read and held on the device
     (depth, confidence, cameras and image: ``V·H·W·(1 + 3)`` values of ``dtype``), then each fused against
     all the others."""
@@ -294,12 +306,15 @@ def _fuse_fusibile(files: SceneFiles, dev: torch.device, dtype: torch.dtype, kwa
         images[i] = _read_image(files.image(v), size)
     cams = [read_cam(files.cam(v)) for v in views]
     kwargs = dict(kwargs)
-    scene = fusibile_scene(torch.from_numpy(depths).to(dev, dtype),
-                           torch.from_numpy(confidences), torch.from_numpy(images),
-                           torch.from_numpy(np.stack([c.intrinsic for c in cams])),
-                           torch.from_numpy(np.stack([c.extrinsic for c in cams])),
-                           prob_threshold=kwargs.pop("prob_threshold"),
-                           normal_thresh=kwargs.pop("normal_thresh"))
+    scene = fusibile_scene(
+        torch.from_numpy(depths).to(dev, dtype),
+        torch.from_numpy(confidences),
+        torch.from_numpy(images),
+        torch.from_numpy(np.stack([c.intrinsic for c in cams])),
+        torch.from_numpy(np.stack([c.extrinsic for c in cams])),
+        prob_threshold=kwargs.pop("prob_threshold"),
+        normal_thresh=kwargs.pop("normal_thresh"),
+    )
     del depths, confidences, images, first
     cpu = dev.type == "cpu"
     band = _FUSIBILE_BAND["cpu" if cpu else "cuda"]
@@ -312,8 +327,15 @@ def _fuse_fusibile(files: SceneFiles, dev: torch.device, dtype: torch.dtype, kwa
     return _cloud(views, results, len(views) * size[0] * size[1])
 
 
-def fuse_scene(folder: PathLike, method: str = "normal", device: torch.device | str | None = None, *,
-               dtype: torch.dtype = torch.float32, progress: bool = True, **params) -> FusedCloud:
+def fuse_scene(
+    folder: PathLike,
+    method: str = "normal",
+    device: torch.device | str | None = None,
+    *,
+    dtype: torch.dtype = torch.float32,
+    progress: bool = True,
+    **params,
+) -> FusedCloud:
     """Fuse one scene's depth maps into a point cloud.
 
     Args:
@@ -342,10 +364,13 @@ def fuse_scene(folder: PathLike, method: str = "normal", device: torch.device | 
     maps = [read_depth(files.depth(v)) for v in views]
     for v, m in zip(views, maps, strict=True):
         _check_size(files.depth(v), m.shape, maps[0].shape, "the depth map")
-    scene = _Scene(files, {v: i for i, v in enumerate(views)},
-                   torch.from_numpy(np.stack([c.intrinsic for c in cams])).to(dev),  # float64
-                   torch.from_numpy(np.stack([c.extrinsic for c in cams])).to(dev),
-                   torch.from_numpy(np.stack(maps)).to(dev, dtype))
+    scene = _Scene(
+        files,
+        {v: i for i, v in enumerate(views)},
+        torch.from_numpy(np.stack([c.intrinsic for c in cams])).to(dev),  # float64
+        torch.from_numpy(np.stack([c.extrinsic for c in cams])).to(dev),
+        torch.from_numpy(np.stack(maps)).to(dev, dtype),
+    )
     del maps
 
     refs = list(files.pairs)

@@ -6,5 +6,11 @@ from gcmvs.lit.callbacks import DepthFigureCallback, RunRecord, depth_figure
 from gcmvs.lit.module import MVSModule, NonFiniteLossError
 from gcmvs.lit.pointcloud import PointCloudMetrics
 
-__all__ = ["DepthFigureCallback", "MVSModule", "NonFiniteLossError", "PointCloudMetrics", "RunRecord",
-           "depth_figure"]
+__all__ = [
+    "DepthFigureCallback",
+    "MVSModule",
+    "NonFiniteLossError",
+    "PointCloudMetrics",
+    "RunRecord",
+    "depth_figure",
+]

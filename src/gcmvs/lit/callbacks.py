@@ -45,8 +45,9 @@ class RunRecord(L.Callback):
         run_info: static facts stored under ``"run"`` (overrides, commit, parameter counts).
     """
 
-    def __init__(self, path: str | os.PathLike, monitor: str, mode: str = "min",
-                 run_info: Mapping | None = None) -> None:
+    def __init__(
+        self, path: str | os.PathLike, monitor: str, mode: str = "min", run_info: Mapping | None = None
+    ) -> None:
         if mode not in ("min", "max"):
             raise ValueError(f"RunRecord: mode must be 'min' or 'max', got {mode!r}")
         self.path = Path(path)
@@ -58,9 +59,20 @@ class RunRecord(L.Callback):
     def _write(self, trainer: L.Trainer, status: str, **extra) -> None:
         if not trainer.is_global_zero:
             return
-        write_json(self.path, {"status": status, "monitor": self.monitor, "mode": self.mode,
-                               "best": self.best, "final": self.final, "step": trainer.global_step,
-                               "epoch": trainer.current_epoch, "run": self.run_info, **extra})
+        write_json(
+            self.path,
+            {
+                "status": status,
+                "monitor": self.monitor,
+                "mode": self.mode,
+                "best": self.best,
+                "final": self.final,
+                "step": trainer.global_step,
+                "epoch": trainer.current_epoch,
+                "run": self.run_info,
+                **extra,
+            },
+        )
 
     def state_dict(self) -> dict:
         return {"best": self.best}
@@ -74,13 +86,15 @@ class RunRecord(L.Callback):
     def on_validation_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if trainer.sanity_checking:
             return
-        metrics = {k: _number(v) for k, v in trainer.callback_metrics.items()
-                   if k.startswith(("val/", "train/"))}
+        metrics = {
+            k: _number(v) for k, v in trainer.callback_metrics.items() if k.startswith(("val/", "train/"))
+        }
         self.final = metrics
         value = metrics.get(self.monitor)
         if value is not None:
-            better = self.best is None or (value < self.best["value"] if self.mode == "min"
-                                           else value > self.best["value"])
+            better = self.best is None or (
+                value < self.best["value"] if self.mode == "min" else value > self.best["value"]
+            )
             if better:
                 self.best = {"value": value, "step": trainer.global_step, "epoch": trainer.current_epoch}
         self._write(trainer, "validated" if trainer.state.fn == "validate" else "running")
@@ -88,8 +102,9 @@ class RunRecord(L.Callback):
     def on_fit_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._write(trainer, "finished")
 
-    def on_exception(self, trainer: L.Trainer, pl_module: L.LightningModule,
-                     exception: BaseException) -> None:
+    def on_exception(
+        self, trainer: L.Trainer, pl_module: L.LightningModule, exception: BaseException
+    ) -> None:
         status = "interrupted" if isinstance(exception, KeyboardInterrupt) else "failed"  # both resumable
         self._write(trainer, status, error=f"{type(exception).__name__}: {exception}")
 
@@ -108,8 +123,12 @@ def _masked(x: np.ndarray, mask: np.ndarray) -> np.ma.MaskedArray:
     return np.ma.masked_array(x, ~mask)
 
 
-def depth_figure(image: np.ndarray, stages: Mapping[str, Mapping[str, np.ndarray]], max_penalty: float = 2.0,
-                 title: str = "") -> Figure:
+def depth_figure(
+    image: np.ndarray,
+    stages: Mapping[str, Mapping[str, np.ndarray]],
+    max_penalty: float = 2.0,
+    title: str = "",
+) -> Figure:
     """Reference image, GT, prediction, |error| and ξp for each stage of one sample.
 
     Args:
@@ -135,8 +154,10 @@ def depth_figure(image: np.ndarray, stages: Mapping[str, Mapping[str, np.ndarray
             (_masked(s["gt"], s["mask"]), {"cmap": "viridis", "vmin": lo, "vmax": hi}),
             (s["pred"], {"cmap": "viridis", "vmin": lo, "vmax": hi}),
             (_masked(np.abs(s["pred"] - s["gt"]), s["mask"]), {"cmap": "magma", "vmin": 0, "vmax": err_hi}),
-            (_masked(s["penalty"], s["mask"]) if "penalty" in s else None,
-             {"cmap": "inferno", "vmin": 1, "vmax": max_penalty}),
+            (
+                _masked(s["penalty"], s["mask"]) if "penalty" in s else None,
+                {"cmap": "inferno", "vmin": 1, "vmax": max_penalty},
+            ),
         ]
         for col, (data, style) in enumerate(panels):
             ax = axes[row, col]
@@ -144,8 +165,9 @@ def depth_figure(image: np.ndarray, stages: Mapping[str, Mapping[str, np.ndarray
             ax.set_yticks([])
             ax.set_facecolor("black")
             if data is None:
-                ax.text(0.5, 0.5, "no GC penalty", ha="center", va="center", color="white",
-                        transform=ax.transAxes)
+                ax.text(
+                    0.5, 0.5, "no GC penalty", ha="center", va="center", color="white", transform=ax.transAxes
+                )
                 continue
             shown = ax.imshow(data, **style)
             if style:
@@ -181,25 +203,41 @@ class DepthFigureCallback(L.Callback):
         self.every_n_epochs = max(1, int(every_n_epochs))
         self.last_path: Path | None = None
 
-    def on_validation_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, outputs, batch,
-                                batch_idx: int, dataloader_idx: int = 0) -> None:
-        if (batch_idx != 0 or trainer.sanity_checking or not trainer.is_global_zero
-                or trainer.current_epoch % self.every_n_epochs):
+    def on_validation_batch_end(
+        self,
+        trainer: L.Trainer,
+        pl_module: L.LightningModule,
+        outputs,
+        batch,
+        batch_idx: int,
+        dataloader_idx: int = 0,
+    ) -> None:
+        if (
+            batch_idx != 0
+            or trainer.sanity_checking
+            or not trainer.is_global_zero
+            or trainer.current_epoch % self.every_n_epochs
+        ):
             return
         stages = {}
         penalty_fn = getattr(pl_module.loss, "penalty", None)
         with torch.no_grad():
             for stage, out in outputs["outputs"].items():
-                s = {"gt": batch["depth"][stage][:1], "pred": out["depth"][:1],
-                     "mask": batch["mask"][stage][:1]}
+                s = {
+                    "gt": batch["depth"][stage][:1],
+                    "pred": out["depth"][:1],
+                    "mask": batch["mask"][stage][:1],
+                }
                 if penalty_fn is not None and getattr(penalty_fn, "enabled", True):
                     s["penalty"] = penalty_fn(stage, out["depth"].detach(), batch)[0][:1]
                 stages[stage] = {k: v[0].float().cpu().numpy() for k, v in s.items()}
                 stages[stage]["mask"] = stages[stage]["mask"] > 0.5
         image = batch["imgs"][0, 0].permute(1, 2, 0).float().cpu().numpy()
         max_penalty = getattr(penalty_fn, "max_penalty", 2.0)
-        title = (f"{batch['scan'][0]} view {int(batch['ref_view'][0])} — epoch {trainer.current_epoch}, "
-                 f"step {trainer.global_step}")
+        title = (
+            f"{batch['scan'][0]} view {int(batch['ref_view'][0])} — epoch {trainer.current_epoch}, "
+            f"step {trainer.global_step}"
+        )
         fig = depth_figure(image.clip(0, 1), stages, max_penalty, title)
         path = self.folder / f"val_epoch{trainer.current_epoch:03d}_step{trainer.global_step:07d}.png"
         with atomic_path(path) as tmp:

@@ -54,18 +54,33 @@ class MVSModule(L.LightningModule):
         val_penalty: compute the GC penalty and the GC-weighted loss in validation too (the reference does).
     """
 
-    def __init__(self, model: nn.Module, loss: MultiStageLoss, lr: float = 1e-3, weight_decay: float = 1e-4,
-                 betas: Sequence[float] = (0.9, 0.999), lr_milestones: Sequence[float] = (10, 12, 14),
-                 lr_gamma: float = 0.5, warmup_iters: int = 500, warmup_factor: float = 1 / 3,
-                 metrics: str = "auto", metric_reduction: str = "image", val_penalty: bool = True) -> None:
+    def __init__(
+        self,
+        model: nn.Module,
+        loss: MultiStageLoss,
+        lr: float = 1e-3,
+        weight_decay: float = 1e-4,
+        betas: Sequence[float] = (0.9, 0.999),
+        lr_milestones: Sequence[float] = (10, 12, 14),
+        lr_gamma: float = 0.5,
+        warmup_iters: int = 500,
+        warmup_factor: float = 1 / 3,
+        metrics: str = "auto",
+        metric_reduction: str = "image",
+        val_penalty: bool = True,
+    ) -> None:
         super().__init__()
         if metrics not in ("auto", "dtu", "blendedmvs"):
             raise ValueError(f"module.metrics must be 'auto', 'dtu' or 'blendedmvs', got {metrics!r}")
         self.model = model
         self.loss = loss
         self.optim = {"lr": float(lr), "weight_decay": float(weight_decay), "betas": tuple(betas)}
-        self.schedule = {"milestones": [float(m) for m in lr_milestones], "gamma": float(lr_gamma),
-                         "warmup_iters": int(warmup_iters), "warmup_factor": float(warmup_factor)}
+        self.schedule = {
+            "milestones": [float(m) for m in lr_milestones],
+            "gamma": float(lr_gamma),
+            "warmup_iters": int(warmup_iters),
+            "warmup_factor": float(warmup_factor),
+        }
         self.metric_kind = metrics
         self.metric_reduction = metric_reduction
         self.val_penalty = val_penalty
@@ -80,16 +95,19 @@ class MVSModule(L.LightningModule):
                 datamodule = self.trainer.datamodule if self._trainer is not None else None
                 kind = getattr(datamodule, "metrics", None)
                 if kind not in ("dtu", "blendedmvs"):
-                    raise ValueError("module.metrics='auto' needs a DataModule with a 'metrics' attribute "
-                                     f"('dtu' or 'blendedmvs'), got {kind!r}: set module.metrics")
+                    raise ValueError(
+                        "module.metrics='auto' needs a DataModule with a 'metrics' attribute "
+                        f"('dtu' or 'blendedmvs'), got {kind!r}: set module.metrics"
+                    )
             self.metric_kind = kind
             cls = DepthErrorMetric if kind == "dtu" else IntervalErrorMetric
             self.val_metrics = cls(reduction=self.metric_reduction)
 
     def configure_optimizers(self):
         params = [p for p in self.parameters() if p.requires_grad]
-        optimizer = torch.optim.Adam(params, lr=self.optim["lr"], betas=self.optim["betas"],
-                                     weight_decay=self.optim["weight_decay"])
+        optimizer = torch.optim.Adam(
+            params, lr=self.optim["lr"], betas=self.optim["betas"], weight_decay=self.optim["weight_decay"]
+        )
         scheduler = warmup_multistep(optimizer, self._steps_per_epoch(), **self.schedule)
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}
 
@@ -157,8 +175,10 @@ class MVSModule(L.LightningModule):
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         # what gcmvs.models.checkpoint.load_model needs to rebuild the bare network without the config
         cls = type(self.model)
-        checkpoint["gcmvs"] = {"model_class": f"{cls.__module__}.{cls.__qualname__}",
-                               "model_hparams": dict(getattr(self.model, "hparams", {}))}
+        checkpoint["gcmvs"] = {
+            "model_class": f"{cls.__module__}.{cls.__qualname__}",
+            "model_hparams": dict(getattr(self.model, "hparams", {})),
+        }
 
     # --- helpers
     def _mean(self, name: str) -> MeanMetric:
@@ -171,17 +191,22 @@ class MVSModule(L.LightningModule):
         return {k.replace("__", "/"): m for k, m in self.val_means.items()}
 
     def _non_finite_message(self, loss: Tensor, batch: Mapping, batch_idx: int) -> str:
-        samples = [f"{s}/view {int(v)}" + (f"/light {int(li)}" if int(li) >= 0 else "")
-                   for s, v, li in zip(batch["scan"], batch["ref_view"], batch["light"], strict=True)]
+        samples = [
+            f"{s}/view {int(v)}" + (f"/light {int(li)}" if int(li) >= 0 else "")
+            for s, v, li in zip(batch["scan"], batch["ref_view"], batch["light"], strict=True)
+        ]
         last = _last_checkpoint(self.trainer)
-        return (f"training loss is {loss.item()} at step {self.global_step} (epoch {self.current_epoch}, "
-                f"batch {batch_idx}); samples: {', '.join(samples)}. Last good checkpoint: "
-                f"{last or 'none written yet'}. Lower module.lr, enable gradient clipping "
-                f"(trainer.gradient_clip_val) or check these samples' ground truth.")
+        return (
+            f"training loss is {loss.item()} at step {self.global_step} (epoch {self.current_epoch}, "
+            f"batch {batch_idx}); samples: {', '.join(samples)}. Last good checkpoint: "
+            f"{last or 'none written yet'}. Lower module.lr, enable gradient clipping "
+            f"(trainer.gradient_clip_val) or check these samples' ground truth."
+        )
 
 
 def _last_checkpoint(trainer: L.Trainer) -> str | None:
-    paths = [Path(p) for cb in trainer.checkpoint_callbacks
-             for p in (cb.last_model_path, cb.best_model_path) if p]
+    paths = [
+        Path(p) for cb in trainer.checkpoint_callbacks for p in (cb.last_model_path, cb.best_model_path) if p
+    ]
     paths = [p for p in paths if p.is_file()]
     return str(max(paths, key=lambda p: p.stat().st_mtime)) if paths else None

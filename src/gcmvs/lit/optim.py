@@ -20,8 +20,9 @@ from torch.optim.lr_scheduler import LambdaLR
 __all__ = ["lr_factor", "warmup_multistep"]
 
 
-def lr_factor(step: int, milestones: Sequence[int], gamma: float, warmup_iters: int,
-              warmup_factor: float) -> float:
+def lr_factor(
+    step: int, milestones: Sequence[int], gamma: float, warmup_iters: int, warmup_factor: float
+) -> float:
     """Learning-rate multiplier at optimiser step ``step`` (module docstring); ``milestones`` in steps,
     sorted."""
     decay = gamma ** bisect_right(milestones, step)
@@ -31,8 +32,14 @@ def lr_factor(step: int, milestones: Sequence[int], gamma: float, warmup_iters: 
     return (warmup_factor * (1 - alpha) + alpha) * decay
 
 
-def warmup_multistep(optimizer: Optimizer, steps_per_epoch: int, milestones: Sequence[float], gamma: float,
-                     warmup_iters: int = 500, warmup_factor: float = 1 / 3) -> LambdaLR:
+def warmup_multistep(
+    optimizer: Optimizer,
+    steps_per_epoch: int,
+    milestones: Sequence[float],
+    gamma: float,
+    warmup_iters: int = 500,
+    warmup_factor: float = 1 / 3,
+) -> LambdaLR:
     """The reference scheduler, to be stepped after every optimiser step.
 
     Args:
@@ -48,7 +55,9 @@ def warmup_multistep(optimizer: Optimizer, steps_per_epoch: int, milestones: Seq
     if list(milestones) != sorted(milestones):
         raise ValueError(f"warmup_multistep: milestones must be increasing, got {list(milestones)}")
     if not 0 < gamma or warmup_iters < 0 or not 0 < warmup_factor <= 1:
-        raise ValueError(f"warmup_multistep: need gamma > 0, warmup_iters >= 0 and 0 < warmup_factor <= 1, "
-                         f"got {gamma}, {warmup_iters}, {warmup_factor}")
+        raise ValueError(
+            f"warmup_multistep: need gamma > 0, warmup_iters >= 0 and 0 < warmup_factor <= 1, "
+            f"got {gamma}, {warmup_iters}, {warmup_factor}"
+        )
     steps = [round(e * steps_per_epoch) for e in milestones]
     return LambdaLR(optimizer, lambda step: lr_factor(step, steps, gamma, warmup_iters, warmup_factor))

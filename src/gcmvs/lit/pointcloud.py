@@ -59,8 +59,9 @@ def _scan_number(scan: int | str) -> int:
     try:
         return int(dtu_scan_name(scan).removeprefix("scan"))
     except (TypeError, ValueError):
-        raise ConfigError(f"{KEY}.scans: {scan!r} is not a DTU scan (a number such as 1, or "
-                          f"'scan1')") from None
+        raise ConfigError(
+            f"{KEY}.scans: {scan!r} is not a DTU scan (a number such as 1, or 'scan1')"
+        ) from None
 
 
 def _json_number(value):
@@ -98,14 +99,25 @@ class PointCloudMetrics(L.Callback):
         batch_size, num_workers: of the inference DataLoader.
     """
 
-    def __init__(self, folder: str | os.PathLike, scenes_root: str | os.PathLike | None = None,
-                 gt_root: str | os.PathLike | None = None, scans: Sequence[int | str] | None = None,
-                 every_n_epochs: int = 1, num_views: int = 5, num_depth: int = 192,
-                 interval_scale: float = 1.06, max_size: Sequence[int] | None = (864, 1152),
-                 ndepths: Sequence[int] | None = None, depth_interval_ratios: Sequence[float] | None = None,
-                 method: str = "normal",
-                 fusion: Mapping | None = None, precision: str | int = 32, batch_size: int = 1,
-                 num_workers: int = 0) -> None:
+    def __init__(
+        self,
+        folder: str | os.PathLike,
+        scenes_root: str | os.PathLike | None = None,
+        gt_root: str | os.PathLike | None = None,
+        scans: Sequence[int | str] | None = None,
+        every_n_epochs: int = 1,
+        num_views: int = 5,
+        num_depth: int = 192,
+        interval_scale: float = 1.06,
+        max_size: Sequence[int] | None = (864, 1152),
+        ndepths: Sequence[int] | None = None,
+        depth_interval_ratios: Sequence[float] | None = None,
+        method: str = "normal",
+        fusion: Mapping | None = None,
+        precision: str | int = 32,
+        batch_size: int = 1,
+        num_workers: int = 0,
+    ) -> None:
         from gcmvs.fusion import fusion_params
         from gcmvs.inference import autocast_dtype
 
@@ -122,8 +134,12 @@ class PointCloudMetrics(L.Callback):
         self.gt_root = None if gt_root is None else Path(gt_root).expanduser()
         self.scans = None if scans is None else [_scan_number(s) for s in scans]
         self.every_n_epochs = every_n_epochs
-        self.test_set = {"num_views": num_views, "num_depth": num_depth, "interval_scale": interval_scale,
-                         "max_size": None if max_size is None else tuple(max_size)}
+        self.test_set = {
+            "num_views": num_views,
+            "num_depth": num_depth,
+            "interval_scale": interval_scale,
+            "max_size": None if max_size is None else tuple(max_size),
+        }
         self.cascade = {"ndepths": ndepths, "depth_interval_ratios": depth_interval_ratios}
         self.method = method
         self.batch_size, self.num_workers = batch_size, num_workers
@@ -140,10 +156,19 @@ class PointCloudMetrics(L.Callback):
                     f"{KEY}.scenes_root and {KEY}.gt_root are required with {type(datamodule).__name__}: "
                     f"scenes_root = the scans in the MVSNet DTU test layout (scanN/images/, scanN/cams/, "
                     f"scanN/pair.txt), gt_root = the DTU evaluation ground truth (SampleSet/MVS Data with "
-                    f"Points/stl/ and ObsMask/); only data=synthetic derives them")
+                    f"Points/stl/ and ObsMask/); only data=synthetic derives them"
+                )
             dm = datamodule
-            root = ensure_synthetic(dm.cache_dir, "dtu_test", dm.scenes, dm.views, dm.height, dm.width,
-                                    dm.generator_seed, log=rank_zero_info)
+            root = ensure_synthetic(
+                dm.cache_dir,
+                "dtu_test",
+                dm.scenes,
+                dm.views,
+                dm.height,
+                dm.width,
+                dm.generator_seed,
+                log=rank_zero_info,
+            )
             return root, root
         for key, value in (("scenes_root", self.scenes_root), ("gt_root", self.gt_root)):
             if value is None:
@@ -162,18 +187,29 @@ class PointCloudMetrics(L.Callback):
         if self.scans is None:
             val_scans = getattr(datamodule, "val_scans", None)
             if not val_scans:
-                raise ConfigError(f"{KEY}.scans: not set and the DataModule "
-                                  f"({type(datamodule).__name__}) has no val_scans: list the DTU scans")
+                raise ConfigError(
+                    f"{KEY}.scans: not set and the DataModule "
+                    f"({type(datamodule).__name__}) has no val_scans: list the DTU scans"
+                )
             self.scans = [_scan_number(s) for s in val_scans]
         scenes_root, self.gt_root = self._roots(datamodule)
-        missing = [path for scan in self.scans for path in dtu_gt_files(self.gt_root, scan)
-                   if not path.is_file()]
+        missing = [
+            path for scan in self.scans for path in dtu_gt_files(self.gt_root, scan) if not path.is_file()
+        ]
         if missing:
-            raise FileNotFoundError(f"{missing[0]}: DTU evaluation ground truth not found ({KEY}.gt_root="
-                                    f"{self.gt_root}; {len(missing)} file(s) missing for scans {self.scans})")
-        self.dataset = MVSTestDataset(scenes_root, [f"scan{n}" for n in self.scans], cam_dir="cams",
-                                      image_dirs=("images_post", "images"), depth_line="min_interval",
-                                      range_rule="dtu", **self.test_set)
+            raise FileNotFoundError(
+                f"{missing[0]}: DTU evaluation ground truth not found ({KEY}.gt_root="
+                f"{self.gt_root}; {len(missing)} file(s) missing for scans {self.scans})"
+            )
+        self.dataset = MVSTestDataset(
+            scenes_root,
+            [f"scan{n}" for n in self.scans],
+            cam_dir="cams",
+            image_dirs=("images_post", "images"),
+            depth_line="min_interval",
+            range_rule="dtu",
+            **self.test_set,
+        )
         if trainer.is_global_zero:
             for stale in self.folder.glob(".depth-*"):  # left by a killed run
                 shutil.rmtree(stale, ignore_errors=True)
@@ -190,13 +226,15 @@ class PointCloudMetrics(L.Callback):
         rows, error = None, None
         if trainer.is_global_zero:
             try:
-                rows = self.evaluate(pl_module.model, pl_module.device, trainer.current_epoch,
-                                     trainer.global_step)
+                rows = self.evaluate(
+                    pl_module.model, pl_module.device, trainer.current_epoch, trainer.global_step
+                )
             except Exception as err:
                 error = err
         # the other ranks wait here; a failure on rank 0 stops every rank instead of leaving them waiting
         rows, message = trainer.strategy.broadcast(
-            (rows, None if error is None else f"{type(error).__name__}: {error}"), src=0)
+            (rows, None if error is None else f"{type(error).__name__}: {error}"), src=0
+        )
         if error is not None:
             raise error
         if message is not None:
@@ -219,16 +257,36 @@ class PointCloudMetrics(L.Callback):
         work = Path(tempfile.mkdtemp(prefix=f".depth-epoch{epoch:03d}-", dir=self.folder))
         try:
             net = inference_model(model, **self.cascade).to(device).eval()
-            infer_views(net, self.dataset, work, device, self.dtype, self.batch_size, self.num_workers,
-                        overwrite=True, progress=False)
+            infer_views(
+                net,
+                self.dataset,
+                work,
+                device,
+                self.dtype,
+                self.batch_size,
+                self.num_workers,
+                overwrite=True,
+                progress=False,
+            )
             del net
-            rows = reconstruct_dtu(work, self.scans, self.gt_root, self.folder,
-                                   {"method": self.method, **self.fusion}, device,
-                                   tag=f"point-cloud metrics, epoch {epoch}")
+            rows = reconstruct_dtu(
+                work,
+                self.scans,
+                self.gt_root,
+                self.folder,
+                {"method": self.method, **self.fusion},
+                device,
+                tag=f"point-cloud metrics, epoch {epoch}",
+            )
         finally:
             shutil.rmtree(work, ignore_errors=True)
-        record = {"epoch": epoch, "step": step, "method": self.method, "fusion": self.fusion,
-                  "scans": [{k: _json_number(v) for k, v in r.items()} for r in rows],
-                  **{k: _json_number(v) for k, v in pointcloud_metrics(rows).items()}}
+        record = {
+            "epoch": epoch,
+            "step": step,
+            "method": self.method,
+            "fusion": self.fusion,
+            "scans": [{k: _json_number(v) for k, v in r.items()} for r in rows],
+            **{k: _json_number(v) for k, v in pointcloud_metrics(rows).items()},
+        }
         write_json(self.folder / "scores.json", record)
         return rows

@@ -152,11 +152,21 @@ class CascadeMVSNet(nn.Module):
     ``{"depth" [B, h, w], "confidence" [B, h, w], "prob_volume" [B, D, h, w], "depth_values" [B, D, h, w]}``.
     """
 
-    def __init__(self, feature: str = "deformable", norm: str = "gn_ws", fmt: bool = True,
-                 cost_volume: str = "correlation", view_weight_channels: Sequence[int] | None = (8, 16, 8),
-                 head: str = "wta", ndepths: Sequence[int] = (48, 32, 8),
-                 depth_interval_ratios: Sequence[float] = (2.0, 0.8, 0.4), per_sample_range: bool = False,
-                 cr_base_channels: int = 8, ws_per_output: bool = False, clamp_hypotheses: bool = False):
+    def __init__(
+        self,
+        feature: str = "deformable",
+        norm: str = "gn_ws",
+        fmt: bool = True,
+        cost_volume: str = "correlation",
+        view_weight_channels: Sequence[int] | None = (8, 16, 8),
+        head: str = "wta",
+        ndepths: Sequence[int] = (48, 32, 8),
+        depth_interval_ratios: Sequence[float] = (2.0, 0.8, 0.4),
+        per_sample_range: bool = False,
+        cr_base_channels: int = 8,
+        ws_per_output: bool = False,
+        clamp_hypotheses: bool = False,
+    ):
         super().__init__()
         owner = type(self).__name__
         _choice("feature", feature, FEATURES, owner)
@@ -166,19 +176,25 @@ class CascadeMVSNet(nn.Module):
         ndepths = tuple(int(n) for n in ndepths)
         depth_interval_ratios = tuple(float(r) for r in depth_interval_ratios)
         if len(ndepths) != len(STAGES) or len(depth_interval_ratios) != len(STAGES):
-            raise ValueError(f"{owner}: ndepths and depth_interval_ratios need {len(STAGES)} values each, "
-                             f"got {ndepths} and {depth_interval_ratios}")
+            raise ValueError(
+                f"{owner}: ndepths and depth_interval_ratios need {len(STAGES)} values each, "
+                f"got {ndepths} and {depth_interval_ratios}"
+            )
         if any(n < 8 or n % 8 for n in ndepths):
             raise ValueError(f"{owner}: ndepths must be positive multiples of 8 (3-D U-Net), got {ndepths}")
         if any(r <= 0 for r in depth_interval_ratios[1:]):
-            raise ValueError(f"{owner}: depth_interval_ratios of stages 2-3 must be > 0, "
-                             f"got {depth_interval_ratios}")
+            raise ValueError(
+                f"{owner}: depth_interval_ratios of stages 2-3 must be > 0, got {depth_interval_ratios}"
+            )
         if cost_volume == "correlation" and not view_weight_channels:
-            raise ValueError(f"{owner}: the correlation cost volume needs view_weight_channels, "
-                             f"e.g. [8, 16, 8]")
+            raise ValueError(
+                f"{owner}: the correlation cost volume needs view_weight_channels, e.g. [8, 16, 8]"
+            )
         if cost_volume == "variance" and view_weight_channels:
-            raise ValueError(f"{owner}: view_weight_channels apply to the correlation cost volume only; set "
-                             f"them to null (None) with cost_volume='variance'")
+            raise ValueError(
+                f"{owner}: view_weight_channels apply to the correlation cost volume only; set "
+                f"them to null (None) with cost_volume='variance'"
+            )
         self.ndepths = ndepths
         self.depth_interval_ratios = depth_interval_ratios
         self.per_sample_range = per_sample_range
@@ -186,12 +202,20 @@ class CascadeMVSNet(nn.Module):
         self.cost_volume = cost_volume
         self.head = head
         view_weight_channels = tuple(int(c) for c in view_weight_channels) if view_weight_channels else None
-        hparams = {"feature": feature, "norm": norm, "fmt": bool(fmt), "cost_volume": cost_volume,
-                   "view_weight_channels": list(view_weight_channels) if view_weight_channels else None,
-                   "head": head, "ndepths": list(ndepths),
-                   "depth_interval_ratios": list(depth_interval_ratios),
-                   "per_sample_range": per_sample_range, "cr_base_channels": cr_base_channels,
-                   "ws_per_output": ws_per_output, "clamp_hypotheses": self.clamp_hypotheses}
+        hparams = {
+            "feature": feature,
+            "norm": norm,
+            "fmt": bool(fmt),
+            "cost_volume": cost_volume,
+            "view_weight_channels": list(view_weight_channels) if view_weight_channels else None,
+            "head": head,
+            "ndepths": list(ndepths),
+            "depth_interval_ratios": list(depth_interval_ratios),
+            "per_sample_range": per_sample_range,
+            "cr_base_channels": cr_base_channels,
+            "ws_per_output": ws_per_output,
+            "clamp_hypotheses": self.clamp_hypotheses,
+        }
         # The constructor arguments of the class actually built (a preset fixes some): type(self)(**hparams)
         # rebuilds the same network, and checkpoints store exactly these.
         own = inspect.signature(type(self).__init__).parameters
@@ -202,9 +226,13 @@ class CascadeMVSNet(nn.Module):
         self.fmt = FMTWithPathway() if fmt else None
         in_channels = FEATURE_CHANNELS if cost_volume == "variance" else (1,) * len(STAGES)
         self.cost_regularization = nn.ModuleList(
-            CostRegNet(c, cr_base_channels, ws_per_output=ws_per_output, norm=norm) for c in in_channels)
-        self.view_weight_net = (PixelwiseNet(view_weight_channels, norm="bn" if norm == "bn" else "gn")
-                                if view_weight_channels else None)
+            CostRegNet(c, cr_base_channels, ws_per_output=ws_per_output, norm=norm) for c in in_channels
+        )
+        self.view_weight_net = (
+            PixelwiseNet(view_weight_channels, norm="bn" if norm == "bn" else "gn")
+            if view_weight_channels
+            else None
+        )
 
     def forward(self, batch: dict[str, Tensor]) -> dict[str, dict[str, Tensor]]:
         """Depth of the reference view (view 0) at the three stages.
@@ -226,13 +254,16 @@ class CascadeMVSNet(nn.Module):
         n = imgs.shape[1]
         intrinsics, extrinsics = batch["intrinsics"][:, :n], batch["extrinsics"][:, :n]
         if intrinsics.shape[1] < n or extrinsics.shape[1] < n:
-            raise ValueError(f"{owner}.forward: {n} images but only {intrinsics.shape[1]} intrinsics / "
-                             f"{extrinsics.shape[1]} extrinsics")
+            raise ValueError(
+                f"{owner}.forward: {n} images but only {intrinsics.shape[1]} intrinsics / "
+                f"{extrinsics.shape[1]} extrinsics"
+            )
         projs = [projection_matrix(scale_intrinsics(intrinsics, 1.0 / s), extrinsics) for s in STAGE_SCALES]
         return self.cascade(imgs, projs, batch["depth_values"])
 
-    def cascade(self, imgs: Tensor, projs: Sequence[Tensor],
-                depth_values: Tensor) -> dict[str, dict[str, Tensor]]:
+    def cascade(
+        self, imgs: Tensor, projs: Sequence[Tensor], depth_values: Tensor
+    ) -> dict[str, dict[str, Tensor]]:
         """The network proper, given per-stage projection matrices.
 
         Args:
@@ -271,8 +302,9 @@ class CascadeMVSNet(nn.Module):
         views = [{k: v.unflatten(0, (b, n))[:, i] for k, v in feats.items()} for i in range(n)]
         return views if self.fmt is None else self.fmt(views)
 
-    def depth_cascade(self, views: Sequence[dict[str, Tensor]], projs: Sequence[Tensor],
-                      depth_values: Tensor) -> dict[str, dict[str, Tensor]]:
+    def depth_cascade(
+        self, views: Sequence[dict[str, Tensor]], projs: Sequence[Tensor], depth_values: Tensor
+    ) -> dict[str, dict[str, Tensor]]:
         """The three cost-volume stages on given features.
 
         Args:
@@ -319,8 +351,12 @@ class CascadeMVSNet(nn.Module):
                 depth, confidence = winner_take_all(prob_volume, hypos)
             else:
                 depth, confidence = soft_argmin(prob_volume, hypos), regression_confidence(prob_volume)
-            outputs[stage] = {"depth": depth, "confidence": confidence, "prob_volume": prob_volume,
-                              "depth_values": hypos}
+            outputs[stage] = {
+                "depth": depth,
+                "confidence": confidence,
+                "prob_volume": prob_volume,
+                "depth_values": hypos,
+            }
         return outputs
 
 
@@ -333,10 +369,11 @@ def _check_inputs(owner: str, imgs: Tensor, projs: Sequence[Tensor], depth_value
     if height % 32 or width % 32:
         raise ValueError(f"{owner}: image height and width must be divisible by 32, got {height}x{width}")
     if len(projs) != len(STAGES) or any(tuple(p.shape) != (b, n, 4, 4) for p in projs):
-        raise ValueError(f"{owner}: need {len(STAGES)} projection tensors of shape {(b, n, 4, 4)}, "
-                         f"got {[tuple(p.shape) for p in projs]}")
+        raise ValueError(
+            f"{owner}: need {len(STAGES)} projection tensors of shape {(b, n, 4, 4)}, "
+            f"got {[tuple(p.shape) for p in projs]}"
+        )
     if depth_values.dim() != 2 or depth_values.shape[0] != b or depth_values.shape[1] < 2:
-        raise ValueError(f"{owner}: depth_values must be [B={b}, Ndepth>=2], "
-                         f"got {tuple(depth_values.shape)}")
+        raise ValueError(f"{owner}: depth_values must be [B={b}, Ndepth>=2], got {tuple(depth_values.shape)}")
     if not torch.isfinite(depth_values).all():
         raise ValueError(f"{owner}: depth_values contains non-finite values")

@@ -25,10 +25,26 @@ class CasMVSNet(CascadeMVSNet):
             :class:`CascadeMVSNet`.
     """
 
-    def __init__(self, feature: str = "plain", norm: str = "bn", ndepths: Sequence[int] = (48, 32, 8),
-                 depth_interval_ratios: Sequence[float] = (4.0, 2.0, 1.0), per_sample_range: bool = False,
-                 cr_base_channels: int = 8, clamp_hypotheses: bool = False):
-        super().__init__(feature=feature, norm=norm, fmt=False, cost_volume="variance",
-                         view_weight_channels=None, head="regression", ndepths=ndepths,
-                         depth_interval_ratios=depth_interval_ratios, per_sample_range=per_sample_range,
-                         cr_base_channels=cr_base_channels, clamp_hypotheses=clamp_hypotheses)
+    def __init__(
+        self,
+        feature: str = "plain",
+        norm: str = "bn",
+        ndepths: Sequence[int] = (48, 32, 8),
+        depth_interval_ratios: Sequence[float] = (4.0, 2.0, 1.0),
+        per_sample_range: bool = False,
+        cr_base_channels: int = 8,
+        clamp_hypotheses: bool = False,
+    ):
+        super().__init__(
+            feature=feature,
+            norm=norm,
+            fmt=False,
+            cost_volume="variance",
+            view_weight_channels=None,
+            head="regression",
+            ndepths=ndepths,
+            depth_interval_ratios=depth_interval_ratios,
+            per_sample_range=per_sample_range,
+            cr_base_channels=cr_base_channels,
+            clamp_hypotheses=clamp_hypotheses,
+        )

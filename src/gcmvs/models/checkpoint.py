@@ -62,10 +62,15 @@ def load_weights(model: nn.Module, path: str | os.PathLike) -> nn.Module:
     missing = sorted(set(model.state_dict()) - set(state))
     unknown = sorted(set(state) - set(model.state_dict()))
     if missing or unknown:
-        raise ValueError(f"{path}: its weights do not fit {type(model).__name__} (is it another network or "
-                         f"other model settings?); missing keys {missing[:8]}, unknown keys {unknown[:8]}")
-    bad = [f"{k}: {tuple(v.shape)} vs {tuple(model.state_dict()[k].shape)}" for k, v in state.items()
-           if v.shape != model.state_dict()[k].shape]
+        raise ValueError(
+            f"{path}: its weights do not fit {type(model).__name__} (is it another network or "
+            f"other model settings?); missing keys {missing[:8]}, unknown keys {unknown[:8]}"
+        )
+    bad = [
+        f"{k}: {tuple(v.shape)} vs {tuple(model.state_dict()[k].shape)}"
+        for k, v in state.items()
+        if v.shape != model.state_dict()[k].shape
+    ]
     if bad:
         raise ValueError(f"{path}: tensor shapes do not fit {type(model).__name__}: " + "; ".join(bad[:8]))
     model.load_state_dict(state, strict=True)
@@ -88,4 +93,3 @@ def load_model(path: str | os.PathLike) -> nn.Module:
     if isinstance(obj, Mapping) and obj.get("format") == GCMVS_FORMAT:
         return load_gcmvs_checkpoint(path)
     return load_reference_checkpoint(path)
-

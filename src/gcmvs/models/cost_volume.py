@@ -12,8 +12,14 @@ from torch import Tensor, nn
 from gcmvs.geometry import homography_warp
 from gcmvs.models.layers import conv3d_bn_relu, conv3d_gn_relu
 
-__all__ = ["PixelwiseNet", "aggregate_views", "correlation", "source_similarities", "upsample_view_weights",
-           "variance_volume"]
+__all__ = [
+    "PixelwiseNet",
+    "aggregate_views",
+    "correlation",
+    "source_similarities",
+    "upsample_view_weights",
+    "variance_volume",
+]
 
 AGG_EPS = 1e-5  # added to Σ w in the weighted view average, as in the reference
 
@@ -31,8 +37,9 @@ def correlation(ref_feat: Tensor, warped: Tensor) -> Tensor:
     return (warped * ref_feat[:, None, :, None]).mean(dim=2)
 
 
-def source_similarities(ref_feat: Tensor, src_feats: Tensor, ref_proj: Tensor, src_projs: Tensor,
-                        depth_hypos: Tensor) -> Tensor:
+def source_similarities(
+    ref_feat: Tensor, src_feats: Tensor, ref_proj: Tensor, src_projs: Tensor, depth_hypos: Tensor
+) -> Tensor:
     """Warp every source view onto the hypothesis planes and correlate it with the reference.
 
     One view at a time: only one warped volume ``[B, C, D, h, w]`` exists at once (C times the size of the
@@ -49,13 +56,16 @@ def source_similarities(ref_feat: Tensor, src_feats: Tensor, ref_proj: Tensor, s
     Returns:
         [B, S, D, h, w] per-view similarity.
     """
-    sims = [correlation(ref_feat, homography_warp(src, proj, ref_proj, depth_hypos)[:, None])
-            for src, proj in zip(src_feats.unbind(1), src_projs.unbind(1), strict=True)]
+    sims = [
+        correlation(ref_feat, homography_warp(src, proj, ref_proj, depth_hypos)[:, None])
+        for src, proj in zip(src_feats.unbind(1), src_projs.unbind(1), strict=True)
+    ]
     return torch.cat(sims, dim=1)
 
 
-def variance_volume(ref_feat: Tensor, src_feats: Tensor, ref_proj: Tensor, src_projs: Tensor,
-                    depth_hypos: Tensor) -> Tensor:
+def variance_volume(
+    ref_feat: Tensor, src_feats: Tensor, ref_proj: Tensor, src_projs: Tensor, depth_hypos: Tensor
+) -> Tensor:
     """Variance cost volume (MVSNet, CasMVSNet): per channel, the variance of the N = S + 1 views' features.
 
     Source features are warped onto the hypothesis planes (zeros outside the source image, as CasMVSNet);
@@ -73,8 +83,12 @@ def variance_volume(ref_feat: Tensor, src_feats: Tensor, ref_proj: Tensor, src_p
         [B, C, D, h, w].
     """
     b, s, c, h, w = src_feats.shape
-    warped = homography_warp(src_feats.reshape(b * s, c, h, w), src_projs.reshape(b * s, 4, 4),
-                             ref_proj.repeat_interleave(s, dim=0), depth_hypos.repeat_interleave(s, dim=0))
+    warped = homography_warp(
+        src_feats.reshape(b * s, c, h, w),
+        src_projs.reshape(b * s, 4, 4),
+        ref_proj.repeat_interleave(s, dim=0),
+        depth_hypos.repeat_interleave(s, dim=0),
+    )
     dtype = torch.promote_types(warped.dtype, torch.float32)
     warped = warped.view(b, s, c, *warped.shape[2:]).to(dtype)
     ref = ref_feat.to(dtype)[:, :, None]  # [B, C, 1, h, w], the same at every plane
@@ -117,12 +131,17 @@ class PixelwiseNet(nn.Module):
     def __init__(self, hidden_channels: Sequence[int] = (8, 16, 8), norm: str = "gn"):
         super().__init__()
         if norm not in ("gn", "bn") or not hidden_channels:
-            raise ValueError(f"PixelwiseNet: need norm 'gn' or 'bn' and at least one hidden layer, got "
-                             f"norm={norm!r}, hidden_channels={list(hidden_channels)}")
+            raise ValueError(
+                f"PixelwiseNet: need norm 'gn' or 'bn' and at least one hidden layer, got "
+                f"norm={norm!r}, hidden_channels={list(hidden_channels)}"
+            )
         widths = (1, *(int(c) for c in hidden_channels))
         for i, (cin, cout) in enumerate(zip(widths[:-1], widths[1:], strict=True)):
-            block = (conv3d_gn_relu(cin, cout, kernel_size=1, weight_std=False) if norm == "gn"
-                     else conv3d_bn_relu(cin, cout, kernel_size=1))
+            block = (
+                conv3d_gn_relu(cin, cout, kernel_size=1, weight_std=False)
+                if norm == "gn"
+                else conv3d_bn_relu(cin, cout, kernel_size=1)
+            )
             self.add_module(f"conv{i}", block)
         self.add_module(f"conv{len(widths) - 1}", nn.Conv3d(widths[-1], 1, kernel_size=1))
 

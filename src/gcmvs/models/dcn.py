@@ -61,8 +61,9 @@ def renamed_reference_keys(module: nn.Module, renames: Mapping[str, str] | None 
     return out
 
 
-def _deform_conv(x: Tensor, offset: Tensor, mask: Tensor, weight: Tensor, bias: Tensor | None, stride: int,
-                 padding: int) -> Tensor:
+def _deform_conv(
+    x: Tensor, offset: Tensor, mask: Tensor, weight: Tensor, bias: Tensor | None, stride: int, padding: int
+) -> Tensor:
     """``deform_conv2d`` in the wider of the input's and the weight's dtypes.
 
     Under autocast the predictor convs return half precision while the input and weights stay fp32; the
@@ -70,8 +71,9 @@ def _deform_conv(x: Tensor, offset: Tensor, mask: Tensor, weight: Tensor, bias: 
     """
     dtype = torch.promote_types(x.dtype, weight.dtype)
     bias = None if bias is None else bias.to(dtype)
-    return deform_conv2d(x.to(dtype), offset.to(dtype), weight.to(dtype), bias, stride, padding,
-                         mask=mask.to(dtype))
+    return deform_conv2d(
+        x.to(dtype), offset.to(dtype), weight.to(dtype), bias, stride, padding, mask=mask.to(dtype)
+    )
 
 
 class DeformConv2d(nn.Module):
@@ -89,8 +91,14 @@ class DeformConv2d(nn.Module):
     Shape: [B, in, H, W] -> [B, out, H', W'].
     """
 
-    def __init__(self, in_channels: int, out_channels: int, kernel_size: int = 3, stride: int = 1,
-                 padding: int | None = None):
+    def __init__(
+        self,
+        in_channels: int,
+        out_channels: int,
+        kernel_size: int = 3,
+        stride: int = 1,
+        padding: int | None = None,
+    ):
         super().__init__()
         self.kernel_size, self.stride = kernel_size, stride
         self.padding = kernel_size // 2 if padding is None else padding
@@ -117,8 +125,10 @@ class DeformConv2d(nn.Module):
 
     def extra_repr(self) -> str:
         out_channels, in_channels = self.weight.shape[:2]
-        return (f"{in_channels}, {out_channels}, kernel_size={self.kernel_size}, stride={self.stride}, "
-                f"padding={self.padding}")
+        return (
+            f"{in_channels}, {out_channels}, kernel_size={self.kernel_size}, stride={self.stride}, "
+            f"padding={self.padding}"
+        )
 
 
 class DeformConvGNReLU(nn.Module):
@@ -129,16 +139,24 @@ class DeformConvGNReLU(nn.Module):
     Shape: [B, in, H, W] -> [B, out, H', W'].
     """
 
-    def __init__(self, in_channels: int, out_channels: int, kernel_size: int = 3, stride: int = 1,
-                 padding: int | None = None, norm: Literal["gn", "bn"] = "gn"):
+    def __init__(
+        self,
+        in_channels: int,
+        out_channels: int,
+        kernel_size: int = 3,
+        stride: int = 1,
+        padding: int | None = None,
+        norm: Literal["gn", "bn"] = "gn",
+    ):
         super().__init__()
         if norm not in ("gn", "bn"):
             raise ValueError(f"DeformConvGNReLU: norm must be 'gn' or 'bn', got {norm!r}")
         self.conv = DeformConv2d(in_channels, out_channels, kernel_size, stride, padding)
         # the child is named after the norm so that the default keeps the reference's ``gn`` keys
         self.norm_name = norm
-        self.add_module(norm, nn.GroupNorm(GN_GROUPS, out_channels) if norm == "gn"
-                        else nn.BatchNorm2d(out_channels))
+        self.add_module(
+            norm, nn.GroupNorm(GN_GROUPS, out_channels) if norm == "gn" else nn.BatchNorm2d(out_channels)
+        )
 
     def forward(self, x: Tensor) -> Tensor:
         return F.relu(getattr(self, self.norm_name)(self.conv(x)), inplace=True)
@@ -161,15 +179,22 @@ class ModulatedDeformConv(nn.Module):
     Shape: [B, in, H, W] -> [B, out, H', W'].
     """
 
-    def __init__(self, in_channels: int, out_channels: int, kernel_size: int = 3, stride: int = 1,
-                 padding: int | None = None):
+    def __init__(
+        self,
+        in_channels: int,
+        out_channels: int,
+        kernel_size: int = 3,
+        stride: int = 1,
+        padding: int | None = None,
+    ):
         super().__init__()
         self.kernel_size, self.stride = kernel_size, stride
         self.padding = kernel_size // 2 if padding is None else padding
         self.weight = nn.Parameter(torch.empty(out_channels, in_channels, kernel_size, kernel_size))
         self.bias = nn.Parameter(torch.zeros(out_channels))
-        self.offset_mask_conv = nn.Conv2d(in_channels, 3 * kernel_size * kernel_size, kernel_size, stride,
-                                          self.padding)
+        self.offset_mask_conv = nn.Conv2d(
+            in_channels, 3 * kernel_size * kernel_size, kernel_size, stride, self.padding
+        )
         bound = 1.0 / math.sqrt(in_channels * kernel_size * kernel_size)
         nn.init.uniform_(self.weight, -bound, bound)
         nn.init.zeros_(self.offset_mask_conv.weight)
@@ -186,5 +211,7 @@ class ModulatedDeformConv(nn.Module):
 
     def extra_repr(self) -> str:
         out_channels, in_channels = self.weight.shape[:2]
-        return (f"{in_channels}, {out_channels}, kernel_size={self.kernel_size}, stride={self.stride}, "
-                f"padding={self.padding}")
+        return (
+            f"{in_channels}, {out_channels}, kernel_size={self.kernel_size}, stride={self.stride}, "
+            f"padding={self.padding}"
+        )

@@ -46,8 +46,10 @@ class _FPN(nn.Module):
             ``{"stage1": [N, 4b, H/4, W/4], "stage2": [N, 2b, H/2, W/2], "stage3": [N, b, H, W]}``.
         """
         if img.dim() != 4 or img.shape[1] != 3 or img.shape[2] % 4 or img.shape[3] % 4:
-            raise ValueError(f"{type(self).__name__} expects images [N, 3, H, W] with H and W divisible "
-                             f"by 4, got shape {tuple(img.shape)}")
+            raise ValueError(
+                f"{type(self).__name__} expects images [N, 3, H, W] with H and W divisible "
+                f"by 4, got shape {tuple(img.shape)}"
+            )
         c0 = self.conv0(img)
         c1 = self.conv1(c0)
         c2 = self.conv2(c1)
@@ -63,16 +65,21 @@ def _norm2d(norm: Literal["gn", "bn"], channels: int) -> nn.Module:
     return nn.BatchNorm2d(channels) if norm == "bn" else nn.GroupNorm(GN_GROUPS, channels)
 
 
-def _deformable_head(first: nn.Module, channels: int, out_channels: int,
-                     norm: Literal["gn", "bn"] = "gn") -> nn.Sequential:
+def _deformable_head(
+    first: nn.Module, channels: int, out_channels: int, norm: Literal["gn", "bn"] = "gn"
+) -> nn.Sequential:
     """``first`` → 2 × (DCN, norm, ReLU) → DCN to ``out_channels``; indices as in the reference (0..7).
 
     This is TransMVSNet's adaptive receptive field (ARF) module, which GC-MVSNet keeps.
     """
     return nn.Sequential(
         first,
-        ModulatedDeformConv(channels, channels), _norm2d(norm, channels), nn.ReLU(inplace=True),
-        ModulatedDeformConv(channels, channels), _norm2d(norm, channels), nn.ReLU(inplace=True),
+        ModulatedDeformConv(channels, channels),
+        _norm2d(norm, channels),
+        nn.ReLU(inplace=True),
+        ModulatedDeformConv(channels, channels),
+        _norm2d(norm, channels),
+        nn.ReLU(inplace=True),
         ModulatedDeformConv(channels, out_channels),
     )
 
@@ -130,8 +137,14 @@ class _ConvNormReLU(nn.Module):
     that with BatchNorm the plain FPN's state-dict keys are theirs.
     """
 
-    def __init__(self, in_channels: int, out_channels: int, kernel_size: int, stride: int,
-                 norm: Literal["bn", "gn", "gn_ws"]):
+    def __init__(
+        self,
+        in_channels: int,
+        out_channels: int,
+        kernel_size: int,
+        stride: int,
+        norm: Literal["bn", "gn", "gn_ws"],
+    ):
         super().__init__()
         conv_cls = WSConv2d if norm == "gn_ws" else nn.Conv2d
         self.conv = conv_cls(in_channels, out_channels, kernel_size, stride, kernel_size // 2, bias=False)
@@ -178,12 +191,16 @@ class PlainFPN(_FPN):
             raise ValueError(f"PlainFPN: norm must be 'bn', 'gn' or 'gn_ws', got {norm!r}")
         b = base_channels
         self.conv0 = nn.Sequential(_ConvNormReLU(3, b, 3, 1, norm), _ConvNormReLU(b, b, 3, 1, norm))
-        self.conv1 = nn.Sequential(_ConvNormReLU(b, 2 * b, 5, 2, norm),
-                                   _ConvNormReLU(2 * b, 2 * b, 3, 1, norm),
-                                   _ConvNormReLU(2 * b, 2 * b, 3, 1, norm))
-        self.conv2 = nn.Sequential(_ConvNormReLU(2 * b, 4 * b, 5, 2, norm),
-                                   _ConvNormReLU(4 * b, 4 * b, 3, 1, norm),
-                                   _ConvNormReLU(4 * b, 4 * b, 3, 1, norm))
+        self.conv1 = nn.Sequential(
+            _ConvNormReLU(b, 2 * b, 5, 2, norm),
+            _ConvNormReLU(2 * b, 2 * b, 3, 1, norm),
+            _ConvNormReLU(2 * b, 2 * b, 3, 1, norm),
+        )
+        self.conv2 = nn.Sequential(
+            _ConvNormReLU(2 * b, 4 * b, 5, 2, norm),
+            _ConvNormReLU(4 * b, 4 * b, 3, 1, norm),
+            _ConvNormReLU(4 * b, 4 * b, 3, 1, norm),
+        )
         if arf:
             head_norm = "bn" if norm == "bn" else "gn"
 

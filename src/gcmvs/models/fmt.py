@@ -30,7 +30,6 @@ __all__ = [
 ]
 
 
-
 def linear_attention(query: Tensor, key: Tensor, value: Tensor, eps: float = 1e-6) -> Tensor:
     """Linear attention with the feature map φ(x) = elu(x) + 1 (no 1/S scaling of the values).
 
@@ -90,8 +89,10 @@ class SinePositionEncoding(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         c, rows, cols = self.pe.shape
         if x.dim() != 4 or x.shape[1] != c or x.shape[2] > rows or x.shape[3] > cols:
-            raise ValueError(f"SinePositionEncoding: expected [N, {c}, H ≤ {rows}, W ≤ {cols}], "
-                             f"got shape {tuple(x.shape)}; raise max_shape for larger inputs")
+            raise ValueError(
+                f"SinePositionEncoding: expected [N, {c}, H ≤ {rows}, W ≤ {cols}], "
+                f"got shape {tuple(x.shape)}; raise max_shape for larger inputs"
+            )
         return x + self.pe[:, : x.shape[2], : x.shape[3]]
 
 
@@ -132,10 +133,15 @@ class EncoderLayer(nn.Module):
         return self.norm2(x + self.linear2(F.relu(self.linear1(x))))
 
     def reference_keys(self) -> dict[str, str]:
-        return renamed_reference_keys(self, {"q_proj": "attention.query_projection",
-                                             "k_proj": "attention.key_projection",
-                                             "v_proj": "attention.value_projection",
-                                             "out_proj": "attention.out_projection"})
+        return renamed_reference_keys(
+            self,
+            {
+                "q_proj": "attention.query_projection",
+                "k_proj": "attention.key_projection",
+                "v_proj": "attention.value_projection",
+                "out_proj": "attention.out_projection",
+            },
+        )
 
 
 def _to_tokens(x: Tensor) -> Tensor:
@@ -162,8 +168,9 @@ class FeatureMatchingTransformer(nn.Module):
         max_shape: largest stage-1 map (H, W) for the position encoding.
     """
 
-    def __init__(self, d_model: int = 32, nhead: int = 8, num_layers: int = 4,
-                 max_shape: tuple[int, int] = (600, 600)):
+    def __init__(
+        self, d_model: int = 32, nhead: int = 8, num_layers: int = 4, max_shape: tuple[int, int] = (600, 600)
+    ):
         super().__init__()
         self.pos_encoding = SinePositionEncoding(d_model, max_shape)
         self.self_layers = nn.ModuleList(EncoderLayer(d_model, nhead) for _ in range(num_layers))
@@ -210,8 +217,12 @@ class FeatureMatchingTransformer(nn.Module):
         keys = {}
         for parity, name in enumerate(("self_layers", "cross_layers")):  # interleaved in the reference
             for i, layer in enumerate(getattr(self, name)):
-                keys.update({f"{name}.{i}.{k}": f"layers.{2 * i + parity}.{r}"
-                             for k, r in layer.reference_keys().items()})
+                keys.update(
+                    {
+                        f"{name}.{i}.{k}": f"layers.{2 * i + parity}.{r}"
+                        for k, r in layer.reference_keys().items()
+                    }
+                )
         return keys
 
 
@@ -233,8 +244,13 @@ class FMTWithPathway(nn.Module):
         nhead, num_layers, max_shape: as :class:`FeatureMatchingTransformer`.
     """
 
-    def __init__(self, base_channels: int = 8, nhead: int = 8, num_layers: int = 4,
-                 max_shape: tuple[int, int] = (600, 600)):
+    def __init__(
+        self,
+        base_channels: int = 8,
+        nhead: int = 8,
+        num_layers: int = 4,
+        max_shape: tuple[int, int] = (600, 600),
+    ):
         super().__init__()
         b = base_channels
         self.channels = (4 * b, 2 * b, b)
@@ -267,8 +283,10 @@ class FMTWithPathway(nn.Module):
         stage1 = stage1.flatten(0, 1)  # the pathway runs on all views as one [B·V] batch
         stage2 = self.smooth1(_upsample_add(self.reduce1(stage1), stacked["stage2"].flatten(0, 1)))
         stage3 = self.smooth2(_upsample_add(self.reduce2(stage2), stacked["stage3"].flatten(0, 1)))
-        out = {s: x.unflatten(0, (b, num_views)).unbind(1)
-               for s, x in zip(STAGES, (stage1, stage2, stage3), strict=True)}
+        out = {
+            s: x.unflatten(0, (b, num_views)).unbind(1)
+            for s, x in zip(STAGES, (stage1, stage2, stage3), strict=True)
+        }
         return [{s: out[s][i] for s in STAGES} for i in range(num_views)]
 
     def _check(self, features: list[dict[str, Tensor]]) -> None:
@@ -280,12 +298,21 @@ class FMTWithPathway(nn.Module):
                 raise ValueError(f"FMTWithPathway: view {i} lacks {missing}")
             for s, c in zip(STAGES, self.channels, strict=True):
                 if f[s].dim() != 4 or f[s].shape[1] != c or f[s].shape != features[0][s].shape:
-                    raise ValueError(f"FMTWithPathway: view {i} {s} has shape {tuple(f[s].shape)}; expected "
-                                     f"[B, {c}, H, W], equal across views (view 0: "
-                                     f"{tuple(features[0][s].shape)})")
+                    raise ValueError(
+                        f"FMTWithPathway: view {i} {s} has shape {tuple(f[s].shape)}; expected "
+                        f"[B, {c}, H, W], equal across views (view 0: "
+                        f"{tuple(features[0][s].shape)})"
+                    )
 
     def reference_keys(self) -> dict[str, str]:
         """``{own state-dict key: reference key}``, the latter relative to ``FMT_with_pathway.``."""
-        return renamed_reference_keys(self, {"transformer": "FMT", "reduce1": "dim_reduction_1",
-                                             "smooth1": "smooth_1", "reduce2": "dim_reduction_2",
-                                             "smooth2": "smooth_2"})
+        return renamed_reference_keys(
+            self,
+            {
+                "transformer": "FMT",
+                "reduce1": "dim_reduction_1",
+                "smooth1": "smooth_1",
+                "reduce2": "dim_reduction_2",
+                "smooth2": "smooth_2",
+            },
+        )

@@ -34,12 +34,28 @@ class GCMVSNet(CascadeMVSNet):
             anything but the defaults is incompatible with the reference checkpoint.
     """
 
-    def __init__(self, ndepths: Sequence[int] = (48, 32, 8),
-                 depth_interval_ratios: Sequence[float] = (2.0, 0.8, 0.4), per_sample_range: bool = False,
-                 cr_base_channels: int = 8, ws_per_output: bool = False, feature: str = "deformable",
-                 norm: str = "gn_ws", clamp_hypotheses: bool = False):
-        super().__init__(feature=feature, norm=norm, fmt=True, cost_volume="correlation",
-                         view_weight_channels=(8, 16, 8), head="wta", ndepths=ndepths,
-                         depth_interval_ratios=depth_interval_ratios, per_sample_range=per_sample_range,
-                         cr_base_channels=cr_base_channels, ws_per_output=ws_per_output,
-                         clamp_hypotheses=clamp_hypotheses)
+    def __init__(
+        self,
+        ndepths: Sequence[int] = (48, 32, 8),
+        depth_interval_ratios: Sequence[float] = (2.0, 0.8, 0.4),
+        per_sample_range: bool = False,
+        cr_base_channels: int = 8,
+        ws_per_output: bool = False,
+        feature: str = "deformable",
+        norm: str = "gn_ws",
+        clamp_hypotheses: bool = False,
+    ):
+        super().__init__(
+            feature=feature,
+            norm=norm,
+            fmt=True,
+            cost_volume="correlation",
+            view_weight_channels=(8, 16, 8),
+            head="wta",
+            ndepths=ndepths,
+            depth_interval_ratios=depth_interval_ratios,
+            per_sample_range=per_sample_range,
+            cr_base_channels=cr_base_channels,
+            ws_per_output=ws_per_output,
+            clamp_hypotheses=clamp_hypotheses,
+        )

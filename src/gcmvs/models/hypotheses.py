@@ -56,9 +56,14 @@ def uniform_hypotheses(depth_values: Tensor, num_planes: int, height: int, width
     return planes[:, :, None, None].expand(-1, -1, height, width).contiguous()
 
 
-def local_hypotheses(prev_depth: Tensor, num_planes: int, half_range: float | Tensor,
-                     full_size: tuple[int, int], stage_size: tuple[int, int],
-                     depth_range: tuple[Tensor, Tensor] | None = None) -> Tensor:
+def local_hypotheses(
+    prev_depth: Tensor,
+    num_planes: int,
+    half_range: float | Tensor,
+    full_size: tuple[int, int],
+    stage_size: tuple[int, int],
+    depth_range: tuple[Tensor, Tensor] | None = None,
+) -> Tensor:
     """Stage-2/3 planes centred on the previous stage's depth.
 
     Args:
@@ -74,8 +79,9 @@ def local_hypotheses(prev_depth: Tensor, num_planes: int, half_range: float | Te
     Returns:
         [B, n, h, w]: n planes evenly spaced from ``cur − half_range`` to ``cur + half_range``.
     """
-    cur = F.interpolate(prev_depth.detach()[:, None], size=full_size, mode="bilinear",
-                        align_corners=False)[:, 0]
+    cur = F.interpolate(prev_depth.detach()[:, None], size=full_size, mode="bilinear", align_corners=False)[
+        :, 0
+    ]
     if isinstance(half_range, Tensor):
         half_range = half_range.to(cur.dtype).view(-1, 1, 1)
     low, high = cur - half_range, cur + half_range  # the reference's float32 order, kept bit for bit
@@ -87,5 +93,6 @@ def local_hypotheses(prev_depth: Tensor, num_planes: int, half_range: float | Te
     planes = _planes(low, high, num_planes)
     if tuple(stage_size) == tuple(full_size):
         return planes
-    return F.interpolate(planes[:, None], size=(num_planes, *stage_size), mode="trilinear",
-                         align_corners=False)[:, 0]
+    return F.interpolate(
+        planes[:, None], size=(num_planes, *stage_size), mode="trilinear", align_corners=False
+    )[:, 0]

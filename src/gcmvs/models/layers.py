@@ -68,22 +68,30 @@ class Conv3d(nn.Conv3d):
     """
 
     def _conv_forward(self, x: Tensor, weight: Tensor, bias: Tensor | None) -> Tensor:
-        if not (x.device.type == "cpu" and x.dtype == weight.dtype == torch.float32
-                and max(self.kernel_size) > 1 and self.padding_mode == "zeros"
-                and not isinstance(self.padding, str) and torch.backends.mkldnn.is_available()
-                and torch.backends.mkldnn.enabled and not torch.is_autocast_enabled("cpu")):
+        if not (
+            x.device.type == "cpu"
+            and x.dtype == weight.dtype == torch.float32
+            and max(self.kernel_size) > 1
+            and self.padding_mode == "zeros"
+            and not isinstance(self.padding, str)
+            and torch.backends.mkldnn.is_available()
+            and torch.backends.mkldnn.enabled
+            and not torch.is_autocast_enabled("cpu")
+        ):
             return super()._conv_forward(x, weight, bias)
         geometry = (self.padding, self.stride, self.dilation, self.groups)
-        planes = (x.shape[2] + 2 * self.padding[0] - self.dilation[0] * (self.kernel_size[0] - 1) - 1) \
-            // self.stride[0] + 1
+        planes = (
+            x.shape[2] + 2 * self.padding[0] - self.dilation[0] * (self.kernel_size[0] - 1) - 1
+        ) // self.stride[0] + 1
         backward = torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad)
         if backward and x.shape[0] == 1 and planes >= 2 and planes % 2 == 0:
             return _conv3d_depth_halves(x, weight, bias, *geometry)
         return torch.mkldnn_convolution(x, weight, bias, *geometry)
 
 
-def _conv3d_depth_halves(x: Tensor, weight: Tensor, bias: Tensor | None, padding, stride, dilation,
-                         groups: int) -> Tensor:
+def _conv3d_depth_halves(
+    x: Tensor, weight: Tensor, bias: Tensor | None, padding, stride, dilation, groups: int
+) -> Tensor:
     """oneDNN conv3d of one sample ``[1, C, D, H, W]`` as a batch of two halves of its output planes.
 
     Output plane ``o`` reads the depth-padded input planes ``o·s … o·s + dil·(k − 1)``; each half of the
@@ -95,7 +103,7 @@ def _conv3d_depth_halves(x: Tensor, weight: Tensor, bias: Tensor | None, padding
     half = ((x.shape[2] + 2 * p - dil * (k - 1) - 1) // s + 1) // 2
     slab = (half - 1) * s + dil * (k - 1) + 1
     padded = F.pad(x, (0, 0, 0, 0, p, p)) if p else x
-    both = torch.cat((padded[:, :, :slab], padded[:, :, half * s:half * s + slab]))
+    both = torch.cat((padded[:, :, :slab], padded[:, :, half * s : half * s + slab]))
     y = torch.mkldnn_convolution(both, weight, bias, (0, *padding[1:]), stride, dilation, groups)
     return torch.cat((y[:1], y[1:]), dim=2)
 
@@ -123,8 +131,9 @@ class WSConvTranspose3d(nn.ConvTranspose3d):
 
     def forward(self, x: Tensor) -> Tensor:
         weight = standardize_weight(self.weight, 1 if self.ws_per_output else 0)
-        return F.conv_transpose3d(x, weight, self.bias, self.stride, self.padding, self.output_padding,
-                                  self.groups, self.dilation)
+        return F.conv_transpose3d(
+            x, weight, self.bias, self.stride, self.padding, self.output_padding, self.groups, self.dilation
+        )
 
     def extra_repr(self) -> str:
         return f"{super().extra_repr()}, ws_per_output={self.ws_per_output}"
@@ -162,8 +171,14 @@ class ConvBNReLU(nn.Module):
         return F.relu(self.bn(self.conv(x)), inplace=True)
 
 
-def conv2d_gn_relu(in_channels: int, out_channels: int, kernel_size: int = 3, stride: int = 1,
-                   padding: int | None = None, weight_std: bool = True) -> ConvGNReLU:
+def conv2d_gn_relu(
+    in_channels: int,
+    out_channels: int,
+    kernel_size: int = 3,
+    stride: int = 1,
+    padding: int | None = None,
+    weight_std: bool = True,
+) -> ConvGNReLU:
     """2-D conv (no bias; weight-standardised unless ``weight_std=False``) → GN(4) → ReLU.
 
     ``padding`` defaults to ``kernel_size // 2`` (same size at stride 1).  [B, in, H, W] -> [B, out, H', W'].
@@ -174,8 +189,14 @@ def conv2d_gn_relu(in_channels: int, out_channels: int, kernel_size: int = 3, st
     return ConvGNReLU(conv, out_channels)
 
 
-def conv3d_gn_relu(in_channels: int, out_channels: int, kernel_size: int = 3, stride: int = 1,
-                   padding: int | None = None, weight_std: bool = True) -> ConvGNReLU:
+def conv3d_gn_relu(
+    in_channels: int,
+    out_channels: int,
+    kernel_size: int = 3,
+    stride: int = 1,
+    padding: int | None = None,
+    weight_std: bool = True,
+) -> ConvGNReLU:
     """3-D conv (no bias; weight-standardised unless ``weight_std=False``) → GN(4) → ReLU.
 
     ``padding`` defaults to ``kernel_size // 2``.  [B, in, D, H, W] -> [B, out, D', H', W'].
@@ -186,34 +207,58 @@ def conv3d_gn_relu(in_channels: int, out_channels: int, kernel_size: int = 3, st
     return ConvGNReLU(conv, out_channels)
 
 
-def deconv3d_gn_relu(in_channels: int, out_channels: int, kernel_size: int = 3, stride: int = 2,
-                     padding: int = 1, output_padding: int = 1, ws_per_output: bool = False) -> ConvGNReLU:
+def deconv3d_gn_relu(
+    in_channels: int,
+    out_channels: int,
+    kernel_size: int = 3,
+    stride: int = 2,
+    padding: int = 1,
+    output_padding: int = 1,
+    ws_per_output: bool = False,
+) -> ConvGNReLU:
     """Weight-standardised 3-D transposed conv (no bias) → GN(4) → ReLU; doubles D, H, W with the defaults.
 
     [B, in, D, H, W] -> [B, out, 2D, 2H, 2W]. See :class:`WSConvTranspose3d` for ``ws_per_output``.
     """
-    conv = WSConvTranspose3d(in_channels, out_channels, kernel_size, stride, padding, output_padding,
-                             bias=False, ws_per_output=ws_per_output)
+    conv = WSConvTranspose3d(
+        in_channels,
+        out_channels,
+        kernel_size,
+        stride,
+        padding,
+        output_padding,
+        bias=False,
+        ws_per_output=ws_per_output,
+    )
     return ConvGNReLU(conv, out_channels)
 
 
-def conv3d_bn_relu(in_channels: int, out_channels: int, kernel_size: int = 3, stride: int = 1,
-                   padding: int | None = None) -> ConvBNReLU:
+def conv3d_bn_relu(
+    in_channels: int, out_channels: int, kernel_size: int = 3, stride: int = 1, padding: int | None = None
+) -> ConvBNReLU:
     """Plain 3-D conv (no bias) → BatchNorm3d → ReLU.
 
     ``padding`` defaults to ``kernel_size // 2``.  [B, in, D, H, W] -> [B, out, D', H', W'].
     """
     padding = kernel_size // 2 if padding is None else padding
-    return ConvBNReLU(Conv3d(in_channels, out_channels, kernel_size, stride, padding, bias=False),
-                      out_channels)
+    return ConvBNReLU(
+        Conv3d(in_channels, out_channels, kernel_size, stride, padding, bias=False), out_channels
+    )
 
 
-def deconv3d_bn_relu(in_channels: int, out_channels: int, kernel_size: int = 3, stride: int = 2,
-                     padding: int = 1, output_padding: int = 1) -> ConvBNReLU:
+def deconv3d_bn_relu(
+    in_channels: int,
+    out_channels: int,
+    kernel_size: int = 3,
+    stride: int = 2,
+    padding: int = 1,
+    output_padding: int = 1,
+) -> ConvBNReLU:
     """Plain 3-D transposed conv (no bias) → BatchNorm3d → ReLU; doubles D, H, W with the defaults.
 
     [B, in, D, H, W] -> [B, out, 2D, 2H, 2W].
     """
-    conv = nn.ConvTranspose3d(in_channels, out_channels, kernel_size, stride, padding, output_padding,
-                              bias=False)
+    conv = nn.ConvTranspose3d(
+        in_channels, out_channels, kernel_size, stride, padding, output_padding, bias=False
+    )
     return ConvBNReLU(conv, out_channels)

@@ -58,8 +58,10 @@ def reference_key_map(model: GCMVSNet) -> dict[str, str]:
         mapping.update({ours + k: theirs + v for k, v in module.reference_keys().items()})
     own = set(model.state_dict())
     if set(mapping) != own:
-        raise RuntimeError(f"reference_keys() do not cover the model's state dict: unmapped "
-                           f"{sorted(own - set(mapping))}, not in the model {sorted(set(mapping) - own)}")
+        raise RuntimeError(
+            f"reference_keys() do not cover the model's state dict: unmapped "
+            f"{sorted(own - set(mapping))}, not in the model {sorted(set(mapping) - own)}"
+        )
     if len(set(mapping.values())) != len(mapping):
         raise RuntimeError("reference_keys() map two of our keys to the same reference key")
     return mapping
@@ -83,13 +85,15 @@ def _read_state_dict(path: Path) -> dict[str, Tensor]:
     if not isinstance(obj, Mapping) or not obj or not all(isinstance(v, Tensor) for v in obj.values()):
         raise ValueError(f"{path}: expected {{'model': state_dict, ...}} or a state dict of tensors")
     if all(k.startswith(_DATA_PARALLEL_PREFIX) for k in obj):
-        obj = {k[len(_DATA_PARALLEL_PREFIX):]: v for k, v in obj.items()}
+        obj = {k[len(_DATA_PARALLEL_PREFIX) :]: v for k, v in obj.items()}
     return dict(obj)
 
 
-def load_reference_checkpoint(path: str | os.PathLike,
-                              depth_interval_ratios: Sequence[float] = (2.0, 0.8, 0.4),
-                              ndepths: Sequence[int] = (48, 32, 8)) -> GCMVSNet:
+def load_reference_checkpoint(
+    path: str | os.PathLike,
+    depth_interval_ratios: Sequence[float] = (2.0, 0.8, 0.4),
+    ndepths: Sequence[int] = (48, 32, 8),
+) -> GCMVSNet:
     """Build a :class:`GCMVSNet` with the weights of a reference checkpoint.
 
     Args:
@@ -109,19 +113,25 @@ def load_reference_checkpoint(path: str | os.PathLike,
     to_ours = {v: k for k, v in reference_key_map(model).items()}
     missing, unknown = sorted(set(to_ours) - set(state)), sorted(set(state) - set(to_ours))
     if missing or unknown:
-        raise ValueError(f"{path}: state dict does not match the reference layout; "
-                         f"missing keys {missing}; unknown keys {unknown}")
+        raise ValueError(
+            f"{path}: state dict does not match the reference layout; "
+            f"missing keys {missing}; unknown keys {unknown}"
+        )
     own = model.state_dict()
-    bad = [f"{k}: checkpoint {tuple(v.shape)} vs expected {tuple(own[to_ours[k]].shape)}"
-           for k, v in state.items() if v.shape != own[to_ours[k]].shape]
+    bad = [
+        f"{k}: checkpoint {tuple(v.shape)} vs expected {tuple(own[to_ours[k]].shape)}"
+        for k, v in state.items()
+        if v.shape != own[to_ours[k]].shape
+    ]
     if bad:
         raise ValueError(f"{path}: tensor shapes do not match: " + "; ".join(bad))
     model.load_state_dict({to_ours[k]: v for k, v in state.items()}, strict=True)
     return model.eval()
 
 
-def forward_reference_format(model: GCMVSNet, imgs: Tensor, proj_matrices: Mapping[str, Tensor],
-                             depth_values: Tensor) -> dict:
+def forward_reference_format(
+    model: GCMVSNet, imgs: Tensor, proj_matrices: Mapping[str, Tensor], depth_values: Tensor
+) -> dict:
     """Run ``model`` on the reference's inputs and return the reference's output dict.
 
     Args:
@@ -142,8 +152,12 @@ def forward_reference_format(model: GCMVSNet, imgs: Tensor, proj_matrices: Mappi
     result: dict = {}
     for stage in STAGES:
         out = outputs[stage]
-        result[stage] = {"depth": out["depth"], "photometric_confidence": out["confidence"],
-                         "prob_volume": out["prob_volume"], "depth_values": out["depth_values"]}
+        result[stage] = {
+            "depth": out["depth"],
+            "photometric_confidence": out["confidence"],
+            "prob_volume": out["prob_volume"],
+            "depth_values": out["depth_values"],
+        }
     result.update(result[STAGES[-1]])
     return result
 
@@ -172,21 +186,37 @@ def load_gcmvs_checkpoint(path: str | os.PathLike) -> GCMVSNet:
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m gcmvs.models.reference",
-                                     description="Reference GC-MVSNet checkpoint tools.",
-                                     formatter_class=HelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m gcmvs.models.reference",
+        description="Reference GC-MVSNet checkpoint tools.",
+        formatter_class=HelpFormatter,
+    )
     sub = parser.add_subparsers(dest="command", required=True)
-    conv = sub.add_parser("convert", help="convert a reference checkpoint into a gcmvs checkpoint",
-                          formatter_class=HelpFormatter)
+    conv = sub.add_parser(
+        "convert",
+        help="convert a reference checkpoint into a gcmvs checkpoint",
+        formatter_class=HelpFormatter,
+    )
     conv.add_argument("input", type=Path, help="reference checkpoint ({'epoch', 'model', 'optimizer'})")
     conv.add_argument("output", type=Path, help="gcmvs checkpoint to write")
     conv.add_argument("--force", action="store_true", help="overwrite OUTPUT if it exists")
-    conv.add_argument("--ndepths", type=int, nargs=3, default=(48, 32, 8), metavar="N",
-                      help="planes per stage the converted model runs with (the weights do not depend on "
-                           "them)")
-    conv.add_argument("--depth-interval-ratios", type=float, nargs=3, default=(2.0, 0.8, 0.4), metavar="R",
-                      help="depth-interval ratio per stage the converted model runs with (the reference's "
-                           "DTU test script uses 1.6 0.7 0.3)")
+    conv.add_argument(
+        "--ndepths",
+        type=int,
+        nargs=3,
+        default=(48, 32, 8),
+        metavar="N",
+        help="planes per stage the converted model runs with (the weights do not depend on them)",
+    )
+    conv.add_argument(
+        "--depth-interval-ratios",
+        type=float,
+        nargs=3,
+        default=(2.0, 0.8, 0.4),
+        metavar="R",
+        help="depth-interval ratio per stage the converted model runs with (the reference's "
+        "DTU test script uses 1.6 0.7 0.3)",
+    )
     return parser
 
 

@@ -28,14 +28,16 @@ class CostRegNet(nn.Module):
             TransMVSNet's U-Nets (same parameter count).
     """
 
-    def __init__(self, in_channels: int = 1, base_channels: int = 8, ws_per_output: bool = False,
-                 norm: str = "gn_ws"):
+    def __init__(
+        self, in_channels: int = 1, base_channels: int = 8, ws_per_output: bool = False, norm: str = "gn_ws"
+    ):
         super().__init__()
         if norm not in ("gn_ws", "bn"):
             raise ValueError(f"CostRegNet: norm must be 'gn_ws' or 'bn', got {norm!r}")
         if norm == "bn" and ws_per_output:
-            raise ValueError("CostRegNet: ws_per_output needs norm='gn_ws' (BatchNorm blocks are not "
-                             "weight-standardised)")
+            raise ValueError(
+                "CostRegNet: ws_per_output needs norm='gn_ws' (BatchNorm blocks are not weight-standardised)"
+            )
         if norm == "gn_ws":
             conv, deconv = conv3d_gn_relu, partial(deconv3d_gn_relu, ws_per_output=ws_per_output)
         else:
@@ -56,8 +58,10 @@ class CostRegNet(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         """[B, in, D, h, w] -> [B, 1, D, h, w] (matching cost, before softmax); D, h, w divisible by 8."""
         if x.dim() != 5 or any(s % 8 for s in x.shape[2:]):
-            raise ValueError(f"CostRegNet needs a [B, C, D, h, w] volume with D, h, w divisible by 8, "
-                             f"got shape {tuple(x.shape)}")
+            raise ValueError(
+                f"CostRegNet needs a [B, C, D, h, w] volume with D, h, w divisible by 8, "
+                f"got shape {tuple(x.shape)}"
+            )
         conv0 = self.conv0(x)
         conv2 = self.conv2(self.conv1(conv0))
         conv4 = self.conv4(self.conv3(conv2))

@@ -29,10 +29,26 @@ class TransMVSNet(CascadeMVSNet):
             :class:`CascadeMVSNet`.
     """
 
-    def __init__(self, feature: str = "arf", norm: str = "bn", ndepths: Sequence[int] = (48, 32, 8),
-                 depth_interval_ratios: Sequence[float] = (4.0, 1.0, 0.5), per_sample_range: bool = False,
-                 cr_base_channels: int = 8, clamp_hypotheses: bool = False):
-        super().__init__(feature=feature, norm=norm, fmt=True, cost_volume="correlation",
-                         view_weight_channels=(16, 8), head="wta", ndepths=ndepths,
-                         depth_interval_ratios=depth_interval_ratios, per_sample_range=per_sample_range,
-                         cr_base_channels=cr_base_channels, clamp_hypotheses=clamp_hypotheses)
+    def __init__(
+        self,
+        feature: str = "arf",
+        norm: str = "bn",
+        ndepths: Sequence[int] = (48, 32, 8),
+        depth_interval_ratios: Sequence[float] = (4.0, 1.0, 0.5),
+        per_sample_range: bool = False,
+        cr_base_channels: int = 8,
+        clamp_hypotheses: bool = False,
+    ):
+        super().__init__(
+            feature=feature,
+            norm=norm,
+            fmt=True,
+            cost_volume="correlation",
+            view_weight_channels=(16, 8),
+            head="wta",
+            ndepths=ndepths,
+            depth_interval_ratios=depth_interval_ratios,
+            per_sample_range=per_sample_range,
+            cr_base_channels=cr_base_channels,
+            clamp_hypotheses=clamp_hypotheses,
+        )

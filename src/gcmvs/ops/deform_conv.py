@@ -47,9 +47,16 @@ class _Geometry(NamedTuple):
     out_size: tuple[int, int]
 
 
-def deform_conv2d(input: Tensor, offset: Tensor, weight: Tensor, bias: Tensor | None = None,
-                  stride: int | tuple[int, int] = 1, padding: int | tuple[int, int] = 0,
-                  dilation: int | tuple[int, int] = 1, mask: Tensor | None = None) -> Tensor:
+def deform_conv2d(
+    input: Tensor,
+    offset: Tensor,
+    weight: Tensor,
+    bias: Tensor | None = None,
+    stride: int | tuple[int, int] = 1,
+    padding: int | tuple[int, int] = 0,
+    dilation: int | tuple[int, int] = 1,
+    mask: Tensor | None = None,
+) -> Tensor:
     """Deformable convolution, a drop-in replacement for ``torchvision.ops.deform_conv2d``.
 
     Args:
@@ -67,14 +74,22 @@ def deform_conv2d(input: Tensor, offset: Tensor, weight: Tensor, bias: Tensor | 
     """
     geo = _check(input, offset, weight, bias, mask, stride, padding, dilation)
     if input.is_cuda:
-        return torchvision.ops.deform_conv2d(input, offset, weight, bias, geo.stride, geo.padding,
-                                             geo.dilation, mask)
+        return torchvision.ops.deform_conv2d(
+            input, offset, weight, bias, geo.stride, geo.padding, geo.dilation, mask
+        )
     return _DeformConv.apply(input, offset, mask, weight, bias, geo)
 
 
-def deform_conv2d_gather(input: Tensor, offset: Tensor, weight: Tensor, bias: Tensor | None = None,
-                         stride: int | tuple[int, int] = 1, padding: int | tuple[int, int] = 0,
-                         dilation: int | tuple[int, int] = 1, mask: Tensor | None = None) -> Tensor:
+def deform_conv2d_gather(
+    input: Tensor,
+    offset: Tensor,
+    weight: Tensor,
+    bias: Tensor | None = None,
+    stride: int | tuple[int, int] = 1,
+    padding: int | tuple[int, int] = 0,
+    dilation: int | tuple[int, int] = 1,
+    mask: Tensor | None = None,
+) -> Tensor:
     """:func:`deform_conv2d` built from batched bilinear sampling and one matrix product, on any device.
 
     The bilinear samples of every tap are gathered (``embedding_bag`` over the four corner rows of a
@@ -92,16 +107,28 @@ def deform_conv2d_gather(input: Tensor, offset: Tensor, weight: Tensor, bias: Te
 def _pair(name: str, value, minimum: int) -> tuple[int, int]:
     pair = (value, value) if isinstance(value, int) else tuple(value)
     if len(pair) != 2 or not all(isinstance(v, int) and v >= minimum for v in pair):
-        raise ValueError(f"deform_conv2d: {name} must be an int or a pair of ints >= {minimum}, "
-                         f"got {value!r}")
+        raise ValueError(
+            f"deform_conv2d: {name} must be an int or a pair of ints >= {minimum}, got {value!r}"
+        )
     return pair
 
 
-def _check(input: Tensor, offset: Tensor, weight: Tensor, bias: Tensor | None, mask: Tensor | None,
-           stride, padding, dilation) -> _Geometry:
+def _check(
+    input: Tensor,
+    offset: Tensor,
+    weight: Tensor,
+    bias: Tensor | None,
+    mask: Tensor | None,
+    stride,
+    padding,
+    dilation,
+) -> _Geometry:
     """Validate shapes, dtypes and devices; return the normalised geometry."""
-    stride, padding, dilation = _pair("stride", stride, 1), _pair("padding", padding, 0), _pair(
-        "dilation", dilation, 1)
+    stride, padding, dilation = (
+        _pair("stride", stride, 1),
+        _pair("padding", padding, 0),
+        _pair("dilation", dilation, 1),
+    )
     for name, t in (("input", input), ("offset", offset), ("weight", weight)):
         if t.dim() != 4:
             raise ValueError(f"deform_conv2d: {name} must be 4-D, got shape {tuple(t.shape)}")
@@ -109,39 +136,54 @@ def _check(input: Tensor, offset: Tensor, weight: Tensor, bias: Tensor | None, m
         raise ValueError(f"deform_conv2d: input must be floating point, got {input.dtype}")
     for name, t in (("offset", offset), ("weight", weight), ("bias", bias), ("mask", mask)):
         if t is not None and (t.dtype != input.dtype or t.device != input.device):
-            raise ValueError(f"deform_conv2d: {name} is {t.dtype} on {t.device}, input is {input.dtype} on "
-                             f"{input.device}; they must match")
+            raise ValueError(
+                f"deform_conv2d: {name} is {t.dtype} on {t.device}, input is {input.dtype} on "
+                f"{input.device}; they must match"
+            )
     b, cin, h, w = input.shape
     cout, cin_per_group, kh, kw = weight.shape
     if cin_per_group == 0 or cin % cin_per_group or cout % (cin // cin_per_group):
-        raise ValueError(f"deform_conv2d: weight {tuple(weight.shape)} does not define groups for {cin} "
-                         f"input channels (weight.shape[1] must divide Cin, and Cin / weight.shape[1] must "
-                         f"divide Cout)")
+        raise ValueError(
+            f"deform_conv2d: weight {tuple(weight.shape)} does not define groups for {cin} "
+            f"input channels (weight.shape[1] must divide Cin, and Cin / weight.shape[1] must "
+            f"divide Cout)"
+        )
     k = kh * kw
     if offset.shape[1] == 0 or offset.shape[1] % (2 * k):
-        raise ValueError(f"deform_conv2d: offset has {offset.shape[1]} channels, expected a positive "
-                         f"multiple of 2·kh·kw = {2 * k}")
+        raise ValueError(
+            f"deform_conv2d: offset has {offset.shape[1]} channels, expected a positive "
+            f"multiple of 2·kh·kw = {2 * k}"
+        )
     offset_groups = offset.shape[1] // (2 * k)
     if cin % offset_groups:
         raise ValueError(f"deform_conv2d: {offset_groups} offset groups do not divide {cin} input channels")
     ho = (h + 2 * padding[0] - dilation[0] * (kh - 1) - 1) // stride[0] + 1
     wo = (w + 2 * padding[1] - dilation[1] * (kw - 1) - 1) // stride[1] + 1
     if ho <= 0 or wo <= 0:
-        raise ValueError(f"deform_conv2d: input {h}×{w} with kernel {kh}×{kw}, padding {padding}, dilation "
-                         f"{dilation} gives an empty output ({ho}×{wo})")
+        raise ValueError(
+            f"deform_conv2d: input {h}×{w} with kernel {kh}×{kw}, padding {padding}, dilation "
+            f"{dilation} gives an empty output ({ho}×{wo})"
+        )
     if offset.shape[0] != b or tuple(offset.shape[2:]) != (ho, wo):
-        raise ValueError(f"deform_conv2d: offset {tuple(offset.shape)} must be "
-                         f"[{b}, {offset.shape[1]}, {ho}, {wo}]")
+        raise ValueError(
+            f"deform_conv2d: offset {tuple(offset.shape)} must be [{b}, {offset.shape[1]}, {ho}, {wo}]"
+        )
     if mask is not None and tuple(mask.shape) != (b, offset_groups * k, ho, wo):
-        raise ValueError(f"deform_conv2d: mask {tuple(mask.shape)} must be "
-                         f"[{b}, {offset_groups * k}, {ho}, {wo}]")
+        raise ValueError(
+            f"deform_conv2d: mask {tuple(mask.shape)} must be [{b}, {offset_groups * k}, {ho}, {wo}]"
+        )
     if bias is not None and tuple(bias.shape) != (cout,):
         raise ValueError(f"deform_conv2d: bias {tuple(bias.shape)} must be [{cout}]")
     return _Geometry(stride, padding, dilation, offset_groups, cin // cin_per_group, (ho, wo))
 
 
-def _sample_plan(offset: Tensor, size: tuple[int, int], kernel: tuple[int, int], geo: _Geometry,
-                 first: tuple[int, int] = (0, 0)):
+def _sample_plan(
+    offset: Tensor,
+    size: tuple[int, int],
+    kernel: tuple[int, int],
+    geo: _Geometry,
+    first: tuple[int, int] = (0, 0),
+):
     """Where every sample reads the padded row table, and its bilinear factors.
 
     ``offset`` ``[B', 2·G·kh·kw, Ho', Wo]`` holds the output rows ``first[1]…`` of the samples ``first[0]…``
@@ -212,8 +254,16 @@ def _sample_order(mask: Tensor, groups: int) -> Tensor:
     return mask.reshape(b, groups, gk // groups, ho, wo).permute(0, 3, 4, 2, 1).reshape(-1)
 
 
-def _contract(table: Tensor, tl: Tensor, frac: Tensor, m: Tensor | None, wmat: Tensor, bias: Tensor | None,
-              dims: tuple[int, int, int, int], out: Tensor) -> None:
+def _contract(
+    table: Tensor,
+    tl: Tensor,
+    frac: Tensor,
+    m: Tensor | None,
+    wmat: Tensor,
+    bias: Tensor | None,
+    dims: tuple[int, int, int, int],
+    out: Tensor,
+) -> None:
     """Gather the im2col rows of the planned samples chunk by chunk and multiply them by ``wmat``.
 
     Args:
@@ -259,8 +309,8 @@ class _DeformConv(torch.autograd.Function):
             for bi in range(b):
                 for h0 in range(0, ho, step):
                     rows = slice(h0, min(ho, h0 + step))
-                    tl, frac = _sample_plan(offset[bi:bi + 1, :, rows], (h, w), (kh, kw), geo, (bi, h0))
-                    m = None if mask is None else _sample_order(mask[bi:bi + 1, :, rows], groups)
+                    tl, frac = _sample_plan(offset[bi : bi + 1, :, rows], (h, w), (kh, kw), geo, (bi, h0))
+                    m = None if mask is None else _sample_order(mask[bi : bi + 1, :, rows], groups)
                     _contract(table, tl, frac, m, wmat, bias, dims, out[bi, rows].view(-1, cout))
         return out.permute(0, 3, 1, 2).contiguous()
 
@@ -301,15 +351,16 @@ class _DeformConv(torch.autograd.Function):
                 dots = torch.bmm(F.embedding(idx, table), grad_cols.unsqueeze(-1)).view(n1 - n0, 4)
                 _geometry_grads(dots, f, mc, out=grad_geometry[:, n0:n1])
             if need_input:
-                src = F.embedding_bag(repeat4[:4 * (n1 - n0), None], grad_cols, mode="sum",
-                                      per_sample_weights=w4.view(-1, 1)).view(n1 - n0, 4 * cg)
+                src = F.embedding_bag(
+                    repeat4[: 4 * (n1 - n0), None], grad_cols, mode="sum", per_sample_weights=w4.view(-1, 1)
+                ).view(n1 - n0, 4 * cg)
                 grad_quad.index_add_(0, tl[n0:n1], src)
 
         grad_input = grad_offset = grad_mask = grad_weight = grad_bias = None
         if need_input:
             grad_table = grad_quad[:, :cg].clone()
             for j, shift in enumerate(_corner_shifts(w, groups)[1:], start=1):
-                grad_table[shift:] += grad_quad[:-shift, j * cg:(j + 1) * cg]
+                grad_table[shift:] += grad_quad[:-shift, j * cg : (j + 1) * cg]
             grad_input = grad_table.view(b, h + 2, w + 2, cin)[:, 1:-1, 1:-1].permute(0, 3, 1, 2).contiguous()
         if need_geometry:
             # (b, ho, wo, k, g) sample order -> the channel order of mask (g, k) and offset (g, k, dy/dx)

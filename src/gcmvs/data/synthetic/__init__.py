@@ -18,5 +18,16 @@ from gcmvs.data.synthetic.layouts import (
 from gcmvs.data.synthetic.render import Hits, Renderer, shade
 from gcmvs.data.synthetic.scene import Scene
 
-__all__ = ["FORMATS", "GENERATOR_VERSION", "DTUCrop", "Hits", "Renderer", "Rig", "Scene", "dtu_crop",
-           "generate", "shade", "synthetic_scene"]
+__all__ = [
+    "FORMATS",
+    "GENERATOR_VERSION",
+    "DTUCrop",
+    "Hits",
+    "Renderer",
+    "Rig",
+    "Scene",
+    "dtu_crop",
+    "generate",
+    "shade",
+    "synthetic_scene",
+]

@@ -25,8 +25,9 @@ def _normalise(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
-def look_at(centres: np.ndarray, target: np.ndarray, up: np.ndarray,
-            roll: np.ndarray | None = None) -> np.ndarray:
+def look_at(
+    centres: np.ndarray, target: np.ndarray, up: np.ndarray, roll: np.ndarray | None = None
+) -> np.ndarray:
     """World → camera extrinsics of cameras at ``centres`` looking at ``target``, image "up" along ``up``.
 
     Args:
@@ -78,8 +79,9 @@ def cap_directions(num_views: int, axis: np.ndarray, half_angle: float) -> np.nd
     return local @ np.stack([e1, e2, axis])
 
 
-def orbit_directions(num_views: int, elevation: np.ndarray, azimuth0: float = 0.0,
-                     arc: float = 2.0 * np.pi) -> np.ndarray:
+def orbit_directions(
+    num_views: int, elevation: np.ndarray, azimuth0: float = 0.0, arc: float = 2.0 * np.pi
+) -> np.ndarray:
     """Unit directions on a ring around the z axis (an object-centred orbit, e.g. a hand-held capture).
 
     Args:

@@ -26,8 +26,15 @@ OBS_MARGIN_MM = 10.0
 OBS_RES_MM = 2.0  # voxel size of the observation mask
 
 
-def stl_points(scene: Scene, rng: np.random.Generator, spacing_mm: float, extrinsics: np.ndarray,
-               intrinsics: np.ndarray, depths: np.ndarray, ground_radius_mm: float = 120.0) -> np.ndarray:
+def stl_points(
+    scene: Scene,
+    rng: np.random.Generator,
+    spacing_mm: float,
+    extrinsics: np.ndarray,
+    intrinsics: np.ndarray,
+    depths: np.ndarray,
+    ground_radius_mm: float = 120.0,
+) -> np.ndarray:
     """Surface points seen by at least one camera, about ``spacing_mm`` apart (the structured-light scan).
 
     Args:
@@ -69,8 +76,14 @@ def observed_volume(points: np.ndarray, res: float, margin: float) -> tuple[np.n
     return mask, np.stack([lo, hi])
 
 
-def write_dtu_eval_gt(root: str | os.PathLike, scan: int, points: np.ndarray, plane: np.ndarray,
-                      res: float = OBS_RES_MM, margin: float = OBS_MARGIN_MM) -> None:
+def write_dtu_eval_gt(
+    root: str | os.PathLike,
+    scan: int,
+    points: np.ndarray,
+    plane: np.ndarray,
+    res: float = OBS_RES_MM,
+    margin: float = OBS_MARGIN_MM,
+) -> None:
     """Write the three DTU evaluation files of one scan under ``root`` (``Points/`` and ``ObsMask/``).
 
     Args:
@@ -87,7 +100,8 @@ def write_dtu_eval_gt(root: str | os.PathLike, scan: int, points: np.ndarray, pl
             raise OSError(f"{tmp}: open3d could not write the point cloud")
     mask, bb = observed_volume(points, res, margin)
     with atomic_path(root / "ObsMask" / f"ObsMask{scan}_10.mat") as tmp:
-        scipy.io.savemat(tmp, {"ObsMask": mask, "BB": bb, "Res": np.float64(res)}, appendmat=False,
-                         do_compression=True)
+        scipy.io.savemat(
+            tmp, {"ObsMask": mask, "BB": bb, "Res": np.float64(res)}, appendmat=False, do_compression=True
+        )
     with atomic_path(root / "ObsMask" / f"Plane{scan}.mat") as tmp:
         scipy.io.savemat(tmp, {"P": np.asarray(plane, np.float64).reshape(4, 1)}, appendmat=False)

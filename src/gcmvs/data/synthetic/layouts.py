@@ -137,9 +137,11 @@ class DTUCrop:
 def dtu_crop(height: int, width: int) -> DTUCrop:
     """DTU sizes for ``H × W`` training images: ``H = 512 s``, ``W = 640 s``, integer raw and half sizes."""
     if width % 80 or height * 5 != width * 4:
-        raise ValueError(f"DTU layouts need H x W = 512s x 640s with W a multiple of 80 (so that the 1600s x "
-                         f"1200s raw and 800s x 600s half-size grids have integer sizes), got "
-                         f"{height} x {width}")
+        raise ValueError(
+            f"DTU layouts need H x W = 512s x 640s with W a multiple of 80 (so that the 1600s x "
+            f"1200s raw and 800s x 600s half-size grids have integer sizes), got "
+            f"{height} x {width}"
+        )
     half_w, half_h = width * 5 // 4, width * 15 // 16
     return DTUCrop(height, width, 2 * half_h, 2 * half_w, ((half_w - width) // 2, (half_h - height) // 2))
 
@@ -147,8 +149,10 @@ def dtu_crop(height: int, width: int) -> DTUCrop:
 def check_style(fmt: str, style: str) -> None:
     """ValueError unless ``style`` is one of :data:`STYLES` and available for ``fmt``."""
     if style not in STYLES or (style != "default" and fmt != "blendedmvs"):
-        raise ValueError(f"unknown scene style {style!r} for format {fmt!r}; expected one of "
-                         f"{', '.join(STYLES)} (styles other than default: blendedmvs only)")
+        raise ValueError(
+            f"unknown scene style {style!r} for format {fmt!r}; expected one of "
+            f"{', '.join(STYLES)} (styles other than default: blendedmvs only)"
+        )
 
 
 def _world_extrinsics(ext_table_mm: np.ndarray, world_from_table: np.ndarray, unit: float) -> np.ndarray:
@@ -177,20 +181,34 @@ def _dtu_rig(seed: int, views: int, crop: DTUCrop) -> tuple[Rig, np.ndarray, np.
     ext = look_at(centres, target, np.array([0.0, 0.0, 1.0]), roll=np.deg2rad(rng.uniform(-2, 2, views)))
     s = crop.width / 640
     fx = 1446.0 * s * rng.uniform(0.995, 1.005, views)  # DTU: fx ≈ 2892 px at 1600 x 1200
-    k_crop = pinhole(fx, fx * rng.uniform(0.998, 1.002, views), crop.width * rng.uniform(0.5, 0.54, views),
-                     crop.height * rng.uniform(0.48, 0.52, views))
+    k_crop = pinhole(
+        fx,
+        fx * rng.uniform(0.998, 1.002, views),
+        crop.width * rng.uniform(0.5, 0.54, views),
+        crop.height * rng.uniform(0.48, 0.52, views),
+    )
     k_raw = raw_from_crop(k_crop, crop.offset_xy)
     return Rig(_world_extrinsics(ext, world, 1.0), k_raw, crop.raw_height, crop.raw_width), k_crop, world
 
 
-def _orbit_rig(rng: np.random.Generator, views: int, height: int, width: int, world: np.ndarray, unit: float,
-               elevation_deg: tuple[float, float], radius_mm: tuple[float, float],
-               focal: tuple[float, float], arc_deg: float = 360.0) -> Rig:
+def _orbit_rig(
+    rng: np.random.Generator,
+    views: int,
+    height: int,
+    width: int,
+    world: np.ndarray,
+    unit: float,
+    elevation_deg: tuple[float, float],
+    radius_mm: tuple[float, float],
+    focal: tuple[float, float],
+    arc_deg: float = 360.0,
+) -> Rig:
     """Object-centred ring (or arc) of cameras (BlendedMVS, Tanks and Temples), focal length as a multiple
     of W."""
     target = np.array([0.0, 0.0, 40.0]) + rng.uniform(-10, 10, 3)
-    dirs = orbit_directions(views, np.deg2rad(rng.uniform(*elevation_deg, views)), rng.uniform(0, 2 * np.pi),
-                            np.deg2rad(arc_deg))
+    dirs = orbit_directions(
+        views, np.deg2rad(rng.uniform(*elevation_deg, views)), rng.uniform(0, 2 * np.pi), np.deg2rad(arc_deg)
+    )
     centres = camera_centres(target, dirs, rng.uniform(*radius_mm, views))
     ext = look_at(centres, target, np.array([0.0, 0.0, 1.0]), roll=np.deg2rad(rng.uniform(-3, 3, views)))
     fx = width * rng.uniform(*focal) * rng.uniform(0.995, 1.005, views)
@@ -198,8 +216,9 @@ def _orbit_rig(rng: np.random.Generator, views: int, height: int, width: int, wo
     return Rig(_world_extrinsics(ext, world, unit), k, height, width)
 
 
-def synthetic_scene(fmt: str, seed: int, index: int, views: int, height: int,
-                    width: int, style: str = "default") -> tuple[Scene, Rig]:
+def synthetic_scene(
+    fmt: str, seed: int, index: int, views: int, height: int, width: int, style: str = "default"
+) -> tuple[Scene, Rig]:
     """The scene and rig that :func:`generate` uses for scene ``index`` (0-based; DTU scan ``index + 1``).
 
     The rig is at render resolution: for ``dtu``/``dtu_test`` the raw ``1600 s × 1200 s`` cameras, i.e. the
@@ -209,8 +228,9 @@ def synthetic_scene(fmt: str, seed: int, index: int, views: int, height: int,
         raise ValueError(f"unknown format {fmt!r}; expected one of {', '.join(FORMATS)}")
     check_style(fmt, style)
     if views < 2 or height < 1 or width < 1:
-        raise ValueError(f"need at least 2 views and a positive image size, got {views} views, "
-                         f"{height} x {width}")
+        raise ValueError(
+            f"need at least 2 views and a positive image size, got {views} views, {height} x {width}"
+        )
     rng = _rng(fmt, seed, index + 1)
     if fmt in ("dtu", "dtu_test"):
         crop = dtu_crop(height, width)
@@ -220,15 +240,22 @@ def synthetic_scene(fmt: str, seed: int, index: int, views: int, height: int,
     unit = float(np.exp(rng.uniform(np.log(1e-3), np.log(1e-2)))) if fmt == "blendedmvs" else 1e-3
     world = random_world_from_table(rng, unit)
     if style == "easy":
-        rig = _orbit_rig(rng, views, height, width, world, unit, (40, 60), (600, 700), (1.6, 2.0),
-                         arc_deg=60.0)
+        rig = _orbit_rig(
+            rng, views, height, width, world, unit, (40, 60), (600, 700), (1.6, 2.0), arc_deg=60.0
+        )
     elif fmt == "blendedmvs":
         rig = _orbit_rig(rng, views, height, width, world, unit, (15, 45), (380, 550), (1.0, 1.4))
     else:
         rig = _orbit_rig(rng, views, height, width, world, unit, (10, 35), (420, 650), (0.8, 1.1))
     footprint_mm = 650.0 / rig.intrinsics[:, 0, 0].min()
-    return make_scene(rng, world, unit, 3 * footprint_mm, ground_half_size=450.0,
-                      style=EASY if style == "easy" else SceneStyle()), rig
+    return make_scene(
+        rng,
+        world,
+        unit,
+        3 * footprint_mm,
+        ground_half_size=450.0,
+        style=EASY if style == "easy" else SceneStyle(),
+    ), rig
 
 
 def _scene_pairs(scene: Scene, rig: Rig, depths: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -252,8 +279,9 @@ def _progress(fmt: str, total: int, enabled: bool) -> tqdm:
     return tqdm(total=total, desc=f"synthetic {fmt}", unit="view", disable=not enabled, leave=False)
 
 
-def _generate_dtu(out: Path, fmt: str, scenes: int, views: int, height: int, width: int, seed: int,
-                  progress: bool) -> list[Path]:
+def _generate_dtu(
+    out: Path, fmt: str, scenes: int, views: int, height: int, width: int, seed: int, progress: bool
+) -> list[Path]:
     crop = dtu_crop(height, width)
     paths = []
     total_scores = np.zeros((views, views))
@@ -278,8 +306,9 @@ def _generate_dtu(out: Path, fmt: str, scenes: int, views: int, height: int, wid
                 paths.append(out / "Rectified" / f"scan{scan}_train")
             else:
                 write_pair(out / f"scan{scan}" / "pair.txt", select_pairs(scores, NUM_NEIGHBOURS))
-                pts = stl_points(scene, _rng(fmt, seed, scan, 2), 0.2 * 640 / width, rig.extrinsics,
-                                 rig.intrinsics, depths)
+                pts = stl_points(
+                    scene, _rng(fmt, seed, scan, 2), 0.2 * 640 / width, rig.extrinsics, rig.intrinsics, depths
+                )
                 write_dtu_eval_gt(out, scan, pts, scene.plane)
                 paths.append(out / f"scan{scan}")
     if fmt == "dtu":
@@ -287,14 +316,17 @@ def _generate_dtu(out: Path, fmt: str, scenes: int, views: int, height: int, wid
         rig, k_crop, _ = _dtu_rig(seed, views, crop)
         k_file = scale_intrinsics(k_crop, 0.25)  # training cams are given for the quarter-size W/4 x H/4 maps
         for v in range(views):
-            write_cam(out / "Cameras" / "train" / f"{v:08d}_cam.txt",
-                      Camera(rig.extrinsics[v], k_file[v], DTU_DEPTH_MIN, DTU_DEPTH_INTERVAL))
+            write_cam(
+                out / "Cameras" / "train" / f"{v:08d}_cam.txt",
+                Camera(rig.extrinsics[v], k_file[v], DTU_DEPTH_MIN, DTU_DEPTH_INTERVAL),
+            )
         write_pair(out / "Cameras" / "pair.txt", select_pairs(total_scores, NUM_NEIGHBOURS))
     return paths
 
 
-def _write_dtu_train_view(out: Path, scan: int, v: int, scene: Scene, hits: Hits, crop: DTUCrop,
-                          lights: np.ndarray) -> None:
+def _write_dtu_train_view(
+    out: Path, scan: int, v: int, scene: Scene, hits: Hits, crop: DTUCrop, lights: np.ndarray
+) -> None:
     images = shade(scene, hits.crop(*crop.raw_slices), lights)
     for light, image in enumerate(images):
         write_image(out / "Rectified" / f"scan{scan}_train" / f"rect_{v + 1:03d}_{light}_r5000.png", image)
@@ -303,13 +335,15 @@ def _write_dtu_train_view(out: Path, scan: int, v: int, scene: Scene, hits: Hits
     write_image(folder / f"depth_visual_{v:04d}.png", np.where(hits.depth > 0, 255, 0).astype(np.uint8))
 
 
-def _write_dtu_test_view(out: Path, scan: int, v: int, scene: Scene, hits: Hits, rig: Rig,
-                         light: np.ndarray) -> None:
+def _write_dtu_test_view(
+    out: Path, scan: int, v: int, scene: Scene, hits: Hits, rig: Rig, light: np.ndarray
+) -> None:
     folder = out / f"scan{scan}"
     write_image(folder / "images" / f"{v:08d}.jpg", shade(scene, hits, light[None])[0])
     depth_max = DTU_DEPTH_MIN + DTU_NUM_DEPTH * DTU_DEPTH_INTERVAL
-    camera = Camera(rig.extrinsics[v], rig.intrinsics[v], DTU_DEPTH_MIN, DTU_DEPTH_INTERVAL, DTU_NUM_DEPTH,
-                    depth_max)
+    camera = Camera(
+        rig.extrinsics[v], rig.intrinsics[v], DTU_DEPTH_MIN, DTU_DEPTH_INTERVAL, DTU_NUM_DEPTH, depth_max
+    )
     write_cam(folder / "cams" / f"{v:08d}_cam.txt", camera)
 
 
@@ -323,8 +357,17 @@ def scene_name(fmt: str, seed: int, index: int) -> tuple[str, ...]:
     return group, names[k % len(names)] + (str(k // len(names) + 1) if k >= len(names) else "")
 
 
-def _generate_orbit(out: Path, fmt: str, scenes: int, views: int, height: int, width: int, seed: int,
-                    progress: bool, style: str) -> list[Path]:
+def _generate_orbit(
+    out: Path,
+    fmt: str,
+    scenes: int,
+    views: int,
+    height: int,
+    width: int,
+    seed: int,
+    progress: bool,
+    style: str,
+) -> list[Path]:
     paths = []
     with _progress(fmt, scenes * views, progress) as bar:
         for index in range(scenes):
@@ -344,8 +387,9 @@ def _generate_orbit(out: Path, fmt: str, scenes: int, views: int, height: int, w
                     interval = (hi - lo) / BLENDEDMVS_NUM_DEPTH
                     write_image(folder / "blended_images" / f"{v:08d}.jpg", image)
                     write_pfm(folder / "rendered_depth_maps" / f"{v:08d}.pfm", hits.depth)
-                    camera = Camera(rig.extrinsics[v], rig.intrinsics[v], lo, interval,
-                                    BLENDEDMVS_NUM_DEPTH, hi)
+                    camera = Camera(
+                        rig.extrinsics[v], rig.intrinsics[v], lo, interval, BLENDEDMVS_NUM_DEPTH, hi
+                    )
                 else:
                     cam_path = folder / "cams_1" / f"{v:08d}_cam.txt"
                     lo, hi = _depth_range(hits.depth, cam_path)
@@ -360,7 +404,7 @@ def _generate_orbit(out: Path, fmt: str, scenes: int, views: int, height: int, w
         names = [p.name for p in paths]
         num_val = 0 if len(names) < 2 else max(1, round(len(names) / 8))
         _write_list(out / "training_list.txt", names[: len(names) - num_val])
-        _write_list(out / "validation_list.txt", names[len(names) - num_val:])
+        _write_list(out / "validation_list.txt", names[len(names) - num_val :])
     return paths
 
 
@@ -369,8 +413,17 @@ def _write_list(path: Path, names: Iterable[str]) -> None:
         tmp.write_text("".join(f"{n}\n" for n in names))
 
 
-def generate(fmt: str, out: str | os.PathLike, scenes: int = 2, views: int = 16, height: int = 128,
-             width: int = 160, seed: int = 0, progress: bool = True, style: str = "default") -> list[Path]:
+def generate(
+    fmt: str,
+    out: str | os.PathLike,
+    scenes: int = 2,
+    views: int = 16,
+    height: int = 128,
+    width: int = 160,
+    seed: int = 0,
+    progress: bool = True,
+    style: str = "default",
+) -> list[Path]:
     """Write a synthetic dataset in one of the real layouts.
 
     Args:

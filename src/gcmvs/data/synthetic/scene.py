@@ -16,8 +16,16 @@ from dataclasses import dataclass
 import numpy as np
 import open3d as o3d
 
-__all__ = ["EASY", "Scene", "SceneStyle", "Texture", "light_directions", "make_scene",
-           "random_world_from_table", "sample_surface"]
+__all__ = [
+    "EASY",
+    "Scene",
+    "SceneStyle",
+    "Texture",
+    "light_directions",
+    "make_scene",
+    "random_world_from_table",
+    "sample_surface",
+]
 
 GROUND = 0  # object index of the ground plane
 _SAMPLE_CHUNK = 1 << 20  # surface samples drawn at once by sample_surface(spacing_mm=...)
@@ -40,8 +48,9 @@ class Texture:
     gain: float = 1.5  # of the tanh squashing: larger = more binary, higher-contrast patterns
 
     @classmethod
-    def random(cls, rng: np.random.Generator, wavelength_mm: tuple[float, float], num: int = 24,
-               gain: float = 1.5) -> Texture:
+    def random(
+        cls, rng: np.random.Generator, wavelength_mm: tuple[float, float], num: int = 24, gain: float = 1.5
+    ) -> Texture:
         """Sinusoids with log-uniform wavelengths in ``wavelength_mm`` and uniformly random orientations."""
         lam = np.exp(rng.uniform(np.log(wavelength_mm[0]), np.log(wavelength_mm[1]), num))
         d = rng.normal(size=(num, 3))
@@ -56,8 +65,11 @@ class Texture:
         Args:
             points: table-frame mm, or any frame mapped to it by the affine ``table_from_world`` [4, 4].
         """
-        a, b = (np.eye(3), np.zeros(3)) if table_from_world is None else (table_from_world[:3, :3],
-                                                                          table_from_world[:3, 3])
+        a, b = (
+            (np.eye(3), np.zeros(3))
+            if table_from_world is None
+            else (table_from_world[:3, :3], table_from_world[:3, 3])
+        )
         w = 2 * np.pi * self.frequencies @ a  # the affine map folded into the frequencies: no [N, 3] pass
         phase = 2 * np.pi * self.frequencies @ b + self.phases
         # float32 is ample for phases of a few hundred cycles and halves the cost of the sines
@@ -159,8 +171,15 @@ class SceneStyle:
 
 #: Easier to match than the default: one or two convex objects (fewer occlusion edges) and a near-binary,
 #: high-contrast texture everywhere.
-EASY = SceneStyle(concave=False, kinds=("box", "sphere"), extra=(1, 3), texture_gain=4.0, dark=(0.03, 0.15),
-                  bright=(0.8, 0.98), ground=((0.06, 0.05, 0.05), (0.92, 0.9, 0.85)))
+EASY = SceneStyle(
+    concave=False,
+    kinds=("box", "sphere"),
+    extra=(1, 3),
+    texture_gain=4.0,
+    dark=(0.03, 0.15),
+    bright=(0.8, 0.98),
+    ground=((0.06, 0.05, 0.05), (0.92, 0.9, 0.85)),
+)
 
 
 def _affine(m: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -172,8 +191,9 @@ def _affine(m: np.ndarray, points: np.ndarray) -> np.ndarray:
     return np.einsum("ij,nj->ni", m[:3, :3], points) + m[:3, 3]
 
 
-def random_world_from_table(rng: np.random.Generator, unit: float, max_tilt_deg: float = 15.0,
-                            max_shift_mm: float = 300.0) -> np.ndarray:
+def random_world_from_table(
+    rng: np.random.Generator, unit: float, max_tilt_deg: float = 15.0, max_shift_mm: float = 300.0
+) -> np.ndarray:
     """Random rigid table → world transform [4, 4]: a tilt, any yaw and a shift (in scene units)."""
     yaw = rng.uniform(0, 2 * np.pi)
     tilt = np.deg2rad(rng.uniform(0, max_tilt_deg))
@@ -224,15 +244,22 @@ def _make_object(kind: str, rng: np.random.Generator) -> tuple[np.ndarray, np.nd
 
 
 def _vertex_normals(v: np.ndarray, t: np.ndarray) -> np.ndarray:
-    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v),
-                                     o3d.utility.Vector3iVector(t.astype(np.int32)))
+    mesh = o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(t.astype(np.int32))
+    )
     mesh.compute_vertex_normals()
     return np.asarray(mesh.vertex_normals, np.float64)
 
 
-def make_scene(rng: np.random.Generator, world_from_table: np.ndarray, unit: float,
-               texture_wavelength_mm: float, ground_half_size: float = 200.0,
-               object_radius: float = 80.0, style: SceneStyle = SceneStyle()) -> Scene:
+def make_scene(
+    rng: np.random.Generator,
+    world_from_table: np.ndarray,
+    unit: float,
+    texture_wavelength_mm: float,
+    ground_half_size: float = 200.0,
+    object_radius: float = 80.0,
+    style: SceneStyle = SceneStyle(),
+) -> Scene:
     """A random scene: 3–5 objects (at least one concave; :class:`SceneStyle` changes this) on a square
     textured ground plane.
 
@@ -294,8 +321,9 @@ def make_scene(rng: np.random.Generator, world_from_table: np.ndarray, unit: flo
         object_smooth=np.array([k in ("sphere", "torus") for k in kinds]),
         object_kinds=tuple(kinds),
         colours=colours,
-        texture=Texture.random(rng, (texture_wavelength_mm, 10 * texture_wavelength_mm),
-                               gain=style.texture_gain),
+        texture=Texture.random(
+            rng, (texture_wavelength_mm, 10 * texture_wavelength_mm), gain=style.texture_gain
+        ),
         world_from_table=world_from_table,
         unit=unit,
         plane=plane,
@@ -310,8 +338,14 @@ def light_directions(scene: Scene, azimuth_deg: np.ndarray, elevation_deg: np.nd
     return d @ scene.world_from_table[:3, :3].T
 
 
-def sample_surface(scene: Scene, rng: np.random.Generator, *, count: int | None = None,
-                   spacing_mm: float | None = None, ground_radius_mm: float | None = None) -> np.ndarray:
+def sample_surface(
+    scene: Scene,
+    rng: np.random.Generator,
+    *,
+    count: int | None = None,
+    spacing_mm: float | None = None,
+    ground_radius_mm: float | None = None,
+) -> np.ndarray:
     """Area-uniform random points on the scene's surface.
 
     Give ``count`` for a fixed number of independent samples, or ``spacing_mm`` for an even cover: samples

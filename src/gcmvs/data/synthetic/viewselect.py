@@ -11,8 +11,13 @@ import numpy as np
 __all__ = ["pair_scores", "select_pairs", "visibility"]
 
 
-def visibility(points: np.ndarray, extrinsics: np.ndarray, intrinsics: np.ndarray, depths: np.ndarray,
-               rel_tol: float = 0.01) -> np.ndarray:
+def visibility(
+    points: np.ndarray,
+    extrinsics: np.ndarray,
+    intrinsics: np.ndarray,
+    depths: np.ndarray,
+    rel_tol: float = 0.01,
+) -> np.ndarray:
     """Which views see which points: projection inside the image and z-depth matching the view's depth map.
 
     Args:
@@ -39,8 +44,14 @@ def visibility(points: np.ndarray, extrinsics: np.ndarray, intrinsics: np.ndarra
     return seen
 
 
-def pair_scores(points: np.ndarray, visible: np.ndarray, centres: np.ndarray, theta0: float = 5.0,
-                sigma1: float = 1.0, sigma2: float = 10.0) -> np.ndarray:
+def pair_scores(
+    points: np.ndarray,
+    visible: np.ndarray,
+    centres: np.ndarray,
+    theta0: float = 5.0,
+    sigma1: float = 1.0,
+    sigma2: float = 10.0,
+) -> np.ndarray:
     """[V, V] float64 symmetric view-selection scores (zero diagonal).
 
     Args:
