@@ -223,7 +223,7 @@ def reconstruct(checkpoint: Path, dtu_test: Path, out: Path, scans: list[int]) -
         "cascade.ndepths=[32,16,8]",
     ]
     print(f"[demo] python -m gcmvs.test {' '.join(overrides)} (run in this process)")
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         infer(compose("test", overrides=overrides))
     clouds, colours = {}, {}
     print(
