@@ -30,11 +30,11 @@ import io
 import runpy
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
+from benchmarks.timing import interleaved_best
 from gcmvs.data.synthetic.evalgt import OBS_MARGIN_MM, OBS_RES_MM, observed_volume, write_dtu_eval_gt
 from gcmvs.evaluation.dtu import RECON_NAME, evaluate_dtu_scans
 from gcmvs.fusion import write_ply
@@ -110,19 +110,6 @@ def dtueval(checkout: Path, ply: Path, gt_root: Path, out: Path) -> dict[str, fl
     return dict(zip(SCORES, map(float, printed.getvalue().split()[-3:]), strict=True))
 
 
-def _best_times(fns: dict, repeats: int) -> tuple[dict[str, tuple[float, float]], dict]:
-    """Minimum wall and CPU (all threads) seconds of each function over ``repeats`` rounds, and its last
-    result. The functions take turns within each round, so that they see the same load on a shared machine."""
-    times: dict[str, list[tuple[float, float]]] = {name: [] for name in fns}
-    out = {}
-    for _ in range(repeats):
-        for name, fn in fns.items():
-            wall, cpu = time.perf_counter(), time.process_time()
-            out[name] = fn()
-            times[name].append((time.perf_counter() - wall, time.process_time() - cpu))
-    return {name: (min(w for w, _ in t), min(c for _, c in t)) for name, t in times.items()}, out
-
-
 def _cells(t: tuple[float, float]) -> str:
     return f"{t[0]:6.2f} s wall {t[1]:6.2f} s CPU"
 
@@ -148,7 +135,12 @@ def main() -> None:
             fns["ref"] = lambda: dtueval(args.dtueval.resolve(), ply, gt_root, Path(tmp))
         else:
             print("no --dtueval checkout given: timing gcmvs only")
-        times, out = _best_times(fns, args.repeats)
+        out: dict = {}
+        times = interleaved_best(
+            {name: (lambda name=name, fn=fn: out.__setitem__(name, fn())) for name, fn in fns.items()},
+            args.repeats,
+            warmup=False,
+        )
     ours = out["ours"]
     print(
         f"  evaluate_dtu_scans  {_cells(times['ours'])}  acc {ours['acc']:.5f}  comp {ours['comp']:.5f}  "

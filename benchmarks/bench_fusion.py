@@ -41,7 +41,6 @@ import os
 import shutil
 import sys
 import tempfile
-import time
 import types
 from pathlib import Path
 
@@ -50,6 +49,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
+from benchmarks.timing import interleaved_best
 from gcmvs.data.cache import ensure_synthetic
 from gcmvs.data.io import read_cam, read_image, read_pair, write_cam, write_image, write_pair, write_pfm
 from gcmvs.data.synthetic import Renderer, synthetic_scene
@@ -210,18 +210,6 @@ def closeness(ours: tuple[np.ndarray, np.ndarray], ref: tuple[np.ndarray, np.nda
     )
 
 
-def _best_times(fns: dict, repeats: int) -> dict[str, tuple[float, float]]:
-    """Shortest wall and CPU (all threads) seconds of each function over ``repeats`` rounds. The functions
-    take turns within each round, so that they see the same load on a shared machine."""
-    times: dict[str, list[tuple[float, float]]] = {name: [] for name in fns}
-    for _ in range(repeats):
-        for name, fn in fns.items():
-            wall, cpu = time.perf_counter(), time.process_time()
-            fn()
-            times[name].append((time.perf_counter() - wall, time.process_time() - cpu))
-    return {name: (min(w for w, _ in t), min(c for _, c in t)) for name, t in times.items()}
-
-
 def bench_method(method: str, folder: Path, dev: torch.device, work: Path, reference, repeats: int) -> str:
     """One method: gcmvs timed (and the reference, when given one), the result lines."""
     params = SETTINGS[method]
@@ -237,7 +225,9 @@ def bench_method(method: str, folder: Path, dev: torch.device, work: Path, refer
         with contextlib.redirect_stdout(io.StringIO()), np.errstate(all="ignore"):  # it prints per view
             reference(folder, work, ref_ply)
 
-    times = _best_times({"gcmvs": ours} | ({"reference": ref} if reference else {}), repeats)
+    times = interleaved_best(
+        {"gcmvs": ours} | ({"reference": ref} if reference else {}), repeats, warmup=False
+    )
     ours_cloud = last["cloud"].points, last["cloud"].colours
     line = (
         f"{method:8s} gcmvs     {times['gcmvs'][0]:6.2f} s wall {times['gcmvs'][1]:6.2f} s CPU, "
