@@ -116,6 +116,24 @@ def blendedmvs_set(root: Path) -> tuple[Path, Path]:
     return root / "bld", pred
 
 
+def write_square_crop(path: Path) -> Path:
+    """A Tanks and Temples crop file (``SelectionPolygonVolume``): the square [0.05, 0.35]^2 in x, y, any z in
+    [-1, 1]."""
+    polygon = [[0.05, 0.05, 0], [0.35, 0.05, 0], [0.35, 0.35, 0], [0.05, 0.35, 0]]
+    volume = {
+        "class_name": "SelectionPolygonVolume",
+        "version_major": 1,
+        "version_minor": 0,
+        "orthogonal_axis": "Z",
+        "axis_min": -1.0,
+        "axis_max": 1.0,
+        "bounding_polygon": polygon,
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(volume))
+    return path
+
+
 def tnt_set(root: Path) -> tuple[Path, Path]:
     """A Tanks and Temples ground-truth root for Barn (a 0.4 m sheet every 5 mm, a crop volume around it, the
     identity alignment) and a reconstruction equal to it (``recon/Barn.ply``)."""
@@ -125,19 +143,7 @@ def tnt_set(root: Path) -> tuple[Path, Path]:
     sheet = np.stack([x.ravel(), y.ravel(), 0.02 * np.sin(5 * x.ravel())], 1)
     gt = root / "gt" / "Barn"
     write_ply(gt / "Barn.ply", sheet, np.zeros(sheet.shape, np.uint8))
-    (gt / "Barn.json").write_text(
-        json.dumps(
-            {
-                "class_name": "SelectionPolygonVolume",
-                "version_major": 1,
-                "version_minor": 0,
-                "orthogonal_axis": "Z",
-                "axis_min": -1.0,
-                "axis_max": 1.0,
-                "bounding_polygon": [[0.05, 0.05, 0], [0.35, 0.05, 0], [0.35, 0.35, 0], [0.05, 0.35, 0]],
-            }
-        )
-    )
+    write_square_crop(gt / "Barn.json")
     np.savetxt(gt / "Barn_trans.txt", np.eye(4))
     write_ply(root / "recon" / "Barn.ply", sheet, np.zeros(sheet.shape, np.uint8))
     return root / "gt", root / "recon"

@@ -8,14 +8,13 @@ known-answer scores (abs 2 points) are the crop geometry's sampling, not float e
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import open3d as o3d
 import pytest
 from benchmarks.bench_tnt import apply_transform, similarity
 from scipy.spatial import cKDTree
 
+from cli_inputs import write_square_crop
 from gcmvs.evaluation.tnt import evaluate_tnt, read_crop, refine_alignment, write_log
 
 TAU = 0.01
@@ -30,21 +29,7 @@ def _surface(spacing: float = 0.002, size: float = 0.4) -> np.ndarray:
 @pytest.fixture()
 def crop(tmp_path):
     """Crop volume: the square [0.05, 0.35]^2 in x, y, any z in [-1, 1]."""
-    path = tmp_path / "Scene.json"
-    path.write_text(
-        json.dumps(
-            {
-                "class_name": "SelectionPolygonVolume",
-                "version_major": 1,
-                "version_minor": 0,
-                "orthogonal_axis": "Z",
-                "axis_min": -1.0,
-                "axis_max": 1.0,
-                "bounding_polygon": [[0.05, 0.05, 0], [0.35, 0.05, 0], [0.35, 0.35, 0], [0.05, 0.35, 0]],
-            }
-        )
-    )
-    return read_crop(path)
+    return read_crop(write_square_crop(tmp_path / "Scene.json"))
 
 
 def test_known_answers(crop):
