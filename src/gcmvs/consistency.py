@@ -16,8 +16,16 @@ Writing ``c = K_ref C``, ``s = 1 − λ``, and using ``K_ref X = d [p, 1]``:
     d'' − d  = s · (c_z − d)                → RDD > τ_d  ⇔  |s| · |c_z − d| > τ_d · d
     p'' − p  = s · (c_xy − p · c_z) / d''   → PDE > τ_p  ⇔  |s| · ‖c_xy − p · c_z‖ > τ_p · |d''|
 
-which is the reference computation in exact arithmetic. Both sides are compared squared: no division by
-``d''`` or ``d``, no square root, no inf/NaN for any finite input.
+which is the reference computation in exact arithmetic. Both tests are evaluated squared, as the signs of
+
+    r_RDD = (d'' − d)² − (τ_d d)²       r_PDE = s² · ‖c_xy − p · c_z‖² / τ_p² − d''²
+
+with ``d''`` = ``lerp(d, c_z, s)``: no division by ``d''`` or ``d``, no square root, no inf/NaN for any finite
+input. Squaring is exact for the decision (both sides are ≥ 0 and x ↦ x² is increasing there), and so is the
+sign of a difference: the rounded difference of two finite floats is 0 only when they are equal and never
+has the wrong sign, so ``r > 0`` decides like comparing the two terms; a view is inconsistent where
+``max(r_RDD, r_PDE) > 0``. Only the rounding of each term (a few ulp) can move a decision, i.e. at a pixel
+within float error of a threshold.
 
 Edge behaviour (documented choices):
 - A pixel that projects outside a source image or onto zero (invalid) source GT samples ``d_s = 0``, i.e.
@@ -41,7 +49,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from gcmvs.geometry import _inv, pixel_grid, scale_intrinsics
+from gcmvs.geometry import _inv, scale_intrinsics
 
 __all__ = ["gc_penalty", "inconsistency_count", "GCPenalty"]
 
@@ -144,57 +152,65 @@ def inconsistency_count(
     fwd = fwd.to(dtype).reshape(b, 3 * m, 4)
     c = (K_ref[:, None] @ _inv(ref_to_src)[..., :3, 3:]).to(dtype)  # K_ref · C, [B, M, 3, 1]
     # ‖c_xy − p·c_z‖² / τ_p² = ex² + ey²: per-column and per-row terms.
-    pix = pixel_grid(h, w, device=dev, dtype=dtype)
-    ex2 = ((c[:, :, 0] - pix[0, :w] * c[:, :, 2]) / pixel_thresh).square_().reshape(b, m, 1, w)
-    ey2 = ((c[:, :, 1] - pix[1, ::w] * c[:, :, 2]) / pixel_thresh).square_().reshape(b, m, h, 1)
+    xs = torch.arange(w, device=dev, dtype=dtype)
+    ys = torch.arange(h, device=dev, dtype=dtype)
+    ex2 = ((c[:, :, 0] - xs * c[:, :, 2]) / pixel_thresh).square_().reshape(b, m, 1, w)
+    ey2 = ((c[:, :, 1] - ys * c[:, :, 2]) / pixel_thresh).square_().reshape(b, m, h, 1)
     cz = c[:, :, 2]  # [B, M, 1]
 
     src = src_depths.detach().to(dtype)
     if not count_invalid:
         src = torch.stack((src, (src > 0).to(dtype)), dim=2)
     src = src.reshape(b * m, -1, h, w)
-    d_all = depth.detach().to(dtype).reshape(b, 1, h * w)
-    y_all = torch.cat((pix * d_all, torch.ones_like(d_all)), dim=1)  # [B, 4, H*W]
-    tol_all = (depth_thresh * d_all).square_()
-    one = torch.ones((), device=dev, dtype=dtype)
-    count = torch.empty(b, h * w, device=dev, dtype=torch.uint8)
-    views = None if count_invalid else torch.empty_like(count)
+    depth = depth.detach().to(dtype)
+    count = torch.empty(b, h, w, device=dev, dtype=dtype)
+    views = torch.full_like(count, m) if count_invalid else torch.empty_like(count)
 
-    # On the CPU, bands of rows keep the per-view temporaries cache-sized (~2x faster than one pass);
-    # elsewhere one pass avoids launch overhead.
+    # On the CPU, bands of rows keep the per-view temporaries cache-sized; elsewhere one pass avoids launch
+    # overhead. Every band reuses three buffers: y = [d·x, d·y, d, 1] per pixel, the projections q (whose
+    # memory then holds d'' and the two tests) and -(τ_d d)² per pixel.
     rows = max(1, _CHUNK // (b * m * w)) if dev.type == "cpu" else h
+    rows = -(-h // -(-h // rows))  # the same number of bands, of even height
+    y_buf = torch.ones(b, 4, rows * w, device=dev, dtype=dtype)
+    q_buf = torch.empty(b * m * 3 * rows * w, device=dev, dtype=dtype)
+    tol_buf = torch.empty(b, 1, rows * w, device=dev, dtype=dtype)
+    one = torch.ones((), device=dev, dtype=dtype)
     for r0 in range(0, h, rows):
         r1 = min(h, r0 + rows)
         n = (r1 - r0) * w
-        band = slice(r0 * w, r1 * w)
-        d = d_all[..., band]
-        q = torch.bmm(fwd, y_all[..., band]).reshape(b, m, 3, n)
+        d_map = depth[:, r0:r1]  # [B, rows, W]
+        y = y_buf[..., :n]
+        torch.mul(d_map, xs, out=y[:, 0].view(b, r1 - r0, w))
+        torch.mul(d_map, ys[r0:r1, None], out=y[:, 1].view(b, r1 - r0, w))
+        y[:, 2].view(b, r1 - r0, w).copy_(d_map)
+        d = y[:, 2:3]  # [B, 1, n]
+        neg_tol = torch.mul(d, d, out=tol_buf[..., :n]).mul_(-(depth_thresh**2))
+        q = torch.bmm(fwd, y, out=q_buf[: b * m * 3 * n].view(b, 3 * m, n)).view(b, m, 3, n)
         # Source depth z, +inf at or behind the source camera: there grid = 0 and λ = 0, all finite.
-        z = F.threshold(q[:, :, 2], _MIN_SRC_DEPTH, float("inf"))
-        grid = (q[:, :, :2] / z.unsqueeze(2)).reshape(b * m, 2, r1 - r0, w).permute(0, 2, 3, 1)
-        sampled = F.grid_sample(src, grid, "bilinear", "zeros", align_corners=True).reshape(b, m, -1, n)
-        del q, grid
-
-        # Squared forms of the two tests (module docstring): no abs, no sqrt.
-        s = torch.addcdiv(one, sampled[:, :, 0], z, value=-1)  # 1 − λ
-        a = cz - d  # c_z − d
-        d_back = torch.addcmul(d, a, s)  # d''
-        s.square_()
-        inconsistent = a.square_().mul_(s) > tol_all[..., band]
-        dist2 = (ex2 + ey2[:, :, r0:r1]).reshape(b, m, n)
-        inconsistent |= dist2.mul_(s) > d_back.square_()
-        del s, a, d_back, dist2
+        z = F.threshold(q[:, :, 2], _MIN_SRC_DEPTH, float("inf"), inplace=True)
+        grid = q[:, :, :2].div_(z.unsqueeze(2)).reshape(b * m, 2, r1 - r0, w).permute(0, 2, 3, 1)
+        sampled = F.grid_sample(src, grid, "bilinear", "zeros", align_corners=True).view(b, m, -1, n)
+        s = torch.addcdiv(one, sampled[:, :, 0], z, value=-1, out=sampled[:, :, 0])  # 1 − λ
         if not count_invalid:
-            judged = (sampled[:, :, 1] > 1 - _VALID_TOL) & (z < float("inf"))
-            inconsistent &= judged
-            torch.sum(judged.view(torch.uint8), 1, dtype=torch.uint8, out=views[:, band])
-        torch.sum(inconsistent.view(torch.uint8), 1, dtype=torch.uint8, out=count[:, band])
+            judged = ((sampled[:, :, 1] > 1 - _VALID_TOL) & (z < float("inf"))).to(dtype)
 
-    bad = depth.reshape(b, h * w) <= 0
-    count = count.to(dtype).masked_fill_(bad, m).reshape(b, h, w)
-    views = (
-        torch.full_like(count, m) if count_invalid else views.to(dtype).masked_fill_(bad, m).reshape(b, h, w)
-    )
+        # The tests as signs of differences (module docstring); z is spent, q's memory holds them.
+        d_back, rdd, pde = q.unbind(2)
+        torch.lerp(d, cz, s, out=d_back)  # d'' = d + s·(c_z − d)
+        torch.sub(d_back, d, out=rdd)
+        torch.addcmul(neg_tol, rdd, rdd, out=rdd)  # (d'' − d)² − (τ_d d)²
+        torch.add(ex2, ey2[:, :, r0:r1], out=pde.view(b, m, r1 - r0, w))
+        pde.mul_(s.square_()).addcmul_(d_back, d_back, value=-1)  # s²·‖c_xy − p·c_z‖²/τ_p² − d''²
+        inconsistent = torch.maximum(rdd, pde, out=rdd).gt_(0)  # as 1.0 / 0.0
+        if not count_invalid:
+            inconsistent.mul_(judged)
+            torch.sum(judged, 1, out=views[:, r0:r1].view(b, n))
+        torch.sum(inconsistent, 1, out=count[:, r0:r1].view(b, n))
+
+        bad = d_map <= 0
+        count[:, r0:r1].masked_fill_(bad, m)
+        if not count_invalid:
+            views[:, r0:r1].masked_fill_(bad, m)
     return count, views
 
 
