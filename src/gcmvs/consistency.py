@@ -20,7 +20,7 @@ which is the reference computation in exact arithmetic. Both tests are evaluated
 
     r_RDD = (d'' − d)² − (τ_d d)²       r_PDE = s² · ‖c_xy − p · c_z‖² / τ_p² − d''²
 
-with ``d''`` = ``lerp(d, c_z, s)``: no division by ``d''`` or ``d``, no square root, no inf/NaN for any finite
+with ``d'' − d = s · (c_z − d)``: no division by ``d''`` or ``d``, no square root, no inf/NaN for any finite
 input. Squaring is exact for the decision (both sides are ≥ 0 and x ↦ x² is increasing there), and so is the
 sign of a difference: the rounded difference of two finite floats is 0 only when they are equal and never
 has the wrong sign, so ``r > 0`` decides like comparing the two terms; a view is inconsistent where
@@ -163,54 +163,76 @@ def inconsistency_count(
         src = torch.stack((src, (src > 0).to(dtype)), dim=2)
     src = src.reshape(b * m, -1, h, w)
     depth = depth.detach().to(dtype)
+    neg_tol = (depth * depth).mul_(-(depth_thresh**2))  # −(τ_d d)²
     count = torch.empty(b, h, w, device=dev, dtype=dtype)
     views = torch.full_like(count, m) if count_invalid else torch.empty_like(count)
 
     # On the CPU, bands of rows keep the per-view temporaries cache-sized; elsewhere one pass avoids launch
-    # overhead. Every band reuses three buffers: y = [d·x, d·y, d, 1] per pixel, the projections q (whose
-    # memory then holds d'' and the two tests) and -(τ_d d)² per pixel.
+    # overhead. The bands share two buffers: y = [d·x, d·y, d, 1] per pixel and the projections q, whose
+    # memory then holds d'' and the two tests.
     rows = max(1, _CHUNK // (b * m * w)) if dev.type == "cpu" else h
     rows = -(-h // -(-h // rows))  # the same number of bands, of even height
     y_buf = torch.ones(b, 4, rows * w, device=dev, dtype=dtype)
     q_buf = torch.empty(b * m * 3 * rows * w, device=dev, dtype=dtype)
-    tol_buf = torch.empty(b, 1, rows * w, device=dev, dtype=dtype)
     one = torch.ones((), device=dev, dtype=dtype)
-    for r0 in range(0, h, rows):
-        r1 = min(h, r0 + rows)
-        n = (r1 - r0) * w
-        d_map = depth[:, r0:r1]  # [B, rows, W]
-        y = y_buf[..., :n]
-        torch.mul(d_map, xs, out=y[:, 0].view(b, r1 - r0, w))
-        torch.mul(d_map, ys[r0:r1, None], out=y[:, 1].view(b, r1 - r0, w))
-        y[:, 2].view(b, r1 - r0, w).copy_(d_map)
-        d = y[:, 2:3]  # [B, 1, n]
-        neg_tol = torch.mul(d, d, out=tol_buf[..., :n]).mul_(-(depth_thresh**2))
-        q = torch.bmm(fwd, y, out=q_buf[: b * m * 3 * n].view(b, 3 * m, n)).view(b, m, 3, n)
+    zero = torch.zeros((), device=dev, dtype=dtype)
+    band_views = {}
+    bands = zip(
+        *(
+            t.split(rows, dim)
+            for t, dim in ((ys, 0), (depth, 1), (neg_tol, 1), (ey2, 2), (count, 1), (views, 1))
+        ),
+        strict=True,
+    )
+    for ys_band, d_map, tol, ey2_band, count_band, views_band in bands:
+        r = d_map.shape[1]
+        if r not in band_views:  # views of the shared buffers for bands of r rows
+            n = r * w
+            y = y_buf[..., :n]
+            q = q_buf[: b * m * 3 * n].view(b, 3 * m, n)
+            q4 = q.view(b, m, 3, n)
+            band_views[r] = (
+                y,
+                y[:, 0].view(b, r, w),
+                y[:, 1].view(b, r, w),
+                y[:, 2].view(b, r, w),
+                y[:, 2:3],
+                q,
+                q4[:, :, 2],
+                q4[:, :, :2],
+                q4[:, :, :2].reshape(b * m, 2, r, w).permute(0, 2, 3, 1),
+                *q4.unbind(2),
+            )
+        y, y_x, y_y, y_d, d, q, z, zg, grid, d_back, rdd, pde = band_views[r]
+        n = r * w
+        torch.mul(d_map, xs, out=y_x)
+        torch.mul(d_map, ys_band[:, None], out=y_y)
+        y_d.copy_(d_map)
+        torch.bmm(fwd, y, out=q)
         # Source depth z, +inf at or behind the source camera: there grid = 0 and λ = 0, all finite.
-        z = F.threshold(q[:, :, 2], _MIN_SRC_DEPTH, float("inf"), inplace=True)
-        grid = q[:, :, :2].div_(z.unsqueeze(2)).reshape(b * m, 2, r1 - r0, w).permute(0, 2, 3, 1)
+        F.threshold(z, _MIN_SRC_DEPTH, float("inf"), inplace=True)
+        zg.div_(z.unsqueeze(2))
         sampled = F.grid_sample(src, grid, "bilinear", "zeros", align_corners=True).view(b, m, -1, n)
         s = torch.addcdiv(one, sampled[:, :, 0], z, value=-1, out=sampled[:, :, 0])  # 1 − λ
         if not count_invalid:
             judged = ((sampled[:, :, 1] > 1 - _VALID_TOL) & (z < float("inf"))).to(dtype)
 
         # The tests as signs of differences (module docstring); z is spent, q's memory holds them.
-        d_back, rdd, pde = q.unbind(2)
-        torch.lerp(d, cz, s, out=d_back)  # d'' = d + s·(c_z − d)
-        torch.sub(d_back, d, out=rdd)
-        torch.addcmul(neg_tol, rdd, rdd, out=rdd)  # (d'' − d)² − (τ_d d)²
-        torch.add(ex2, ey2[:, :, r0:r1], out=pde.view(b, m, r1 - r0, w))
+        torch.sub(cz, d, out=rdd).mul_(s)  # d'' − d = s·(c_z − d)
+        torch.add(d, rdd, out=d_back)
+        torch.addcmul(tol.view(b, 1, n), rdd, rdd, out=rdd)  # (d'' − d)² − (τ_d d)²
+        torch.add(ex2, ey2_band, out=pde.view(b, m, r, w))
         pde.mul_(s.square_()).addcmul_(d_back, d_back, value=-1)  # s²·‖c_xy − p·c_z‖²/τ_p² − d''²
-        inconsistent = torch.maximum(rdd, pde, out=rdd).gt_(0)  # as 1.0 / 0.0
+        inconsistent = torch.gt(torch.maximum(rdd, pde, out=rdd), zero, out=rdd)  # as 1.0 / 0.0
         if not count_invalid:
             inconsistent.mul_(judged)
-            torch.sum(judged, 1, out=views[:, r0:r1].view(b, n))
-        torch.sum(inconsistent, 1, out=count[:, r0:r1].view(b, n))
+            torch.sum(judged, 1, out=views_band.view(b, n))
+        torch.sum(inconsistent, 1, out=count_band.view(b, n))
 
-        bad = d_map <= 0
-        count[:, r0:r1].masked_fill_(bad, m)
-        if not count_invalid:
-            views[:, r0:r1].masked_fill_(bad, m)
+    bad = depth <= 0
+    count.masked_fill_(bad, m)
+    if not count_invalid:
+        views.masked_fill_(bad, m)
     return count, views
 
 
