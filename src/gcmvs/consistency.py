@@ -203,7 +203,7 @@ def inconsistency_count(
                 q4[:, :, :2].reshape(b * m, 2, r, w).permute(0, 2, 3, 1),
                 *q4.unbind(2),
             )
-        y, y_x, y_y, y_d, d, q, z, zg, grid, d_back, rdd, pde = band_views[r]
+        y, y_x, y_y, y_d, d, q, z, q_xy, grid, d_back, rdd, pde = band_views[r]
         n = r * w
         torch.mul(d_map, xs, out=y_x)
         torch.mul(d_map, ys_band[:, None], out=y_y)
@@ -211,7 +211,7 @@ def inconsistency_count(
         torch.bmm(fwd, y, out=q)
         # Source depth z, +inf at or behind the source camera: there grid = 0 and λ = 0, all finite.
         F.threshold(z, _MIN_SRC_DEPTH, float("inf"), inplace=True)
-        zg.div_(z.unsqueeze(2))
+        q_xy.div_(z.unsqueeze(2))
         sampled = F.grid_sample(src, grid, "bilinear", "zeros", align_corners=True).view(b, m, -1, n)
         s = torch.addcdiv(one, sampled[:, :, 0], z, value=-1, out=sampled[:, :, 0])  # 1 − λ
         if not count_invalid:
