@@ -1,9 +1,10 @@
 """DTU scoring timing: ``evaluate_dtu_scans`` against DTUeval-python's ``eval.py`` on the same files, a ~1.2 M
 point reconstruction against ~0.4 M STL points.
 
-Run ``python -m benchmarks.bench_evaluation --dtueval DTUEVAL_CHECKOUT [--repeats N] [--recon-points N]``
-(``pip install -e '.[bench]'`` for ``scikit-learn``, which ``eval.py`` searches neighbours with).
-``DTUEVAL_CHECKOUT`` is a checkout of jzhangbs/DTUeval-python; without ``--dtueval`` only gcmvs is timed.
+Run ``python -m benchmarks.bench_evaluation --dtueval DTUEVAL_CHECKOUT [--repeats N] [--recon-points N]
+[--whole-command]`` (``pip install -e '.[bench]'`` for ``scikit-learn``, which ``eval.py`` searches neighbours
+with). ``DTUEVAL_CHECKOUT`` is a checkout of jzhangbs/DTUeval-python; without ``--dtueval`` only gcmvs is
+timed.
 
 The scene: a wavy 190 × 190 mm surface as STL ground truth (a jittered 0.3 mm grid, ~0.4 M points) with its
 observation mask and a ground plane. The reconstruction is ~1 M noisy samples of the surface from six
@@ -20,21 +21,30 @@ little between runs; they also differ from ours where it rounds voxel indices ha
 MATLAB's block tiling (which :func:`~gcmvs.evaluation.evaluate_dtu` reproduces). It also writes two
 visualisation PLYs, as shipped. Prints wall and CPU times (min over rounds, the two taking turns), the
 speed-ups and the relative differences of the scores. Target: >= 5x faster, scores within 0.5 %.
+
+``--whole-command`` times the commands as a user runs them instead, each in a fresh interpreter (start-up and
+imports included): ``python -m gcmvs.evaluate dtu --recon DIR --gt GT --out OUT`` against ``python eval.py
+...`` (the command line above, run in the checkout). Wall and CPU time (user + system of the child, all its
+threads), the two taking turns, the best of ``--repeats``. Target: >= 10x faster.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import csv
 import io
+import resource
 import runpy
+import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
 
-from benchmarks.timing import interleaved_best
+from benchmarks.timing import interleaved_best, load_average
 from gcmvs.data.synthetic.evalgt import OBS_MARGIN_MM, OBS_RES_MM, observed_volume, write_dtu_eval_gt
 from gcmvs.evaluation.dtu import RECON_NAME, evaluate_dtu_scans
 from gcmvs.fusion import write_ply
@@ -80,10 +90,8 @@ def make_scene(recon_points: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray
     return np.concatenate([surface, table, floating]), stl, plane
 
 
-def dtueval(checkout: Path, ply: Path, gt_root: Path, out: Path) -> dict[str, float]:
-    """Run DTUeval-python's ``eval.py`` (pcd mode) on ``ply``; its accuracy, completeness and overall."""
-    script = checkout / "eval.py"
-    argv = [
+def _dtueval_argv(script: Path, ply: Path, gt_root: Path, out: Path) -> list[str]:
+    return [
         str(script),
         "--data",
         str(ply),
@@ -96,6 +104,17 @@ def dtueval(checkout: Path, ply: Path, gt_root: Path, out: Path) -> dict[str, fl
         "--vis_out_dir",
         str(out),
     ]
+
+
+def _printed_scores(stdout: str) -> dict[str, float]:
+    """``eval.py``'s accuracy, completeness and overall: the three numbers it prints last."""
+    return dict(zip(SCORES, map(float, stdout.split()[-3:]), strict=True))
+
+
+def dtueval(checkout: Path, ply: Path, gt_root: Path, out: Path) -> dict[str, float]:
+    """Run DTUeval-python's ``eval.py`` (pcd mode) on ``ply``; its accuracy, completeness and overall."""
+    script = checkout / "eval.py"
+    argv = _dtueval_argv(script, ply, gt_root, out)
     printed, saved = io.StringIO(), sys.argv
     sys.argv = argv
     try:
@@ -107,7 +126,49 @@ def dtueval(checkout: Path, ply: Path, gt_root: Path, out: Path) -> dict[str, fl
         ) from None
     finally:
         sys.argv = saved
-    return dict(zip(SCORES, map(float, printed.getvalue().split()[-3:]), strict=True))
+    return _printed_scores(printed.getvalue())
+
+
+def _timed(command: list[str], cwd: Path | None = None) -> tuple[tuple[float, float], str]:
+    """Wall and CPU seconds (user + system of the child, all threads) of a command, and its stdout."""
+    start, before = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
+    done = subprocess.run(command, cwd=cwd, capture_output=True, text=True)
+    wall, after = time.perf_counter() - start, resource.getrusage(resource.RUSAGE_CHILDREN)
+    if done.returncode:
+        tail = done.stderr.strip().splitlines()[-1:] or ["no output"]
+        raise SystemExit(f"{' '.join(command[:4])} ... failed (exit {done.returncode}): {tail[0]}")
+    cpu = after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime
+    return (wall, cpu), done.stdout
+
+
+def whole_commands(
+    checkout: Path | None, ply: Path, gt_root: Path, tmp: Path, repeats: int
+) -> tuple[dict[str, tuple[float, float]], dict[str, dict[str, float]]]:
+    """Best wall and CPU seconds of each command over ``repeats`` rounds (taking turns), and their scores."""
+    out = tmp / "ours"
+    commands = {
+        "ours": lambda: _timed(
+            [sys.executable, "-m", "gcmvs.evaluate", "dtu", "--recon", str(ply.parent), "--gt", str(gt_root)]
+            + ["--out", str(out)]
+        )
+    }
+    if checkout is not None:
+        argv = _dtueval_argv(Path("eval.py"), ply, gt_root, tmp)
+        commands["ref"] = lambda: _timed([sys.executable, *argv], cwd=checkout)
+    times: dict[str, list[tuple[float, float]]] = {name: [] for name in commands}
+    printed = {}
+    for _ in range(repeats):
+        for name, run in commands.items():
+            spent, printed[name] = run()
+            times[name].append(spent)
+    scores = {}
+    if "ref" in commands:
+        scores["ref"] = _printed_scores(printed["ref"])
+    with (out / "dtu_scores.csv").open() as f:
+        row = next(r for r in csv.DictReader(f) if r["scan"] == str(SCAN))
+    scores["ours"] = {k: float(v) if k in SCORES else int(v) for k, v in row.items() if k != "scan"}
+    best = {name: (min(w for w, _ in t), min(c for _, c in t)) for name, t in times.items()}
+    return best, scores
 
 
 def _cells(t: tuple[float, float]) -> str:
@@ -119,6 +180,9 @@ def main() -> None:
     parser.add_argument("--dtueval", type=Path, help="a DTUeval-python checkout to time against")
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--recon-points", type=int, default=1_200_000)
+    parser.add_argument(
+        "--whole-command", action="store_true", help="time both commands as subprocesses, start-up included"
+    )
     args = parser.parse_args()
     if args.dtueval and not (args.dtueval / "eval.py").is_file():
         raise SystemExit(
@@ -129,7 +193,12 @@ def main() -> None:
         gt_root, ply = Path(tmp) / "gt", Path(tmp) / "recon" / RECON_NAME.format(scan=SCAN)
         write_dtu_eval_gt(gt_root, SCAN, stl, plane)
         write_ply(ply, recon, np.zeros(recon.shape, np.uint8))
-        print(f"reconstruction {len(recon):,} points, STL {len(stl):,} points")
+        print(f"reconstruction {len(recon):,} points, STL {len(stl):,} points; {load_average()}")
+        if args.whole_command:
+            checkout = args.dtueval.resolve() if args.dtueval else None
+            times, out = whole_commands(checkout, ply, gt_root, Path(tmp), args.repeats)
+            _report(times, out, args.repeats, "python -m gcmvs.evaluate dtu", "python eval.py")
+            return
         fns = {"ours": lambda: evaluate_dtu_scans({SCAN: ply}, gt_root, [SCAN])[0]}
         if args.dtueval:
             fns["ref"] = lambda: dtueval(args.dtueval.resolve(), ply, gt_root, Path(tmp))
@@ -141,22 +210,26 @@ def main() -> None:
             args.repeats,
             warmup=False,
         )
+    _report(times, out, args.repeats, "evaluate_dtu_scans", "DTUeval-python")
+
+
+def _report(times: dict, out: dict, repeats: int, ours_name: str, ref_name: str) -> None:
     ours = out["ours"]
     print(
-        f"  evaluate_dtu_scans  {_cells(times['ours'])}  acc {ours['acc']:.5f}  comp {ours['comp']:.5f}  "
+        f"  {ours_name:30s}  {_cells(times['ours'])}  acc {ours['acc']:.5f}  comp {ours['comp']:.5f}  "
         f"overall {ours['overall']:.5f}  ({ours['n_points']:,} points after the 0.2 mm reduction)"
     )
     if "ref" not in out:
         return
     ref = out["ref"]
     print(
-        f"  DTUeval-python      {_cells(times['ref'])}  acc {ref['acc']:.5f}  comp {ref['comp']:.5f}  "
+        f"  {ref_name:30s}  {_cells(times['ref'])}  acc {ref['acc']:.5f}  comp {ref['comp']:.5f}  "
         f"overall {ref['overall']:.5f}"
     )
     (ref_wall, ref_cpu), (wall, cpu) = times["ref"], times["ours"]
     diffs = "  ".join(f"{k} {100 * (ours[k] - ref[k]) / ref[k]:+.4f} %" for k in SCORES)
-    print(f"  speed-up (min of {args.repeats}): {ref_wall / wall:.1f}x wall, {ref_cpu / cpu:.1f}x CPU")
-    print(f"  relative differences (last round): {diffs}")
+    print(f"  speed-up (min of {repeats}): {ref_wall / wall:.1f}x wall, {ref_cpu / cpu:.1f}x CPU")
+    print(f"  relative differences (last round): {diffs}; {load_average()}")
 
 
 if __name__ == "__main__":
