@@ -78,6 +78,14 @@ _MIN_SLAB = 100_000  # fewest points per parallel neighbour search
 
 
 # --- the 0.2 mm reduction
+# numpy reduces and broadcasts an [N, 3] array along its short axis ~8x slower than it walks one column, so
+# the per-axis work below goes column by column (the same arithmetic per element)
+def _axis_ranges(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-axis minimum and maximum of [N, 3] points (N ≥ 1), as two [3] arrays."""
+    cols = points.T
+    return np.array([c.min() for c in cols]), np.array([c.max() for c in cols])
+
+
 def _check_points(points: np.ndarray, what: str) -> np.ndarray:
     points = np.asarray(points)
     if points.ndim != 2 or points.shape[1] != 3:
@@ -123,7 +131,8 @@ def _neighbour_pairs(points: np.ndarray, radius: float, workers: int) -> tuple[n
     if len(points) < 2:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     slabs = max(1, min(workers, len(points) // _MIN_SLAB))
-    x = points[:, np.argmax(np.ptp(points, axis=0))]
+    low, high = _axis_ranges(points)
+    x = points[:, np.argmax(high - low)]
     edges = np.quantile(x, np.linspace(0, 1, slabs + 1)[1:-1])
     lows, highs = np.r_[-np.inf, edges], np.r_[edges, np.inf]
 
@@ -151,8 +160,13 @@ def _pair_bound(points: np.ndarray, radius: float, limit: int) -> int:
     n = len(points)
     if n * (n - 1) // 2 <= limit:
         return n * (n - 1) // 2
-    cells = np.floor((points - points.min(axis=0)) / (radius * (1 + 1e-6)))
-    keys, counts = np.unique(np.minimum(cells, 2.0**40).astype(np.int64) @ _CELL_HASH, return_counts=True)
+    low, _ = _axis_ranges(points)
+    side = radius * (1 + 1e-6)
+    keys = sum(
+        np.minimum(np.floor((col - lo) / side), 2.0**40).astype(np.int64) * mult
+        for col, lo, mult in zip(points.T, low, _CELL_HASH, strict=True)
+    )
+    keys, counts = np.unique(keys, return_counts=True)
     loose = int(27 * counts @ counts - n) // 2
     if loose <= limit:
         return loose
@@ -433,21 +447,25 @@ def points_in_mask(points: np.ndarray, obs_mask: np.ndarray, bb: np.ndarray, res
     The voxel is MATLAB's ``round((p - BB(1,:)) / Res + 1)`` (1-based, halves rounded away from zero),
     i.e. ``floor((p - bb[0]) / res + 0.5)`` 0-based; numpy's ``rint`` would round halves to even.
     """
-    scaled = np.floor((points - bb[0]) / res + 0.5)
-    shape = np.array(obs_mask.shape)
-    inside = ((scaled >= 0) & (scaled < shape)).all(axis=1)
-    voxels = scaled[inside].astype(np.int64)
-    out = np.zeros(len(points), bool)
-    out[inside] = obs_mask[voxels[:, 0], voxels[:, 1], voxels[:, 2]]
-    return out
+    inside = np.ones(len(points), bool)
+    flat = np.zeros(len(points), np.int64)  # C-order voxel index into obs_mask
+    for col, low, size in zip(points.T, bb[0], obs_mask.shape, strict=True):
+        voxel = np.floor((col - low) / res + 0.5)
+        inside &= (voxel >= 0) & (voxel < size)
+        flat *= size
+        flat += np.where(inside, voxel, 0).astype(np.int64)
+    return inside & np.ravel(obs_mask)[flat]
 
 
 def points_in_blocks(points: np.ndarray, bb: np.ndarray, block: float = BLOCK_MM) -> np.ndarray:
     """[N] bool: the points inside MaxDistCP's block tiling, ``floor((BB2 - BB1) / block) + 1`` cubes per axis
     from ``bb[0]``; MATLAB gives the others the distance ``block``, which the 20 mm rule drops."""
     extent = (np.floor((bb[1] - bb[0]) / block) + 1) * block
-    rel = points - bb[0]
-    return ((rel >= 0) & (rel < extent)).all(axis=1)
+    inside = np.ones(len(points), bool)
+    for col, low, size in zip(points.T, bb[0], extent, strict=True):
+        rel = col - low
+        inside &= (rel >= 0) & (rel < size)
+    return inside
 
 
 def _kd_tree(points: np.ndarray) -> cKDTree:
@@ -456,23 +474,28 @@ def _kd_tree(points: np.ndarray) -> cKDTree:
     return cKDTree(points, balanced_tree=False)
 
 
-def nn_distances(source: cKDTree, select: np.ndarray, targets: cKDTree) -> np.ndarray:
-    """Distance from each selected point of ``source`` to its nearest point of ``targets`` (exact, k = 1).
+def nn_distances(
+    source: cKDTree, select: np.ndarray, targets: cKDTree, below: float = math.inf
+) -> np.ndarray:
+    """Distance from each selected point of ``source`` to its nearest point of ``targets`` (exact, k = 1), or
+    inf where that is ``below`` or more.
 
     The queries are sent in ``source``'s leaf order: consecutive queries then descend the same branches of
-    ``targets``, which made the search ~1.7x faster than in file order.
+    ``targets``, which made the search ~1.7x faster than in file order. The bound stops the search early for
+    the far points (outliers, whose distance is dropped anyway): ~25 % faster on a fused cloud.
 
     Args:
         source: KD-tree of the [N, 3] query points.
         select: [N] bool, the points to query.
         targets: KD-tree of the target points.
+        below: distances at least this may come back as inf.
 
     Returns:
         [S] float64, S = ``select.sum()``, in the order of ``source``'s points.
     """
     order = source.indices[select[source.indices]]
     dist = np.empty(len(source.indices))
-    dist[order] = targets.query(source.data[order], k=1, workers=-1)[0]
+    dist[order] = targets.query(source.data[order], k=1, distance_upper_bound=below, workers=-1)[0]
     return dist[select]
 
 
@@ -510,9 +533,11 @@ def evaluate_dtu(
     points = _check_points(points, "reconstruction")
     if not (math.isfinite(max_dist) and max_dist > 0):
         raise ValueError(f"evaluate_dtu: max_dist must be positive and finite, got {max_dist}")
-    finite = np.isfinite(points).all(axis=1)
-    n_nan = int(len(points) - finite.sum())
-    points = points[finite]
+    n_nan = 0
+    if not np.isfinite(points).all():  # the cheap test first: clouds read by read_points are finite
+        finite = np.isfinite(points).all(axis=1)
+        n_nan = int(len(points) - finite.sum())
+        points = points[finite]
     if len(points) == 0:
         raise ValueError(f"reconstruction has no points to evaluate ({n_nan} NaN/inf points dropped)")
     with ThreadPoolExecutor(1) as pool:
@@ -522,8 +547,10 @@ def evaluate_dtu(
         recon_tree, stl_tree = _kd_tree(points), stl_tree.result()
     in_mask = points_in_mask(points, gt.obs_mask, gt.bb, gt.res) & points_in_blocks(points, gt.bb)
     above = (gt.stl @ gt.plane[:3] + gt.plane[3] > 0) & points_in_blocks(gt.stl, gt.bb)
-    acc = _mean_below(nn_distances(recon_tree, in_mask, stl_tree), max_dist)
-    comp = _mean_below(nn_distances(stl_tree, above, recon_tree), max_dist)
+    # the bound is widened a little so that the search, not rounding, never decides a distance below max_dist
+    below = max_dist * (1 + 1e-6)
+    acc = _mean_below(nn_distances(recon_tree, in_mask, stl_tree, below), max_dist)
+    comp = _mean_below(nn_distances(stl_tree, above, recon_tree, below), max_dist)
     return {
         "acc": acc,
         "comp": comp,
