@@ -12,6 +12,7 @@ the Tanks and Temples training scenes (:mod:`gcmvs.evaluation.tnt`) into ``tnt_s
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import time
 from pathlib import Path
@@ -174,9 +175,17 @@ def _run_blendedmvs(args: argparse.Namespace) -> None:
     )
 
 
-def _run_dtu(args: argparse.Namespace) -> None:
+def _scan_bar(total: int):
+    """A tqdm bar on a terminal; none (a null context) where stderr is not one (logs, pipes), and then tqdm,
+    ~0.05 s of the command's start-up, is not imported."""
+    if not sys.stderr.isatty():
+        return contextlib.nullcontext()
     from tqdm import tqdm
 
+    return tqdm(total=total, desc="dtu", unit="scan", file=sys.stderr)
+
+
+def _run_dtu(args: argparse.Namespace) -> None:
     from gcmvs.evaluation.dtu import (
         evaluate_dtu_scans,
         find_reconstructions,
@@ -189,12 +198,12 @@ def _run_dtu(args: argparse.Namespace) -> None:
         raise FileNotFoundError(f"--gt {args.gt}: DTU evaluation root not found")
     paths = find_reconstructions(args.recon, args.scans)
     start = time.perf_counter()
-    # disable=None: no bar when stderr is not a terminal (logs, pipes)
-    with tqdm(total=len(paths), desc="dtu", unit="scan", disable=None, file=sys.stderr) as bar:
+    with _scan_bar(len(paths)) as bar:
 
         def done(row: dict) -> None:
-            bar.set_postfix(scan=row["scan"], overall=f"{row['overall']:.4f}")
-            bar.update()
+            if bar is not None:
+                bar.set_postfix(scan=row["scan"], overall=f"{row['overall']:.4f}")
+                bar.update()
 
         downsample = None if args.no_downsample else 0.2
         rows = evaluate_dtu_scans(
