@@ -261,7 +261,8 @@ def reduction_index(
         if tree is not None:
             dist, _ = tree.query(points[idx], k=1, distance_upper_bound=bound, workers=-1)
             idx = idx[dist > min_dist]
-        pairs = _pair_bound(points[idx], min_dist, max_pairs)
+        step = points if len(idx) == len(points) else points[idx]  # one step for the whole cloud: no copy
+        pairs = _pair_bound(step, min_dist, max_pairs)
         if pairs > max_pairs:
             # dense: a small first step, whose kept points then remove most of the dense points from the
             # next step before their pairs are enumerated (the slow part, ~0.1 µs per pair)
@@ -269,7 +270,8 @@ def reduction_index(
             idx = _visiting_prefix(points, by_rank, pairs, min_dist, max_pairs // 16)
             stop = rank[idx[-1]] + 1
             idx = np.sort(idx)
-        a, b = _neighbour_pairs(points[idx], min_dist, workers)
+            step = points[idx]
+        a, b = _neighbour_pairs(step, min_dist, workers)
         swap = rank[idx[a]] > rank[idx[b]]
         kept.append(idx[_greedy_on_pairs(len(idx), np.where(swap, b, a), np.where(swap, a, b))])
         start = stop
