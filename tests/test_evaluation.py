@@ -361,6 +361,40 @@ def test_mask_voxel_rounding_matches_matlab():
     )
 
 
+def test_mask_test_equals_naive_per_point_lookup():
+    # a random mask and points around and beyond its grid on every axis (the voxel index is built axis by
+    # axis, so a point outside on one axis must not be looked up with the others): one MATLAB round and one
+    # look-up per point, in float64 like the implementation, so the answers agree exactly
+    rng = np.random.default_rng(2)
+    mask = rng.random((7, 5, 9)) < 0.5
+    bb = np.array([[-3.0, 10.0, 100.0], [9.0, 18.0, 116.0]])
+    pts = rng.uniform(bb[0] - 6, bb[1] + 6, (4000, 3))
+    expected = []
+    for p in pts:
+        v = (p - bb[0]) / 2.0 + 1
+        q = (np.sign(v) * np.floor(np.abs(v) + 0.5)).astype(int)  # MATLAB round
+        expected.append(bool(((q >= 1) & (q <= mask.shape)).all() and mask[tuple(q - 1)]))
+    assert 0 < sum(expected) < len(pts) // 2
+    np.testing.assert_array_equal(dtu.points_in_mask(pts, mask, bb, 2.0), expected)
+
+
+def test_bounded_distances_equal_unbounded_below_the_bound():
+    # the bound only stops the search: below it the distances are those of a brute-force float64 search
+    # (exact to rounding of the sum of squares, 1e-12 relative), at or above it they come back as inf
+    rng = np.random.default_rng(3)
+    targets = rng.uniform(0, 10, (500, 3))
+    queries = np.concatenate([rng.uniform(-2, 12, (300, 3)), rng.uniform(30, 40, (20, 3))])
+    select = rng.random(len(queries)) < 0.8
+    brute = np.sqrt(((queries[select, None] - targets[None]) ** 2).sum(-1)).min(axis=1)
+    source, tree = dtu._kd_tree(queries), dtu._kd_tree(targets)
+    for below in (np.inf, 1.0, 20.0):
+        got = dtu.nn_distances(source, select, tree, below)
+        near = brute < below * (1 - 1e-9)
+        np.testing.assert_allclose(got[near], brute[near], rtol=1e-12)
+        assert np.isinf(got[brute >= below]).all()
+    assert (brute >= 20).sum() == (select[300:]).sum() > 0
+
+
 def test_block_tiling_matches_maxdistcp():
     # floor(130 / 60) + 1 = 3 blocks in x: [0, 180); a point just below BB[0] is outside although its voxel
     # (0) is in the grid, and MATLAB gives it 60 mm
