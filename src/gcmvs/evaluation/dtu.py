@@ -12,8 +12,8 @@ The protocol (``PointCompareMain.m``, ``MaxDistCP.m``, ``reducePts_haa.m``, ``Co
 MATLAB finds the neighbours block-wise (60 mm cubes tiled from ``BB[0]``, targets searched in the cube
 enlarged by 60 mm; points outside the tiling get 60 mm). Every neighbour closer than 20 mm lies in the
 enlarged cube, so for the distances that count this is the exact nearest neighbour: we query exactly (k = 1,
-``scipy.spatial.cKDTree``) and keep the tiling only as a mask. That holds for ``max_dist`` up to the 60 mm
-block size.
+``scipy.spatial.cKDTree``, the search bounded at ``max_dist``: farther distances are dropped anyway) and keep
+the tiling only as a mask. That holds for ``max_dist`` up to the 60 mm block size.
 
 Ground truth layout under the evaluation root (``SampleSet/MVS Data`` with ``Points/`` added)::
 
