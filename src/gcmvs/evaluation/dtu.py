@@ -542,13 +542,20 @@ def evaluate_dtu(
         points = points[finite]
     if len(points) == 0:
         raise ValueError(f"reconstruction has no points to evaluate ({n_nan} NaN/inf points dropped)")
+
+    def stl_side() -> tuple[cKDTree, np.ndarray]:
+        above = (gt.stl @ gt.plane[:3] + gt.plane[3] > 0) & points_in_blocks(gt.stl, gt.bb)
+        return _kd_tree(gt.stl), above
+
+    # the second core works on the STL side while the reduction runs, then on the reconstruction's tree
+    # while the mask is tested (the trees release the GIL)
     with ThreadPoolExecutor(1) as pool:
-        stl_tree = pool.submit(_kd_tree, gt.stl)  # built while the reduction runs
+        stl = pool.submit(stl_side)
         if downsample:
             points = reduce_points(points, downsample, seed)
-        recon_tree, stl_tree = _kd_tree(points), stl_tree.result()
-    in_mask = points_in_mask(points, gt.obs_mask, gt.bb, gt.res) & points_in_blocks(points, gt.bb)
-    above = (gt.stl @ gt.plane[:3] + gt.plane[3] > 0) & points_in_blocks(gt.stl, gt.bb)
+        recon_tree = pool.submit(_kd_tree, points)
+        in_mask = points_in_mask(points, gt.obs_mask, gt.bb, gt.res) & points_in_blocks(points, gt.bb)
+        (stl_tree, above), recon_tree = stl.result(), recon_tree.result()
     # the bound is widened a little so that the search, not rounding, never decides a distance below max_dist
     below = max_dist * (1 + 1e-6)
     acc = _mean_below(nn_distances(recon_tree, in_mask, stl_tree, below), max_dist)
