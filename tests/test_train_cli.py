@@ -17,6 +17,7 @@ import pytest
 import torch
 
 from conftest import run_cli
+from gcmvs.data.synthetic import GENERATOR_VERSION
 from gcmvs.models.checkpoint import load_model
 
 pytestmark = pytest.mark.slow
@@ -200,7 +201,7 @@ def test_two_process_ddp_validation_equals_one_process(tmp_path, synthetic_cache
         assert two["final"][key] == pytest.approx(one["final"][key], rel=rel, abs=0), key
 
 
-def test_demo_trains_through_the_entry_point_and_reports(tmp_path, synthetic_cache, monkeypatch, capsys):
+def test_demo_trains_through_the_entry_point_and_reports(tmp_path, monkeypatch, capsys):
     from gcmvs import demo
 
     tiny = {"height": 64, "width": 80, "views": 3, "scenes": 1}
@@ -208,7 +209,8 @@ def test_demo_trains_through_the_entry_point_and_reports(tmp_path, synthetic_cac
         demo,
         "DEMO_DATASETS",
         {
-            "dtu_train": {"fmt": "dtu", **tiny},
+            # the training data: a size the cascade takes (multiples of 32), 1 + max(N - 1, M) = 5 views
+            "dtu_train": {"fmt": "dtu", "height": 128, "width": 160, "views": 5, "scenes": 1},
             "dtu_test": {"fmt": "dtu_test", **tiny},
             "blendedmvs": {"fmt": "blendedmvs", **tiny, "scenes": 2},
             "tnt": {"fmt": "tnt", **tiny},
@@ -220,7 +222,6 @@ def test_demo_trains_through_the_entry_point_and_reports(tmp_path, synthetic_cac
             str(tmp_path / "demo"),
             "--outputs",
             str(tmp_path / "out"),
-            f"paths.cache_dir={synthetic_cache}",
             "trainer.max_epochs=2",
             "trainer.limit_train_batches=1",
             "trainer.limit_val_batches=1",
@@ -236,3 +237,33 @@ def test_demo_trains_through_the_entry_point_and_reports(tmp_path, synthetic_cac
     recon = run_dir / "reconstruction"  # the checkpoint through gcmvs.test, fusion and the DTU scorer
     assert len(list((recon / "depth" / "scan1" / "depth_est").glob("*.pfm"))) == 3
     assert f"depth maps {recon / 'depth'}" in out
+    # trained on the demo's own dtu_train (generated once, before the preview), not on a second copy
+    assert [p.name for p in (tmp_path / "demo").glob("dtu_s*")] == [
+        f"dtu_s1_v5_128x160_seed0_g{GENERATOR_VERSION}"
+    ]
+    table = out[out.index("[demo] before / after") :].splitlines()
+    assert table[2].split()[:6] == ["before", "(issue", "18)", "1,345", "8.06", "8.06"]
+    assert table[3].split()[:2] == ["this", "run"] and "[demo] time: datasets and preview" in out
+
+
+def test_demo_table_sets_the_run_beside_the_before_row():
+    from gcmvs.demo import comparison_table
+
+    rows = [
+        {"scan": 1, "n_points": 20345, "overall": 3.126},
+        {"scan": 2, "n_points": 0, "overall": float("nan")},  # fusion kept nothing: scored NaN
+    ]
+    head, before, after = comparison_table(rows, before={1: (1345, 8.06), 2: (1280, 8.42)})
+    assert head.split() == [
+        *"scan1 points scan1 overall mm scan2 points scan2 overall mm".split(),
+        "mean",
+        "overall",
+        "mm",
+    ]
+    assert before.split() == ["before", "(issue", "18)", "1,345", "8.06", "1,280", "8.42", "8.24"]
+    assert after.split() == ["this", "run", "20,345", "3.13", "0", "nan", "nan"]
+    # a scan the before row does not have: dashes, and no mean over a subset of the scans
+    _, before, _ = comparison_table(
+        rows[:1] + [{"scan": 3, "n_points": 5, "overall": 1.0}], before={1: (1, 2.0)}
+    )
+    assert before.split()[-3:] == ["-", "-", "-"]

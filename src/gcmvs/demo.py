@@ -2,9 +2,9 @@
 
 Steps (each a function):
 
-1. :func:`prepare_datasets` writes ``dtu_train``, ``dtu_test`` (with the DTU evaluation ground truth),
-   ``blendedmvs`` and ``tnt`` under the cache folder, once (``gcmvs.data.cache``: generated in a hidden
-   folder, marked complete last, renamed into place; reused when complete).
+1. :func:`prepare_datasets` writes ``dtu_train`` (the training data), ``dtu_test`` (with the DTU evaluation
+   ground truth), ``blendedmvs`` and ``tnt`` under the cache folder, once (``gcmvs.data.cache``: generated in
+   a hidden folder, marked complete last, renamed into place; reused when complete).
 2. :func:`write_preview` draws a few images, their ground-truth depth maps and the DTU camera layout around
    the scanned object.
 3. :func:`train` runs ``python -m gcmvs.train +experiment=synthetic_demo`` (GC-MVSNet with the paper's GC
@@ -13,12 +13,15 @@ Steps (each a function):
 4. :func:`reconstruct` infers with that checkpoint on the DTU-test-layout scans (``gcmvs.test``'s config and
    :mod:`gcmvs.inference`), fuses the depth maps ("normal" fusion), scores the clouds against the DTU
    evaluation ground truth (:mod:`gcmvs.reconstruct`) and draws them.
+5. :func:`comparison_table` prints the fused points and errors beside :data:`BEFORE`, what the demo reached
+   before issue 18 spent the time on a training that learns; :class:`Clock` the seconds of each phase.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import resource
 import subprocess
 import sys
 import time
@@ -31,21 +34,62 @@ from matplotlib.figure import Figure  # a bare Figure renders with Agg: no pyplo
 
 from gcmvs.atomic import atomic_path
 from gcmvs.cli import HelpFormatter, plain
-from gcmvs.data.cache import prepare_synthetic
+from gcmvs.data.cache import ensure_synthetic, prepare_synthetic
 from gcmvs.data.datasets import crop_raw_depth
 from gcmvs.data.io import read_cam, read_depth, read_image
 from gcmvs.runs import BEST_CHECKPOINT, CSV_LOG, run_record
 
-__all__ = ["DEMO_DATASETS", "main", "prepare_datasets", "train", "write_preview"]
+__all__ = [
+    "BEFORE",
+    "DEMO_DATASETS",
+    "comparison_table",
+    "main",
+    "prepare_datasets",
+    "train",
+    "training_data",
+    "write_preview",
+]
 
-# name -> generate() settings; dtu_train and dtu_test share the seed, so they hold the same scans.
+# name -> generate() settings; dtu_train and dtu_test share the seed, so they hold the same scans (the demo
+# trains on scans 1-2, validates on 3 and reconstructs 1-2). dtu_train is generated under the folder name that
+# gcmvs.train's data=synthetic gives these settings, and train() points the training at it, so the training
+# data is generated once, here.
 DEMO_DATASETS = {
-    "dtu_train": {"fmt": "dtu", "scenes": 2, "views": 16, "height": 128, "width": 160},
+    "dtu_train": {"fmt": "dtu", "scenes": 3, "views": 16, "height": 128, "width": 160},
     "dtu_test": {"fmt": "dtu_test", "scenes": 2, "views": 16, "height": 128, "width": 160},
     "blendedmvs": {"fmt": "blendedmvs", "scenes": 2, "views": 16, "height": 128, "width": 160},
     "tnt": {"fmt": "tnt", "scenes": 2, "views": 16, "height": 128, "width": 160},
 }
 SHOWN = ("abs_err_mm", "pct_err_above_2mm", "pct_err_above_8mm", "loss", "stage3/mean_penalty")
+# What the demo reached before issue 18 retuned its training (+experiment=synthetic_demo as of commit 61c824e:
+# 40 steps, N = 3, 32/16/8 planes), as issue 18 measured it: scan -> (points after the scorer's 0.2 mm
+# reduction, DTU overall error in mm). The final table prints this row beside the run's own.
+BEFORE = {1: (1345, 8.06), 2: (1280, 8.42)}
+
+
+class Clock:
+    """Wall and CPU seconds per phase of the demo; CPU counts this process and its finished children (the
+    training subprocess), so on a busy machine it shows what the phase costs, not what the others took."""
+
+    def __init__(self) -> None:
+        self.phases: list[tuple[str, float, float]] = []
+        self._last = self._now()
+
+    @staticmethod
+    def _now() -> tuple[float, float]:
+        own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        return time.perf_counter(), own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+    def lap(self, name: str) -> None:
+        """Close the phase ``name`` (it began where the previous one ended)."""
+        now = self._now()
+        self.phases.append((name, now[0] - self._last[0], now[1] - self._last[1]))
+        self._last = now
+
+    def summary(self) -> str:
+        wall, cpu = sum(p[1] for p in self.phases), sum(p[2] for p in self.phases)
+        parts = [f"{name} {w:.0f} s (CPU {c:.0f} s)" for name, w, c in self.phases]
+        return f"{', '.join(parts)}; total {wall:.0f} s (CPU {cpu:.0f} s)"
 
 
 def prepare_datasets(cache: Path, seed: int = 0) -> dict[str, Path]:
@@ -54,7 +98,27 @@ def prepare_datasets(cache: Path, seed: int = 0) -> dict[str, Path]:
     Returns:
         ``{name: dataset folder}`` for the names of :data:`DEMO_DATASETS`.
     """
-    return prepare_synthetic(cache, DEMO_DATASETS, seed, progress=True, log=lambda m: print(f"[demo] {m}"))
+
+    def log(message: str) -> None:
+        print(f"[demo] {message}")
+
+    others = {name: spec for name, spec in DEMO_DATASETS.items() if name != "dtu_train"}
+    folders = {
+        "dtu_train": ensure_synthetic(cache, seed=seed, progress=True, log=log, **DEMO_DATASETS["dtu_train"])
+    }
+    return folders | prepare_synthetic(cache, others, seed, progress=True, log=log)
+
+
+def training_data(cache: Path, seed: int) -> list[str]:
+    """The ``gcmvs.train`` overrides that make its data=synthetic the demo's ``dtu_train`` (already generated
+    by :func:`prepare_datasets`)."""
+    spec = DEMO_DATASETS["dtu_train"]
+    keys = ("scenes", "views", "height", "width")
+    return [
+        f"paths.cache_dir={cache.resolve()}",
+        *(f"data.{k}={spec[k]}" for k in keys),
+        f"data.generator_seed={seed}",
+    ]
 
 
 def _show_depth(ax: Axes, depth: np.ndarray, title: str) -> None:
@@ -203,9 +267,12 @@ def draw_clouds(
     return path
 
 
-def reconstruct(checkpoint: Path, dtu_test: Path, out: Path, scans: list[int]) -> list[dict]:
+def reconstruct(
+    checkpoint: Path, dtu_test: Path, out: Path, scans: list[int], clock: Clock | None = None
+) -> list[dict]:
     """Depth maps (``gcmvs.test``'s config and library, in this process), fused clouds and DTU scores
-    (:func:`gcmvs.reconstruct.reconstruct_dtu`) of ``scans`` of the DTU-test-layout folder."""
+    (:func:`gcmvs.reconstruct.reconstruct_dtu`) of ``scans`` of the DTU-test-layout folder; ``clock`` gets
+    the laps ``inference`` and ``fusion and scoring``."""
     from hydra import compose, initialize_config_dir
 
     from gcmvs.config import CONF_DIR
@@ -220,11 +287,13 @@ def reconstruct(checkpoint: Path, dtu_test: Path, out: Path, scans: list[int]) -
         f"ckpt_path={checkpoint}",
         f"out_dir={out / 'depth'}",
         "scenes.max_size=[128,160]",
-        "cascade.ndepths=[32,16,8]",
+        "cascade.ndepths=null",  # the planes it was trained with (the checkpoint's)
     ]
     print(f"[demo] python -m gcmvs.test {' '.join(overrides)} (run in this process)")
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         infer(compose("test", overrides=overrides))
+    if clock is not None:
+        clock.lap("inference")
     clouds, colours = {}, {}
     print(
         "[demo] fusion: normal (lenient, for the barely trained demo model); the paper's DTU tables fuse "
@@ -243,7 +312,30 @@ def reconstruct(checkpoint: Path, dtu_test: Path, out: Path, scans: list[int]) -
     if any(len(c) for c in clouds.values()):
         gts = {f"scan{scan}": load_dtu_gt(dtu_test, scan).stl for scan in scans}
         draw_clouds(clouds, colours, gts, out / "clouds.png")
+    if clock is not None:
+        clock.lap("fusion and scoring")
     return rows
+
+
+def comparison_table(rows: list[dict], before: dict[int, tuple[int, float]] = BEFORE) -> list[str]:
+    """The lines of the before/after table: per scan, points (after the scorer's 0.2 mm reduction) and the
+    DTU overall error, and the mean overall error, for :data:`BEFORE` and for ``rows``
+    (:func:`reconstruct`'s); a scan without a before value shows ``-``."""
+    scans = [row["scan"] for row in rows]
+    head = [h for scan in scans for h in (f"scan{scan} points", f"scan{scan} overall mm")]
+    lines = ["  " + f"{'':<20}" + "".join(f"{h:>20}" for h in (*head, "mean overall mm"))]
+
+    def line(label: str, values: list[tuple[int, float] | None]) -> str:
+        cells = []
+        for value in values:
+            cells += [f"{value[0]:,}", f"{value[1]:.2f}"] if value else ["-", "-"]
+        known = [v[1] for v in values if v]
+        mean = f"{sum(known) / len(known):.2f}" if len(known) == len(values) else "-"
+        return "  " + f"{label:<20}" + "".join(f"{c:>20}" for c in (*cells, mean))
+
+    lines.append(line("before (issue 18)", [before.get(scan) for scan in scans]))
+    lines.append(line("this run", [(row["n_points"], row["overall"]) for row in rows]))
+    return lines
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -264,7 +356,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = _parser()
     args = parser.parse_args(argv)
 
-    start = time.perf_counter()
+    clock = Clock()
     datasets = prepare_datasets(args.cache, args.seed)
     preview = write_preview(datasets, args.outputs / "preview.png")
     print("[demo] datasets:")
@@ -275,9 +367,11 @@ def main(argv: list[str] | None = None) -> None:
     print(f"[demo] preview figure: {preview}")
     if args.no_train:
         return
+    clock.lap("datasets and preview")
 
     run_dir = (args.outputs / "runs" / time.strftime("%Y-%m-%d_%H-%M-%S")).resolve()
-    record = train(run_dir, args.overrides)
+    record = train(run_dir, [*training_data(args.cache, args.seed), *args.overrides])
+    clock.lap("training")
     curve = _validation_curve(run_dir)
     print("[demo] GC-MVSNet on synthetic DTU, validation after each epoch (errors: lower is better):")
     print("  " + "  ".join(f"{k:>20}" for k in ("epoch", *SHOWN)))
@@ -301,6 +395,7 @@ def main(argv: list[str] | None = None) -> None:
         datasets["dtu_test"],
         recon,
         sorted(int(p.name.removeprefix("scan")) for p in datasets["dtu_test"].glob("scan*")),
+        clock,
     )
     for row in rows:
         print(
@@ -311,7 +406,10 @@ def main(argv: list[str] | None = None) -> None:
     print(f"[demo] depth maps {recon / 'depth'}, clouds {recon / 'fused'}, scores {recon / 'dtu_scores.md'}")
     if (recon / "clouds.png").is_file():
         print(f"[demo] picture of the fused clouds: {recon / 'clouds.png'}")
-    print(f"[demo] done in {time.perf_counter() - start:.0f} s")
+    print("[demo] before / after this demo's training was retuned (issue 18); overall: lower is better")
+    for line in comparison_table(rows):
+        print(line)
+    print(f"[demo] time: {clock.summary()}")
 
 
 if __name__ == "__main__":
