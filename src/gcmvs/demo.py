@@ -13,8 +13,8 @@ Steps (each a function):
 4. :func:`reconstruct` infers with that checkpoint on the DTU-test-layout scans (``gcmvs.test``'s config and
    :mod:`gcmvs.inference`), fuses the depth maps ("normal" fusion), scores the clouds against the DTU
    evaluation ground truth (:mod:`gcmvs.reconstruct`) and draws them.
-5. :func:`comparison_table` prints the fused points and errors beside :data:`BEFORE`, what the demo reached
-   before issue 18 spent the time on a training that learns; :class:`Clock` the seconds of each phase.
+5. :func:`comparison_table` prints the fused points and errors beside :data:`BEFORE` (the demo's result
+   when issue 18 was filed); :class:`Clock` the wall and CPU seconds of each phase.
 """
 
 from __future__ import annotations
@@ -61,9 +61,10 @@ DEMO_DATASETS = {
     "tnt": {"fmt": "tnt", "scenes": 2, "views": 16, "height": 128, "width": 160},
 }
 SHOWN = ("abs_err_mm", "pct_err_above_2mm", "pct_err_above_8mm", "loss", "stage3/mean_penalty")
-# What the demo reached before issue 18 retuned its training (+experiment=synthetic_demo as of commit 61c824e:
-# 40 steps, N = 3, 32/16/8 planes), as issue 18 measured it: scan -> (points after the scorer's 0.2 mm
-# reduction, DTU overall error in mm). The final table prints this row beside the run's own.
+# What `make demo` reached when issue 18 was filed (commit 61c824e's +experiment=synthetic_demo: 40 steps,
+# N = 3, 32/16/8 planes), as the issue reports it: scan -> (points after the scorer's 0.2 mm reduction, DTU
+# overall error in mm). The final table prints this row beside the run's own, so that a change to the demo's
+# training shows what it bought.
 BEFORE = {1: (1345, 8.06), 2: (1280, 8.42)}
 
 
@@ -406,7 +407,10 @@ def main(argv: list[str] | None = None) -> None:
     print(f"[demo] depth maps {recon / 'depth'}, clouds {recon / 'fused'}, scores {recon / 'dtu_scores.md'}")
     if (recon / "clouds.png").is_file():
         print(f"[demo] picture of the fused clouds: {recon / 'clouds.png'}")
-    print("[demo] before / after this demo's training was retuned (issue 18); overall: lower is better")
+    print(
+        "[demo] before / after: the demo when issue 18 was filed (gcmvs.demo.BEFORE) and this run "
+        "(overall: lower is better)"
+    )
     for line in comparison_table(rows):
         print(line)
     print(f"[demo] time: {clock.summary()}")
