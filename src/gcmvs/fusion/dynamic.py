@@ -31,7 +31,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from gcmvs.fusion.normal import count_true
+from gcmvs.fusion.normal import below
 from gcmvs.fusion.reproject import Reprojection
 
 __all__ = ["DYNAMIC_DEFAULTS", "LEVELS", "dynamic_filter"]
@@ -75,11 +75,12 @@ def dynamic_filter(
     # thresholds): one float pass, then one comparison and one count per level.
     level = torch.maximum(rp.dist / dist_base, rp.rel / rel_base)
     top = LEVELS[-1]
-    loose = level < top
-    loose_count = count_true(loose)
+    loose = below(level, top)  # 1.0 / 0.0 (normal.below)
+    loose_count = loose.sum(1)
     geo = loose_count >= thres_view
+    scratch = torch.empty_like(level)
     for i in range(LEVELS.start, min(rp.dist.shape[1], top) + 1):  # i in [2, n − 1], n = 1 + S, i <= 10
-        geo |= (loose_count if i == top else count_true(level < i)) >= i
+        geo |= (loose_count if i == top else below(level, i, scratch).sum(1)) >= i
     fused = (rp.depth * loose).sum(1).add_(ref_depth).div_(loose_count + 1)
     keep = geo & (confidence > photo_threshold) & (ref_depth > 0)
     return keep, fused

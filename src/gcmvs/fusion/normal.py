@@ -15,20 +15,20 @@ from torch import Tensor
 
 from gcmvs.fusion.reproject import Reprojection
 
-__all__ = ["NORMAL_DEFAULTS", "count_true", "normal_filter"]
+__all__ = ["NORMAL_DEFAULTS", "below", "normal_filter"]
 
 #: GC-MVSNet ``test.py`` defaults (DTU): confidence above 0.03 (on the 3-stage product), 5 agreeing sources.
 NORMAL_DEFAULTS = {"conf": 0.03, "thres_view": 5}
 
 
-def count_true(mask: Tensor) -> Tensor:
-    """``[B, S, *]`` bool → ``[B, *]`` int16 number of true sources (S ≤ 255).
+def below(x: Tensor, threshold: float, out: Tensor | None = None) -> Tensor:
+    """``x < threshold`` as 1.0 / 0.0 in the dtype of ``x`` (into ``out`` when given).
 
-    Summed as uint8 over a uint8 view: no bool → integer copy of the whole mask (2–3x faster on the CPU).
+    A comparison into a bool tensor runs a scalar loop on the CPU; into the input's dtype it is vectorised
+    (about 5x faster), and the filters' counts and masked sums then stay in that dtype: counts of ones are
+    exact (up to 2**24 sources in float32), ``depth · 1.0`` is ``depth``.
     """
-    if mask.shape[1] > 255:
-        raise ValueError(f"fusion: at most 255 source views per reference view, got {mask.shape[1]}")
-    return mask.view(torch.uint8).sum(1, dtype=torch.uint8).to(torch.int16)
+    return torch.lt(x, threshold, out=torch.empty_like(x) if out is None else out)
 
 
 def normal_filter(
@@ -56,8 +56,8 @@ def normal_filter(
         ``keep`` ``[B, *]`` bool (never true where ``ref_depth <= 0``; the reference would keep such pixels
         only with ``thres_view = 0``, as points at the camera centre) and the fused depth ``[B, *]``.
     """
-    agree = (rp.dist < pixel_thresh) & (rp.rel < rel_thresh)
-    count = count_true(agree)
+    agree = below(rp.dist, pixel_thresh).mul_(below(rp.rel, rel_thresh))  # 1.0 where both hold
+    count = agree.sum(1)
     fused = (rp.depth * agree).sum(1).add_(ref_depth).div_(count + 1)
     keep = (count >= thres_view) & (confidence > conf) & (ref_depth > 0)
     return keep, fused

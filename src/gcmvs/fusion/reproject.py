@@ -29,7 +29,16 @@ from torch import Tensor
 
 from gcmvs.geometry import backproject, relative_pose, transform_points
 
-__all__ = ["Reprojection", "pixel_points", "reproject", "reproject_pixels", "world_points"]
+__all__ = [
+    "Reprojection",
+    "Sources",
+    "pixel_points",
+    "reproject",
+    "reproject_pixels",
+    "reproject_through",
+    "prepare_sources",
+    "world_points",
+]
 
 #: Source depth (scene units) at or below which a projected point is treated as behind the source camera.
 MIN_SRC_DEPTH = 1e-6
@@ -106,6 +115,48 @@ def reproject(
     return Reprojection(*(t.reshape(b, -1, r1 - r0, w) for t in rp))
 
 
+class Sources(NamedTuple):
+    """What :func:`reproject_pixels` needs of a reference view's sources, computed once for all its bands
+    (:func:`prepare_sources`).
+
+    Attributes:
+        fwd: ``[B, 3·S, 4]``: ``[d·x, d·y, d, 1] ↦ [z·gx, z·gy, z]`` per source, (gx, gy) the grid_sample
+            coordinate of the projection (u, v), z the source depth.
+        centre: ``[B, S, 3, 1]``: ``c = K_ref·C``, C the source centre in the reference frame.
+        depths: ``[B·S, 1, H, W]`` the sources' depths, the grid_sample input.
+    """
+
+    fwd: Tensor
+    centre: Tensor
+    depths: Tensor
+
+
+@torch.no_grad()
+def prepare_sources(
+    ref_K: Tensor, ref_E: Tensor, src_depths: Tensor, src_K: Tensor, src_E: Tensor, dtype
+) -> Sources:
+    """The :class:`Sources` of :func:`reproject_pixels` in the working ``dtype`` (shapes as there, S > 0)."""
+    b, s, h, w = src_depths.shape
+    # Per-view constants composed in float64 (tiny) and cast once.
+    K_ref, K_src = ref_K.double(), src_K.double()
+    ref_to_src = relative_pose(src_E.double(), ref_E.double()[:, None])  # [B, S, 4, 4]
+    # The pixel → grid normalisation of geometry.sample_bilinear, folded into the projection (no extra pass).
+    to_grid = torch.eye(3, dtype=torch.float64, device=src_depths.device)
+    to_grid[0, 0], to_grid[1, 1] = 2 / (w - 1), 2 / (h - 1)
+    to_grid[:2, 2] = -1
+    fwd = torch.cat(
+        (
+            to_grid @ K_src @ ref_to_src[..., :3, :3] @ torch.linalg.inv(K_ref)[:, None],
+            to_grid @ K_src @ ref_to_src[..., :3, 3:],
+        ),
+        dim=-1,
+    )
+    centre = K_ref[:, None] @ torch.linalg.inv(ref_to_src)[..., :3, 3:]
+    return Sources(
+        fwd.to(dtype).reshape(b, 3 * s, 4), centre.to(dtype), src_depths.to(dtype).reshape(-1, 1, h, w)
+    )
+
+
 @torch.no_grad()
 def reproject_pixels(
     ref_depth: Tensor,
@@ -135,43 +186,35 @@ def reproject_pixels(
             f"got shape {list(index.shape)}"
         )
     dtype = torch.promote_types(ref_depth.dtype, torch.float32)
-    dev = ref_depth.device
     if s == 0:
         empty = ref_depth.new_empty((b, 0, n), dtype=dtype)
         return Reprojection(empty, empty, empty)
+    srcs = prepare_sources(ref_K, ref_E, src_depths, src_K, src_E, dtype)
+    return reproject_through(srcs, ref_depth.reshape(b, h * w)[:, index].to(dtype), index)
 
-    # Per-view constants composed in float64 (tiny) and cast once.
-    K_ref, K_src = ref_K.double(), src_K.double()
-    ref_to_src = relative_pose(src_E.double(), ref_E.double()[:, None])  # [B, S, 4, 4]
-    # The pixel → grid normalisation of geometry.sample_bilinear, folded into the projection (no extra pass).
-    to_grid = torch.eye(3, dtype=torch.float64, device=dev)
-    to_grid[0, 0], to_grid[1, 1] = 2 / (w - 1), 2 / (h - 1)
-    to_grid[:2, 2] = -1
-    # [d·x, d·y, d, 1] ↦ [z·gx, z·gy, z]: (gx, gy) the grid_sample coordinate of (u, v), z the source depth.
-    fwd = (
-        torch.cat(
-            (
-                to_grid @ K_src @ ref_to_src[..., :3, :3] @ torch.linalg.inv(K_ref)[:, None],
-                to_grid @ K_src @ ref_to_src[..., :3, 3:],
-            ),
-            dim=-1,
-        )
-        .to(dtype)
-        .reshape(b, 3 * s, 4)
-    )
-    centre = (K_ref[:, None] @ torch.linalg.inv(ref_to_src)[..., :3, 3:]).to(dtype)  # c = K_ref·C, [B,S,3,1]
 
-    d = ref_depth.reshape(b, h * w)[:, index].to(dtype).reshape(b, 1, n)
+@torch.no_grad()
+def reproject_through(srcs: Sources, d: Tensor, index: Tensor) -> Reprojection:
+    """:func:`reproject_pixels` through prepared :class:`Sources`: ``d`` ``[B, n]`` the depths of the
+    reference pixels ``index`` ``[n]``, in the sources' dtype; unchecked."""
+    fwd, centre, src = srcs
+    b, s, n = d.shape[0], centre.shape[1], len(index)
+    h, w = src.shape[2:]
+    dtype, dev = d.dtype, d.device
     x, y = (index % w).to(dtype), (index // w).to(dtype)
-    pix = torch.stack((x, y, torch.ones_like(x)))  # [3, n]
-    q = torch.bmm(fwd, torch.cat((pix * d, torch.ones_like(d)), dim=1)).reshape(b, s, 3, n)
+    hom = torch.empty((b, 4, n), dtype=dtype, device=dev)  # [d·x, d·y, d, 1]
+    torch.mul(x, d, out=hom[:, 0])
+    torch.mul(y, d, out=hom[:, 1])
+    hom[:, 2], hom[:, 3] = d, 1
+    d = d.reshape(b, 1, n)
+    q = torch.bmm(fwd, hom).reshape(b, s, 3, n)
     # 1/z, and 0 at or behind the source camera: there the grid is 0 and λ = d_s / z = 0, all finite.
     inv_z = F.threshold(q[:, :, 2], MIN_SRC_DEPTH, float("inf")).reciprocal_()
-    grid = (q[:, :, :2] * inv_z.unsqueeze(2)).transpose(2, 3).reshape(b * s, 1, n, 2)
+    # written straight in grid_sample's [B·S, 1, n, 2] layout: no transposed copy
+    grid = torch.empty((b * s, 1, n, 2), dtype=dtype, device=dev)
+    torch.mul(q[:, :, :2], inv_z.unsqueeze(2), out=grid.reshape(b, s, n, 2).transpose(2, 3))
     del q
-    sampled = F.grid_sample(
-        src_depths.to(dtype).reshape(b * s, 1, h, w), grid, "bilinear", "zeros", align_corners=True
-    ).reshape(b, s, n)
+    sampled = F.grid_sample(src, grid, "bilinear", "zeros", align_corners=True).reshape(b, s, n)
     del grid
     shrink = torch.addcmul(torch.ones((), dtype=dtype, device=dev), sampled, inv_z, value=-1)  # s = 1 − λ
     del sampled, inv_z

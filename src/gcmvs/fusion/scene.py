@@ -33,7 +33,7 @@ from gcmvs.fusion.dynamic import DYNAMIC_DEFAULTS, dynamic_filter
 from gcmvs.fusion.fusibile import FUSIBILE_DEFAULTS, fusibile_scene, fusibile_view
 from gcmvs.fusion.normal import NORMAL_DEFAULTS, normal_filter
 from gcmvs.fusion.ply import write_ply
-from gcmvs.fusion.reproject import pixel_points, reproject_pixels
+from gcmvs.fusion.reproject import Reprojection, pixel_points, prepare_sources, reproject_through
 
 __all__ = ["METHODS", "FusedCloud", "SceneFiles", "fuse_scene", "fusion_params", "scene_files"]
 
@@ -238,22 +238,33 @@ def _fuse_view(
 
     i = scene.row[ref]
     src = torch.tensor([scene.row[s] for s, _ in files.pairs[ref]], dtype=torch.long, device=depths.device)
-    ref_depth, src_depths = depths[i : i + 1], depths[src][None]
-    K, E, src_K, src_E = scene.K[i : i + 1], scene.E[i : i + 1], scene.K[src][None], scene.E[src][None]
-    depth = ref_depth.reshape(1, -1)
+    K, E = scene.K[i : i + 1], scene.E[i : i + 1]
+    depth = depths[i].reshape(1, -1)
     confidence = torch.from_numpy(conf).to(depths).reshape(1, -1)
     index = torch.nonzero((depth[0] > 0) & (confidence[0] > kwargs[_PHOTO_PARAM[filt]])).squeeze(1)
+    dtype = torch.promote_types(depths.dtype, torch.float32)
+    # the sources' constants once for all bands (none: nothing to reproject through)
+    srcs = (
+        prepare_sources(K, E, depths[src][None], scene.K[src][None], scene.E[src][None], dtype)
+        if len(src)
+        else None
+    )
     kept, fused = [], []
     step = band or max(1, len(index))
     for start in range(0, len(index), step):
         idx = index[start : start + step]
-        rp = reproject_pixels(ref_depth, idx, K, E, src_depths, src_K, src_E)
-        keep, avg = filt(rp, depth[:, idx], confidence[:, idx], **kwargs)
-        kept.append(idx[keep[0]])
-        fused.append(avg[0, keep[0]])
+        d = depth[:, idx].to(dtype)
+        if srcs is None:
+            rp = Reprojection(*(d.new_empty((1, 0, len(idx))),) * 3)
+        else:
+            rp = reproject_through(srcs, d, idx)
+        keep, avg = filt(rp, d, confidence[:, idx], **kwargs)
+        sel = keep[0].nonzero().squeeze(1)  # one nonzero for both selections
+        kept.append(idx[sel])
+        fused.append(avg[0, sel])
     kept_idx = torch.cat(kept) if kept else index
     xyz = pixel_points(kept_idx, torch.cat(fused) if fused else depth[0, :0], size[1], K[0], E[0])
-    return xyz.float().cpu().numpy(), image.reshape(-1, 3)[kept_idx.cpu().numpy()]
+    return xyz.float().cpu().numpy(), image.reshape(-1, 3).take(kept_idx.cpu().numpy(), axis=0)
 
 
 @contextmanager
