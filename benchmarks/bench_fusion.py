@@ -1,9 +1,9 @@
 """Fusion timing: ``normal`` and ``dynamic`` fusion of a 49-view synthetic DTU-like scan at 432×576, gcmvs
 (batched torch) against the reference implementation's own fusion functions on the same files.
 
-Run ``python -m benchmarks.bench_fusion --reference REF_CHECKOUT [--views 49] [--repeats R] [--device D]``
-(``pip install -e '.[bench]'`` for ``plyfile``, which the reference writes its clouds with). ``REF_CHECKOUT``
-is a checkout of vkvats/GC-MVSNet; without ``--reference`` only gcmvs is timed.
+Run ``python -m benchmarks.bench_fusion --reference REF_CHECKOUT [--views 49] [--repeats R] [--device D]
+[--whole-command]`` (``pip install -e '.[bench]'`` for ``plyfile``, which the reference writes its clouds
+with). ``REF_CHECKOUT`` is a checkout of vkvats/GC-MVSNet; without ``--reference`` only gcmvs is timed.
 
 The scan is built once into ``cache/bench/``: the synthetic DTU test scan (cameras, images, pair.txt) with
 its cameras scaled to 432×576, ray-cast depth with 0.2 % relative noise and 3 % outliers, and a confidence
@@ -28,7 +28,13 @@ Each side reads the files and writes one binary PLY (gcmvs: :func:`~gcmvs.fusion
 :meth:`~gcmvs.fusion.FusedCloud.write`; the reference: its ``filter_depth``, which also writes three mask
 PNGs per view, as shipped). Prints the best of R runs of each side, the speed-up, the point counts and how
 close the two clouds are (nearest reference point of a sample of gcmvs points: distance, equal colour).
-Target: gcmvs >= 10x faster, point counts within 1 %.
+Target: gcmvs >= 25x faster, point counts within 1 %.
+
+``--whole-command`` also times both sides as commands of their own, a fresh Python process per run, taking
+turns: ``python -m gcmvs.fusion SCAN --method M --out F.ply`` (its default thresholds, given explicitly)
+against this module's ``--run-reference M`` (the same shims and ``filter_depth`` call, with every module the
+reference scripts import, in a process of its own), and ``python -c "import torch"``, the start-up floor of
+any torch program here. Target: gcmvs >= 15x faster.
 """
 
 from __future__ import annotations
@@ -38,25 +44,22 @@ import contextlib
 import importlib.util
 import io
 import os
+import resource
 import shutil
+import subprocess
 import sys
 import tempfile
+import time
 import types
 from pathlib import Path
 
-import cv2
 import numpy as np
-import torch
-from scipy.spatial import cKDTree
 
-from benchmarks.timing import interleaved_best
-from gcmvs.data.cache import ensure_synthetic
-from gcmvs.data.io import read_cam, read_image, read_pair, write_cam, write_image, write_pair, write_pfm
-from gcmvs.data.synthetic import Renderer, synthetic_scene
-from gcmvs.fusion import fuse_scene
-from gcmvs.geometry import scale_intrinsics
+# The rest of gcmvs, torch and scipy are imported where used: ``--run-reference`` (the reference's side of
+# ``--whole-command``) then loads only what the reference itself imports.
 
-CACHE = Path(__file__).resolve().parents[1] / "cache" / "bench"
+ROOT = Path(__file__).resolve().parents[1]  # the repository: where the commands of --whole-command run
+CACHE = ROOT / "cache" / "bench"
 HEIGHT, WIDTH = 432, 576
 BASE = (128, 160)  # the synthetic DTU test scan's training size: its test images are 300×400
 NOISE, OUTLIERS = 0.002, 0.03
@@ -79,6 +82,14 @@ def build_scan(
     """The fusion input folder (scene layout of :mod:`gcmvs.fusion.scene`) at ``height×width`` with relative
     depth ``noise``, built once; ``background``: the pixels off the object get random depths (a network
     predicts a depth everywhere) instead of none."""
+    import cv2
+    import torch
+
+    from gcmvs.data.cache import ensure_synthetic
+    from gcmvs.data.io import read_cam, read_image, read_pair, write_cam, write_image, write_pair, write_pfm
+    from gcmvs.data.synthetic import Renderer, synthetic_scene
+    from gcmvs.geometry import scale_intrinsics
+
     tag = ("" if noise == NOISE else f"_noise{noise:g}") + ("_background" if background else "")
     folder = CACHE / f"fusion_dtu_{views}v_{height}x{width}_seed{seed}{tag}" / "scan1"
     if (folder / "complete").is_file():
@@ -200,6 +211,8 @@ def read_cloud(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
 def closeness(ours: tuple[np.ndarray, np.ndarray], ref: tuple[np.ndarray, np.ndarray]) -> str:
     """Nearest reference point of a sample of gcmvs points: distance percentiles and equal colours."""
+    from scipy.spatial import cKDTree
+
     pick = np.random.default_rng(0).choice(len(ours[0]), min(SAMPLE, len(ours[0])), replace=False)
     dist, idx = cKDTree(ref[0], balanced_tree=False).query(ours[0][pick], k=1, workers=-1)
     same = (ours[1][pick] == ref[1][idx]).all(axis=1).mean()
@@ -210,8 +223,11 @@ def closeness(ours: tuple[np.ndarray, np.ndarray], ref: tuple[np.ndarray, np.nda
     )
 
 
-def bench_method(method: str, folder: Path, dev: torch.device, work: Path, reference, repeats: int) -> str:
+def bench_method(method: str, folder: Path, dev, work: Path, reference, repeats: int) -> str:
     """One method: gcmvs timed (and the reference, when given one), the result lines."""
+    from benchmarks.timing import interleaved_best
+    from gcmvs.fusion import fuse_scene
+
     params = SETTINGS[method]
     ours_ply, ref_ply = work / f"gcmvs_{method}.ply", work / f"reference_{method}.ply"
 
@@ -246,13 +262,92 @@ def bench_method(method: str, folder: Path, dev: torch.device, work: Path, refer
     )
 
 
+def run_reference(checkout: Path, method: str, folder: Path, ply: Path) -> None:
+    """``--run-reference``: the reference's fusion run once, as its own process (``--whole-command``)."""
+    fuse = reference_fusions(checkout)[method]
+    with tempfile.TemporaryDirectory() as work:
+        with contextlib.redirect_stdout(io.StringIO()), np.errstate(all="ignore"):
+            fuse(folder, Path(work), ply)
+
+
+def _command_time(cmd: list[str]) -> tuple[float, float]:
+    """Wall and CPU seconds (user + sys of the child) of one command; its output is discarded."""
+    before, wall = resource.getrusage(resource.RUSAGE_CHILDREN), time.perf_counter()
+    proc = subprocess.run(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    wall = time.perf_counter() - wall
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if proc.returncode:
+        raise SystemExit(f"{' '.join(cmd)} failed:\n{proc.stderr}")
+    return wall, after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime
+
+
+def whole_commands(folder: Path, checkout: Path | None, work: Path, device: str, repeats: int) -> None:
+    """Each method as users run it, a fresh process each time (start-up and imports included), the sides
+    taking turns: ``python -m gcmvs.fusion SCAN --method M --out F.ply`` (thresholds as SETTINGS, which are
+    its defaults; progress bar on, as by default) against ``--run-reference`` (the reference's
+    ``filter_depth`` loaded as in-process, with everything its scripts import). Also timed: the floor of any
+    torch program here, ``python -c "import torch"``."""
+    py = sys.executable
+    floor = [py, "-c", "import torch"]
+    for method, params in SETTINGS.items():
+        ours = [py, "-m", "gcmvs.fusion", str(folder), "--method", method, "--out", str(work / "g.ply")]
+        ours += ["--device", device]
+        for key, value in params.items():
+            ours += [f"--{key.replace('_', '-')}", str(value)]
+        cmds = {"gcmvs": ours, "import torch": floor}
+        if checkout is not None:
+            cmds["reference"] = [
+                py,
+                "-m",
+                "benchmarks.bench_fusion",
+                "--reference",
+                str(checkout),
+                "--run-reference",
+                method,
+                "--scan",
+                str(folder),
+                "--out",
+                str(work / "r.ply"),
+            ]
+        best = {name: (float("inf"), float("inf")) for name in cmds}
+        for _ in range(repeats):
+            for name, cmd in cmds.items():
+                wall, cpu = _command_time(cmd)
+                best[name] = (min(best[name][0], wall), min(best[name][1], cpu))
+        (wall, cpu), (fwall, fcpu) = best["gcmvs"], best["import torch"]
+        line = f"{method:8s} whole command: gcmvs {wall:6.2f} s wall {cpu:6.2f} s CPU"
+        if checkout is not None:
+            rwall, rcpu = best["reference"]
+            line += (
+                f" | reference {rwall:6.2f} s wall {rcpu:6.2f} s CPU | speed-up {rwall / wall:.1f}x wall, "
+                f"{rcpu / cpu:.1f}x CPU"
+            )
+        print(
+            f"{line}\n         (python -c 'import torch' alone: {fwall:.2f} s wall {fcpu:.2f} s CPU)",
+            flush=True,
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--reference", type=Path, help="a GC-MVSNet checkout to time against")
     parser.add_argument("--views", type=int, default=49, help="views of the scan (default: 49)")
     parser.add_argument("--repeats", type=int, default=2, help="timed runs per side (default 2)")
     parser.add_argument("--device", default="cpu", help="gcmvs device (default: cpu)")
+    parser.add_argument(
+        "--whole-command",
+        action="store_true",
+        help="also time each side as a command of its own, start-up and imports included",
+    )
+    parser.add_argument("--run-reference", choices=tuple(SETTINGS), help=argparse.SUPPRESS)
+    parser.add_argument("--scan", type=Path, help=argparse.SUPPRESS)
+    parser.add_argument("--out", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.run_reference:  # the reference's side of --whole-command
+        run_reference(args.reference.resolve(), args.run_reference, args.scan, args.out)
+        return
+
+    import torch
 
     folder = build_scan(args.views)
     reference = reference_fusions(args.reference.resolve()) if args.reference else {}
@@ -264,11 +359,16 @@ def main() -> None:
     )
     if not reference:
         print("no --reference checkout given: timing gcmvs only")
+    from gcmvs.fusion import fuse_scene
+
     fuse_scene(folder, "normal", dev, progress=False, **SETTINGS["normal"])  # warm-up
     with tempfile.TemporaryDirectory() as tmp:
         for method in SETTINGS:
             line = bench_method(method, folder, dev, Path(tmp), reference.get(method), args.repeats)
             print(line, flush=True)
+        if args.whole_command:
+            checkout = args.reference.resolve() if args.reference else None
+            whole_commands(folder, checkout, Path(tmp), args.device, args.repeats)
     print(f"load average at the end {os.getloadavg()[0]:.1f}")
 
 
