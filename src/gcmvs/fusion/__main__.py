@@ -24,7 +24,7 @@ import torch
 from gcmvs.cli import HelpFormatter, plain
 from gcmvs.data.errors import MVSFormatError
 from gcmvs.fusion.fusibile import FUSIBILE_DEFAULTS
-from gcmvs.fusion.gipuma import GIPUMA_DEFAULTS
+from gcmvs.fusion.gipuma import GIPUMA_DEFAULTS, gipuma_fuse
 from gcmvs.fusion.ply import ply_name
 from gcmvs.fusion.scene import fuse_scene
 
@@ -166,8 +166,6 @@ def _fuse(args: argparse.Namespace, scene: Path, out: Path, progress: bool) -> s
         "num_consistent": args.num_consistent,
     }
     if args.method == "gipuma":
-        from gcmvs.fusion.gipuma import gipuma_fuse
-
         params = {k: GIPUMA_DEFAULTS[k] if v is None else v for k, v in fusibile.items()}
         return f"the external fusibile -> {gipuma_fuse(scene, out, fusibile=args.fusibile, **params)}"
     if args.method == "normal":

@@ -133,7 +133,7 @@ class Sources(NamedTuple):
 
 @torch.no_grad()
 def prepare_sources(
-    ref_K: Tensor, ref_E: Tensor, src_depths: Tensor, src_K: Tensor, src_E: Tensor, dtype
+    ref_K: Tensor, ref_E: Tensor, src_depths: Tensor, src_K: Tensor, src_E: Tensor, dtype: torch.dtype
 ) -> Sources:
     """The :class:`Sources` of :func:`reproject_pixels` in the working ``dtype`` (shapes as there, S > 0)."""
     b, s, h, w = src_depths.shape

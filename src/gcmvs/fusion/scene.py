@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from gcmvs.data.errors import MVSFormatError
 from gcmvs.data.io import Pairs, read_cam, read_depth, read_image, read_pair, read_pfm
@@ -282,12 +283,7 @@ def _map_views(fuse: Callable, refs: list[int], cpu: bool, desc: str, progress: 
     single-threaded (many small ops with a barrier each stall when the machine is busy)."""
     workers = torch.get_num_threads() if cpu else 1
     with _intra_op_threads(1) if cpu else nullcontext(), ThreadPoolExecutor(workers) as pool:
-        results = pool.map(fuse, refs)
-        if progress:  # tqdm imported only for a bar
-            from tqdm import tqdm
-
-            results = tqdm(results, desc, len(refs), unit="view")
-        yield from results
+        yield from tqdm(pool.map(fuse, refs), desc, len(refs), unit="view", disable=not progress)
 
 
 def _cloud(refs: list[int], results: Iterable[tuple[np.ndarray, np.ndarray]], capacity: int) -> FusedCloud:
