@@ -5,34 +5,13 @@ and Fusibile (batched torch, CPU or CUDA), an adapter to the external fusibile (
 is its command line.
 """
 
-# name -> submodule, imported on first use: ``python -m gcmvs.fusion`` and the PLY writer's users load only
-# what they run (the gipuma adapter, fusibile and the PLY module need nothing of each other).
-_LAZY = {
-    name: module
-    for module, names in {
-        "dynamic": ("DYNAMIC_DEFAULTS", "dynamic_filter"),
-        "fusibile": ("FUSIBILE_DEFAULTS", "FusibileScene", "fusibile_scene", "fusibile_view"),
-        "gipuma": ("GIPUMA_DEFAULTS", "export_gipuma", "gipuma_fuse"),
-        "normal": ("NORMAL_DEFAULTS", "normal_filter"),
-        "ply": ("ply_name", "write_ply"),
-        "reproject": ("Reprojection", "pixel_points", "reproject", "reproject_pixels", "world_points"),
-        "scene": ("METHODS", "FusedCloud", "SceneFiles", "fuse_scene", "fusion_params", "scene_files"),
-    }.items()
-    for name in names
-}
-
-
-def __getattr__(name: str):
-    if name in _LAZY:
-        import importlib
-
-        return getattr(importlib.import_module(f"gcmvs.fusion.{_LAZY[name]}"), name)
-    raise AttributeError(f"module 'gcmvs.fusion' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted([*globals(), *_LAZY])
-
+from gcmvs.fusion.dynamic import DYNAMIC_DEFAULTS, dynamic_filter
+from gcmvs.fusion.fusibile import FUSIBILE_DEFAULTS, FusibileScene, fusibile_scene, fusibile_view
+from gcmvs.fusion.gipuma import GIPUMA_DEFAULTS, export_gipuma, gipuma_fuse
+from gcmvs.fusion.normal import NORMAL_DEFAULTS, normal_filter
+from gcmvs.fusion.ply import ply_name, write_ply
+from gcmvs.fusion.reproject import Reprojection, pixel_points, reproject, reproject_pixels, world_points
+from gcmvs.fusion.scene import METHODS, FusedCloud, SceneFiles, fuse_scene, fusion_params, scene_files
 
 __all__ = [
     "DYNAMIC_DEFAULTS",
