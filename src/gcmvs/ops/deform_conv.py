@@ -77,7 +77,7 @@ def deform_conv2d(
         return torchvision.ops.deform_conv2d(
             input, offset, weight, bias, geo.stride, geo.padding, geo.dilation, mask
         )
-    return _DeformConv.apply(input, offset, mask, weight, bias, geo)
+    return _run(input, offset, mask, weight, bias, geo)
 
 
 def deform_conv2d_gather(
@@ -101,7 +101,7 @@ def deform_conv2d_gather(
     results as in :func:`deform_conv2d`.
     """
     geo = _check(input, offset, weight, bias, mask, stride, padding, dilation)
-    return _DeformConv.apply(input, offset, mask, weight, bias, geo)
+    return _run(input, offset, mask, weight, bias, geo)
 
 
 def _pair(name: str, value, minimum: int) -> tuple[int, int]:
@@ -229,17 +229,22 @@ def _sample_plan(
     return tl.view(-1), frac.view(4, -1)
 
 
-def _padded_rows(input: Tensor, groups: int) -> Tensor:
-    """``[B, C, H, W]`` -> ``[B·(H+2)·(W+2)·groups, C/groups]``: channels-last rows with a zero border."""
+def _padded_rows(input: Tensor, groups: int, border: int = 1) -> Tensor:
+    """``[B, C, H, W]`` -> ``[B·(H+2·border)·(W+2·border)·groups, C/groups]``: channels-last rows with a zero
+    border."""
     b, c, h, w = input.shape
-    table = input.new_zeros(b, h + 2, w + 2, c)
-    table[:, 1:-1, 1:-1] = input.permute(0, 2, 3, 1)
+    table = input.new_empty(b, h + 2 * border, w + 2 * border, c)
+    table[:, border:-border, border:-border] = input.permute(0, 2, 3, 1)
+    for rows in (slice(None, border), slice(-border, None)):  # zero only the border
+        table[:, rows] = 0
+        table[:, :, rows] = 0
     return table.view(-1, c // groups)
 
 
-def _corner_shifts(width: int, groups: int) -> list[int]:
+def _corner_shifts(width: int, groups: int, border: int = 1) -> list[int]:
     """Table-row offsets of the corners (y0, x0), (y0, x1), (y1, x0), (y1, x1) from the top-left one."""
-    return [0, groups, (width + 2) * groups, (width + 3) * groups]
+    row = width + 2 * border
+    return [0, groups, row * groups, (row + 1) * groups]
 
 
 def _chunks(rows: int, bytes_per_row: int):
@@ -257,30 +262,61 @@ def _sample_order(mask: Tensor, groups: int) -> Tensor:
 def _contract(
     table: Tensor,
     tl: Tensor,
-    frac: Tensor,
-    m: Tensor | None,
+    weights,
+    shifts: list[int],
     wmat: Tensor,
     bias: Tensor | None,
-    dims: tuple[int, int, int, int],
+    kg: int,
     out: Tensor,
+    pixels_last: bool = True,
 ) -> None:
     """Gather the im2col rows of the planned samples chunk by chunk and multiply them by ``wmat``.
 
     Args:
-        table, tl, frac, m, wmat: as in :meth:`_DeformConv.forward`; ``dims``: (input width W, offset
-            groups G, samples per output pixel kh·kw·G, im2col width kh·kw·Cin).
-        out: ``[rows, Cout]`` receives the output pixels of the plan.
+        table, tl, wmat: as in :meth:`_DeformConv.forward`; ``weights(n0, n1)``: the ``[n1 - n0, 4]`` corner
+            weights of samples ``n0…n1``; ``shifts``: :func:`_corner_shifts` of the table; ``kg``: samples
+            per output pixel (kh·kw·G).
+        out: receives the output pixels of the plan, ``[pixels, Cout]`` or (``pixels_last=False``)
+            ``[Cout, pixels]``, the product then taken transposed.
     """
-    w, groups, kg, width = dims
-    shifts = tl.new_tensor(_corner_shifts(w, groups))
-    for s, e in _chunks(out.shape[0], kg * 4 * table.shape[1] * table.element_size()):
+    width = wmat.shape[0]
+    shifts = tl.new_tensor(shifts)
+    pixels = out.shape[0] if pixels_last else out.shape[1]
+    wmat_t = None if pixels_last else wmat.t()
+    bias_t = None if pixels_last or bias is None else bias[:, None]
+    for s, e in _chunks(pixels, kg * 4 * table.shape[1] * table.element_size()):
         n0, n1 = s * kg, e * kg
-        w4 = _corner_weights(frac[:, n0:n1], None if m is None else m[n0:n1])
-        cols = F.embedding_bag(tl[n0:n1, None] + shifts, table, mode="sum", per_sample_weights=w4)
-        if bias is None:
-            torch.mm(cols.view(e - s, width), wmat, out=out[s:e])
+        cols = F.embedding_bag(
+            tl[n0:n1, None] + shifts, table, mode="sum", per_sample_weights=weights(n0, n1)
+        ).view(e - s, width)
+        if pixels_last and bias is None:
+            torch.mm(cols, wmat, out=out[s:e])
+        elif pixels_last:
+            torch.addmm(bias, cols, wmat, out=out[s:e])
+        elif bias is None:
+            torch.mm(wmat_t, cols.t(), out=out[:, s:e])
         else:
-            torch.addmm(bias, cols.view(e - s, width), wmat, out=out[s:e])
+            torch.addmm(bias_t, wmat_t, cols.t(), out=out[:, s:e])
+
+
+def _run(input, offset, mask, weight, bias, geo: _Geometry) -> Tensor:
+    """The autograd function where a gradient is to be recorded, else the forward pass alone (grad mode off,
+    or nothing requires a gradient): an autograd function cannot tell, as its ``needs_input_grad`` ignores
+    the grad mode."""
+    if torch.is_grad_enabled() and any(
+        t is not None and t.requires_grad for t in (input, offset, mask, weight, bias)
+    ):
+        return _DeformConv.apply(input, offset, mask, weight, bias, geo)
+    return _forward_no_grad(input, offset, mask, weight, bias, geo)
+
+
+def _weight_matrix(weight: Tensor, wgroups: int) -> Tensor:
+    """``[Cout, Cin/groups, kh, kw]`` -> ``[kh·kw·Cin, Cout]``, block-diagonal over weight groups, rows in the
+    im2col order (k, cin)."""
+    cout, cw, kh, kw = weight.shape
+    eye = torch.eye(wgroups, dtype=weight.dtype, device=weight.device)
+    wmat = torch.einsum("gock,gh->kgcho", weight.reshape(wgroups, cout // wgroups, cw, kh * kw), eye)
+    return wmat.reshape(kh * kw * cw * wgroups, cout)
 
 
 class _DeformConv(torch.autograd.Function):
@@ -288,30 +324,20 @@ class _DeformConv(torch.autograd.Function):
     def forward(ctx, input, offset, mask, weight, bias, geo):
         b, cin, h, w = input.shape
         cout, cw, kh, kw = weight.shape
-        groups, wgroups, (ho, wo) = geo.offset_groups, geo.weight_groups, geo.out_size
-        k = kh * kw
-        kg = k * groups  # samples per output pixel
-        table = _padded_rows(input, groups)
-        # [kh·kw·Cin, Cout], block-diagonal over weight groups, rows in the im2col order (k, cin)
-        eye = torch.eye(wgroups, dtype=weight.dtype, device=weight.device)
-        wmat = torch.einsum("gock,gh->kgcho", weight.reshape(wgroups, cout // wgroups, cw, k), eye)
-        wmat = wmat.reshape(k * cin, cout)
+        groups, (ho, wo) = geo.offset_groups, geo.out_size
+        kg = kh * kw * groups  # samples per output pixel
+        wmat = _weight_matrix(weight, geo.weight_groups)
         out = input.new_empty(b, ho, wo, cout)
-        dims = (w, groups, kg, k * cin)
-        if any(ctx.needs_input_grad):
-            tl, frac = _sample_plan(offset, (h, w), (kh, kw), geo)
-            m = None if mask is None else _sample_order(mask, groups)
-            _contract(table, tl, frac, m, wmat, bias, dims, out.view(-1, cout))
-            ctx.save_for_backward(table, tl, frac, m, wmat)
-            ctx.shapes = (input.shape, weight.shape, geo)
-        else:  # nothing to save: plan block by block of output rows
-            step = max(1, _PLAN_BYTES // (64 * kg * wo))
-            for bi in range(b):
-                for h0 in range(0, ho, step):
-                    rows = slice(h0, min(ho, h0 + step))
-                    tl, frac = _sample_plan(offset[bi : bi + 1, :, rows], (h, w), (kh, kw), geo, (bi, h0))
-                    m = None if mask is None else _sample_order(mask[bi : bi + 1, :, rows], groups)
-                    _contract(table, tl, frac, m, wmat, bias, dims, out[bi, rows].view(-1, cout))
+        table = _padded_rows(input, groups)
+        tl, frac = _sample_plan(offset, (h, w), (kh, kw), geo)
+        m = None if mask is None else _sample_order(mask, groups)
+
+        def weights(n0, n1):
+            return _corner_weights(frac[:, n0:n1], None if m is None else m[n0:n1])
+
+        _contract(table, tl, weights, _corner_shifts(w, groups), wmat, bias, kg, out.view(-1, cout))
+        ctx.save_for_backward(table, tl, frac, m, wmat)
+        ctx.shapes = (input.shape, weight.shape, geo)
         return out.permute(0, 3, 1, 2).contiguous()
 
     @staticmethod
@@ -377,6 +403,75 @@ class _DeformConv(torch.autograd.Function):
         return grad_input, grad_offset, grad_mask, grad_weight, grad_bias, None
 
 
+def _forward_no_grad(
+    input: Tensor, offset: Tensor, mask: Tensor | None, weight: Tensor, bias: Tensor | None, geo: _Geometry
+) -> Tensor:
+    """The forward pass without anything saved for a backward one: ``[B, Cout, Ho, Wo]``.
+
+    The samples are planned block by block of output rows (bounded memory at test resolution), in fewer
+    passes than :func:`_sample_plan`: the table has a two-pixel zero border, so that clamping the top-left
+    corner into it sends every sample whose four corners are all outside the image to four zero rows
+    (instead of zeroing its weights; the same sums). Offsets and mask are read in place through views in
+    the sample order ``(b, ho, wo, k, g)``, without reordering copies, and the output is written in its
+    layout by the transposed product (no transposing copy).
+    """
+    b, _, h, w = input.shape
+    cout, _, kh, kw = weight.shape
+    groups, (ho, wo) = geo.offset_groups, geo.out_size
+    k = kh * kw
+    wmat = _weight_matrix(weight, geo.weight_groups)
+    out = input.new_empty(b, cout, ho, wo)
+    kg = k * groups
+    dev, dt = offset.device, offset.dtype
+    table = _padded_rows(input, groups, border=2)
+    # [B, Ho, Wo, K, G, 2] and [B, Ho, Wo, K, G, 1]: views in the sample order, whatever the memory layout
+    off = offset.permute(0, 2, 3, 1).unflatten(3, (groups, k, 2)).transpose(3, 4)
+    m = None if mask is None else mask.permute(0, 2, 3, 1).unflatten(3, (groups, k, 1)).transpose(3, 4)
+    tap_y = (torch.arange(kh, device=dev) * geo.dilation[0]).repeat_interleave(kw)
+    tap_x = (torch.arange(kw, device=dev) * geo.dilation[1]).repeat(kh)
+    base_y = (torch.arange(ho, device=dev) * geo.stride[0] - geo.padding[0]).view(ho, 1) + tap_y
+    base_x = (torch.arange(wo, device=dev) * geo.stride[1] - geo.padding[1]).view(wo, 1) + tap_x
+    base_y, base_x = base_y.to(dt).view(ho, 1, k, 1), base_x.to(dt).view(1, wo, k, 1)
+    group_ids = torch.arange(groups, device=dev)
+    shifts = _corner_shifts(w, groups, border=2)
+    step = max(1, _PLAN_BYTES // (64 * kg * wo))
+    for bi in range(b):
+        for h0 in range(0, ho, step):
+            rows = slice(h0, min(ho, h0 + step))
+            # integer base + offset: one rounding, exactly as torchvision forms the position
+            shape = (rows.stop - h0, wo, k, groups)  # contiguous results: the temporaries follow
+            y = torch.add(off[bi, rows, ..., 0], base_y[rows], out=offset.new_empty(shape))
+            x = torch.add(off[bi, rows, ..., 1], base_x, out=offset.new_empty(shape))
+            y0, x0 = y.floor(), x.floor()
+            frac = offset.new_empty(4, *shape)
+            hy, ly, hx, lx = frac
+            torch.sub(y, y0, out=ly)
+            torch.sub(x, x0, out=lx)
+            torch.neg(ly, out=hy).add_(1)
+            torch.neg(lx, out=hx).add_(1)
+            frac = frac.view(4, -1)
+            mb = None if m is None else m[bi, rows].reshape(-1)
+            # rows/columns 0, 1 and H + 2, H + 3 (W + 2, W + 3) of the table are zero; clamp after the cast:
+            # far-away (or non-finite) positions still index inside the table
+            row = y0.long().add_(2).clamp_(0, h + 2)
+            col = x0.long().add_(2).clamp_(0, w + 2)
+            tl = torch.add(col, row, alpha=w + 4).add_(bi * (h + 4) * (w + 4))
+            if groups > 1:
+                tl = tl * groups + group_ids
+            _contract(
+                table,
+                tl.view(-1),
+                lambda n0, n1, f=frac, mb=mb: _corner_weights(f[:, n0:n1], None if mb is None else mb[n0:n1]),
+                shifts,
+                wmat,
+                bias,
+                kg,
+                out[bi, :, rows].view(cout, -1),
+                pixels_last=False,
+            )
+    return out
+
+
 def _corner_weights(frac: Tensor, m: Tensor | None) -> Tensor:
     """``[n, 4]`` bilinear weights of the corners (y0x0, y0x1, y1x0, y1x1), times the mask.
 
@@ -386,7 +481,11 @@ def _corner_weights(frac: Tensor, m: Tensor | None) -> Tensor:
     hy, ly, hx, lx = frac
     if m is not None:
         hy, ly = hy * m, ly * m
-    return torch.stack((hy * hx, hy * lx, ly * hx, ly * lx), 1)
+    w4 = frac.new_empty(frac.shape[1], 4)
+    # four contiguous products copied into strided columns: several times faster than torch.stack here
+    for j, (a, b) in enumerate(((hy, hx), (hy, lx), (ly, hx), (ly, lx))):
+        w4[:, j] = a * b
+    return w4
 
 
 def _geometry_grads(dots: Tensor, frac: Tensor, m: Tensor | None, out: Tensor) -> None:
