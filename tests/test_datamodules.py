@@ -364,6 +364,10 @@ def test_synthetic_dtu_generates_once_and_loads_like_dtu(tmp_path):
     assert batch["src_depths"]["stage2"].shape == (3, 8, H // 2, W // 2)
     assert batch["intrinsics"].shape == (3, 9, 3, 3) and set(batch["light"].tolist()) == {2}
     assert next(iter(dm.val_dataloader()))["imgs"].shape == (3, 9, 3, H, W)
+    cropped = SyntheticDTUDataModule(**args, train_crop=[32, 64])
+    cropped.setup("fit")  # training windows, whole validation images
+    assert next(iter(cropped.train_dataloader()))["src_depths"]["stage1"].shape == (3, 8, 8, 16)
+    assert next(iter(cropped.val_dataloader()))["imgs"].shape == (3, 9, 3, H, W)
 
     other = SyntheticDTUDataModule(**args, val_views="net")
     other.setup("fit")  # no prepare_data: setup ensures the data itself (reused here)
@@ -650,6 +654,8 @@ def test_bad_arguments(dtu_root, tmp_path):
         ({"val_scans": []}, "data.val_scans must not be empty"),
         ({"pin_memory": "yes"}, "data.pin_memory must be true, false or null"),
         ({"interval_scale": 0}, "data.interval_scale must be a number > 0"),
+        ({"train_crop": [64, 90]}, r"data.train_crop must be null or \[height, width\], multiples of 32"),
+        ({"train_crop": [64]}, r"data.train_crop must be null or \[height, width\]"),
     ]
     for kwargs, message in cases:
         with pytest.raises(ValueError, match=message):
@@ -664,6 +670,7 @@ def test_bad_arguments(dtu_root, tmp_path):
         ({"train_scans": [1, 4]}, r"data.train_scans: \['scan4'\] not among the generated"),
         ({"width": 96}, "data.height, data.width: DTU layouts need"),
         ({"cache_dir": None}, "data.cache_dir must be set"),
+        ({"train_crop": [64, 2 * W]}, r"data.train_crop \[64, 160\] is larger than the 64x80 images"),
     ]:
         with pytest.raises(ValueError, match=message):
             SyntheticDTUDataModule(**{**synthetic, **kwargs})

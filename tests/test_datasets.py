@@ -26,6 +26,7 @@ from gcmvs.data import (
     write_pair,
     write_pfm,
 )
+from gcmvs.data.datasets import crop_window
 
 STRIDE = {"stage1": 4, "stage2": 2, "stage3": 1}
 
@@ -138,6 +139,58 @@ def test_dtu_sample_matches_naive_pipeline(tmp_path):
     # difference of two is within one ulp, 6.1e-5 ≤ 1e-4, of the step.
     np.testing.assert_allclose(np.diff(values.numpy()), 2.649994, atol=1e-4)
     assert abs(sample["depth_interval"].item() - 2.65) < 1e-6
+
+
+def test_crop_window_covers_exactly_the_admissible_corners():
+    """Naive enumeration: with one valid pixel, the corners drawn are all and only the stage-1-aligned
+    corners of windows inside the frame that hold it."""
+    mask = np.zeros((128, 160), bool)
+    for py, px in [(70, 9), (0, 159), (127, 0), (64, 96)]:
+        mask[:] = False
+        mask[py, px] = True
+        expected = {
+            (y0, x0)
+            for y0 in range(0, 128 - 64 + 1, 4)
+            for x0 in range(0, 160 - 96 + 1, 4)
+            if y0 <= py < y0 + 64 and x0 <= px < x0 + 96
+        }
+        torch.manual_seed(0)
+        drawn = {crop_window(mask, (64, 96)) for _ in range(3000)}
+        assert drawn == expected, (py, px)
+
+
+def test_dtu_crop_is_one_window_of_every_view(tmp_path):
+    height, width, _, _ = make_dtu(tmp_path)
+    whole = DTUTrainDataset(tmp_path, [1], num_views_net=3, num_gc_views=2, lights=[0])
+    cropped = DTUTrainDataset(tmp_path, [1], num_views_net=3, num_gc_views=2, lights=[0], crop=(64, 96))
+    full = whole[2]
+    torch.manual_seed(3)
+    corners = set()
+    for _ in range(12):
+        sample = cropped[2]
+        shift = full["intrinsics"][:, :2, 2] - sample["intrinsics"][:, :2, 2]
+        x0, y0 = int(shift[0, 0]), int(shift[0, 1])
+        corners.add((y0, x0))
+        # exact: K's entries are small multiples of 1/4 plus integer shifts, all exact in float32
+        assert torch.equal(shift, torch.tensor([[x0, y0]] * 3, dtype=torch.float32))
+        assert x0 % 4 == 0 and y0 % 4 == 0 and 0 <= y0 <= height - 64 and 0 <= x0 <= width - 96
+        assert torch.equal(sample["imgs"], full["imgs"][..., y0 : y0 + 64, x0 : x0 + 96])
+        for key in ("extrinsics", "depth_values", "depth_interval", "view_ids"):
+            assert torch.equal(sample[key], full[key])
+        for stage, k in STRIDE.items():
+            rows, cols = slice(y0 // k, (y0 + 64) // k), slice(x0 // k, (x0 + 96) // k)
+            for key in ("depth", "mask", "src_depths"):
+                assert torch.equal(sample[key][stage], full[key][stage][..., rows, cols]), (key, stage)
+        assert sample["mask"]["stage3"].any()
+    assert len(corners) > 3  # the window moves
+
+    with pytest.raises(ValueError, match="multiples of 32"):
+        DTUTrainDataset(tmp_path, [1], num_views_net=3, num_gc_views=2, crop=(64, 90))
+    too_big = DTUTrainDataset(tmp_path, [1], num_views_net=3, num_gc_views=2, lights=[0], crop=(160, 96))
+    with pytest.raises(
+        ValueError, match=r"rect_001_0_r5000.png: crop 96x160 is larger than the 160x128 image"
+    ):
+        too_big[0]
 
 
 def test_dtu_real_resolution_crop_offsets(tmp_path):
@@ -478,6 +531,13 @@ def test_synthetic_scenes_load_end_to_end_with_consistent_geometry(tmp_path, cap
         agree, behind = _geometry_scores(sample, stage)
         assert agree > 0.7 and behind < 0.1, (stage, agree, behind)
         assert _geometry_scores(sample, stage, k_factor=0.5)[0] < 0.3
+    torch.manual_seed(0)
+    cropped = DTUTrainDataset(
+        tmp_path / "dtu", [1], num_views_net=3, num_gc_views=4, lights=range(7), crop=(64, 96)
+    )[8]
+    assert cropped["imgs"].shape == (3, 3, 64, 96)
+    agree, behind = _geometry_scores(cropped, "stage3")
+    assert agree > 0.7 and behind < 0.1, (agree, behind)
 
     synthetic(
         [

@@ -17,6 +17,7 @@ lights: [0, 1, 2, 3, 4, 5, 6]       # training lights, one sample each
 val_lights: [0, 1, 2, 3, 4, 5, 6]   # validation lights
 interval_scale: 1.06                # multiplies the cameras' depth interval (2.5 mm -> 2.65 mm)
 num_depth: 192                      # D: hypotheses of the depth range
+train_crop: null                    # [h, w]: train on random h x w windows of every view (null: whole images)
 batch_size: 1                       # PER DEVICE: effective batch = batch_size x devices x nodes
 val_batch_size: null                # per device; null = batch_size
 num_workers: 4                      # loader worker processes per device

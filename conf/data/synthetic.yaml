@@ -16,6 +16,7 @@ lights: [0, 1, 2, 3, 4, 5, 6]
 val_lights: [3]                     # one light keeps validation short
 interval_scale: 1.06
 num_depth: 192
+train_crop: null                    # [h, w]: train on random h x w windows of every view (null: whole images)
 batch_size: 1                       # PER DEVICE
 val_batch_size: null
 num_workers: 0                      # CPU-friendly default: load in the main process

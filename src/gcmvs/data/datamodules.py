@@ -119,6 +119,15 @@ def _lights(key: str, lights: Any) -> list[int]:
     return lights
 
 
+def _crop(key: str, crop: Any) -> tuple[int, int] | None:
+    if crop is None:
+        return None
+    size = _list(key, crop)
+    if len(size) != 2 or any(_int(key, c, 32) % 32 for c in size):
+        raise ValueError(f"data.{key} must be null or [height, width], multiples of 32, got {crop!r}")
+    return int(size[0]), int(size[1])
+
+
 def _root(root: Any, expected: str, hint: str) -> Path:
     if root is None or (isinstance(root, str) and root.strip() in ("", "???")):
         raise DatasetLayoutError.at("data.root", "not set", expected, hint)
@@ -310,6 +319,8 @@ class DTUDataModule(MVSDataModule):
         lights, val_lights: light indices (each a separate sample) in training / validation.
         interval_scale: multiplies the cameras' depth interval.
         num_depth: D, number of hypotheses.
+        train_crop: ``[h, w]``: training samples cut to a random window (:class:`DTUTrainDataset`'s
+            ``crop``; validation sees whole images); ``None`` (the reference): whole images.
         batch_size, val_batch_size, num_workers, pin_memory, persistent_workers, seed: see
             :class:`MVSDataModule`.
     """
@@ -328,6 +339,7 @@ class DTUDataModule(MVSDataModule):
         val_lights: Iterable[int] = tuple(range(7)),
         interval_scale: float = 1.06,
         num_depth: int = 192,
+        train_crop: Sequence[int] | None = None,
         batch_size: int = 1,
         val_batch_size: int | None = None,
         num_workers: int = 4,
@@ -352,6 +364,7 @@ class DTUDataModule(MVSDataModule):
         self.val_lights = _lights("val_lights", val_lights)
         self.interval_scale = _positive("interval_scale", interval_scale)
         self.num_depth = _int("num_depth", num_depth, 1)
+        self.train_crop = _crop("train_crop", train_crop)
         self.root = _root(root, DTU_EXPECTED, DTU_HINT)
         if self._check_on_init:
             self._check_layout()
@@ -402,6 +415,7 @@ class DTUDataModule(MVSDataModule):
             lights=self.lights if train else self.val_lights,
             interval_scale=self.interval_scale,
             num_depth=self.num_depth,
+            crop=self.train_crop if train else None,
         )
 
 
@@ -598,6 +612,11 @@ class SyntheticDTUDataModule(_Synthetic, DTUDataModule):
         train_scans = list(range(1, max(last, 2))) if train_scans is None else train_scans
         val_scans = [last] if val_scans is None else val_scans
         super().__init__(root, train_scans, val_scans, **kwargs)
+        if self.train_crop and (self.train_crop[0] > self.height or self.train_crop[1] > self.width):
+            raise ValueError(
+                f"data.train_crop {list(self.train_crop)} is larger than the "
+                f"{self.height}x{self.width} images (data.height, data.width)"
+            )
         valid = {f"scan{i}" for i in range(1, last + 1)}
         for key, scans in (("train_scans", self.train_scans), ("val_scans", self.val_scans)):
             if not set(scans) <= valid:

@@ -157,6 +157,25 @@ def _sample(
     }
 
 
+def crop_window(mask: np.ndarray, size: tuple[int, int], step: int = 4) -> tuple[int, int]:
+    """Top-left corner ``(y0, x0)`` of a random ``size`` window of ``mask``'s frame around one valid pixel.
+
+    The pixel is drawn uniformly among the ``True`` ones of ``mask`` [H, W] with torch's global generator
+    (seeded per DataLoader worker), so every window holds ground truth. Both corner coordinates are multiples
+    of ``step`` (the coarsest stage's stride), so that cropping the stage maps equals striding the crop.
+    ``size`` must fit in the frame and ``H - h``, ``W - w`` be multiples of ``step``.
+    """
+    valid = np.flatnonzero(mask)
+    pick = int(valid[torch.randint(len(valid), ()).item()])
+    corner = []
+    for centre, extent, full in zip(divmod(pick, mask.shape[1]), size, mask.shape, strict=True):
+        # corners c with c <= centre < c + extent, 0 <= c <= full - extent, c % step == 0
+        lo = -(-max(0, centre - extent + 1) // step)
+        hi = min(centre, full - extent) // step
+        corner.append(step * int(torch.randint(lo, hi + 1, ()).item()))
+    return corner[0], corner[1]
+
+
 class DTUTrainDataset(Dataset):
     """DTU training/validation samples from the MVSNet-preprocessed training set.
 
@@ -175,6 +194,11 @@ class DTUTrainDataset(Dataset):
     the network's sources are the first ``num_views_net - 1`` of them (the only images read), the GC views
     the first ``num_gc_views``.
 
+    With ``crop = (h, w)`` every view of a sample (images, K, reference and GC ground truth) is cut to the
+    same random h x w window (:func:`crop_window`: one that holds a valid reference pixel, corner on the
+    stage-1 grid): a smaller camera with the same poses, so each step costs less (short CPU runs such as the
+    demo train more steps in the same time). ``None`` (the reference) keeps the full image.
+
     Args:
         root: the training-set folder.
         split_scans: scans as numbers (``1``) or names (``"scan1"`` or ``"1"``).
@@ -183,6 +207,7 @@ class DTUTrainDataset(Dataset):
         lights: light indices; each is a separate sample.
         interval_scale: multiplies the file's depth interval.
         num_depth: D, number of hypotheses.
+        crop: ``(h, w)`` random window of every sample, multiples of 32 within the image; ``None``: none.
     """
 
     def __init__(
@@ -194,7 +219,10 @@ class DTUTrainDataset(Dataset):
         lights: Iterable[int] = range(7),
         interval_scale: float = 1.06,
         num_depth: int = 192,
+        crop: tuple[int, int] | None = None,
     ) -> None:
+        if crop is not None and (len(crop) != 2 or any(int(c) <= 0 or int(c) % 32 for c in crop)):
+            raise ValueError(f"crop must be (height, width), positive multiples of 32, got {crop!r}")
         if num_views_net < 1 or num_gc_views < 0:
             raise ValueError(
                 f"need num_views_net >= 1 and num_gc_views >= 0, got {num_views_net}, {num_gc_views}"
@@ -210,6 +238,7 @@ class DTUTrainDataset(Dataset):
         self.num_gc_views = num_gc_views
         self.interval_scale = interval_scale
         self.num_depth = num_depth
+        self.crop = None if crop is None else (int(crop[0]), int(crop[1]))
         num_src = max(num_views_net - 1, num_gc_views)
 
         pair_path = self.root / "Cameras" / "pair.txt"
@@ -276,6 +305,16 @@ class DTUTrainDataset(Dataset):
             path = self._depth_path(scan, v)
             src_depths[i] = crop_raw_depth(read_depth(path), size, path)
 
+        y0 = x0 = 0
+        if self.crop is not None:
+            if self.crop[0] > size[0] or self.crop[1] > size[1]:
+                crop = f"{self.crop[1]}x{self.crop[0]}"
+                raise ValueError(f"{paths[0]}: crop {crop} is larger than the {size[1]}x{size[0]} image")
+            y0, x0 = crop_window(mask, self.crop)
+            window = np.s_[..., y0 : y0 + self.crop[0], x0 : x0 + self.crop[1]]
+            images = [img[y0 : y0 + self.crop[0], x0 : x0 + self.crop[1]] for img in images]
+            depth, mask, src_depths = depth[window], mask[window], src_depths[window]
+
         ref_cam = self.cameras[ref]
         interval = ref_cam.depth_interval * self.interval_scale
         sample = _sample(
@@ -288,6 +327,9 @@ class DTUTrainDataset(Dataset):
             mask,
             src_depths,
         )
+        # pixel centres sit at integer coordinates: the window moves the principal point by its corner
+        sample["intrinsics"][:, 0, 2] -= x0
+        sample["intrinsics"][:, 1, 2] -= y0
         sample.update(view_ids=torch.tensor(view_ids), scan=scan, ref_view=ref, light=light)
         return sample
 
