@@ -1,6 +1,6 @@
 # @package _global_
 # What `make demo` trains: GC-MVSNet with the paper's GC penalty on the synthetic DTU-layout scans, CPU-sized
-# (about two minutes on 2 cores): 128x160 images, N = 3, M = 4, 32/16/8 planes, 4 short epochs with a
+# (training about three minutes on 2 cores): 128x160 images, N = 3, M = 4, 32/16/8 planes, 4 short epochs with a
 # validation after each (with the N training views, to keep it short), so the error can be seen to fall.
 defaults:
   - override /data: synthetic
