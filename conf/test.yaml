@@ -18,6 +18,7 @@ device: auto            # auto (cuda if available) | cpu | cuda | cuda:1 ...
 precision: 32           # 32 | bf16 | 16 (autocast)
 batch_size: 1           # reference views per forward pass
 num_workers: 2
+feature_cache_mb: 1024  # images' feature pyramids kept for the later views they serve (56 MB each at 864x1152)
 
 # `--help` lists this command's own groups (not the training groups that share conf/)
 hydra:

@@ -250,3 +250,79 @@ def test_synthetic_preset_generates_the_same_scans_with_their_ground_truth(scan,
         )
         np.testing.assert_array_equal(ours.extrinsic, fixture.extrinsic)
         assert read_pfm(out / "scan1" / "depth_est" / f"{v:08d}.pfm").shape == (96, 128)
+
+
+def test_reused_pyramids_give_the_network_own_outputs(scan, random_weights, tmp_path):
+    """The 4-view scan: each view serves as the reference and as a source of the 3 others, so with the cache
+    each image's pyramid is computed once and reused 16 - 4 times; every written depth and confidence is
+    bit-equal to the network's own forward on that sample (an eval-mode pyramid does not depend on the batch
+    it comes in, so reuse changes no operation)."""
+    import torch
+
+    from gcmvs.inference import PyramidCache, confidence_product, infer_views, inference_model
+    from gcmvs.models.checkpoint import load_model
+
+    model = inference_model(load_model(random_weights), ndepths=[16, 8, 8]).eval()
+    dataset = MVSTestDataset(scan, ["scan1"], num_views=4, max_size=(96, 128))
+    seen = {}
+    original = PyramidCache.__call__
+
+    def spy(self, imgs, keys):
+        seen["cache"] = self
+        return original(self, imgs, keys)
+
+    PyramidCache.__call__ = spy
+    try:
+        assert infer_views(model, dataset, tmp_path, torch.device("cpu"), batch_size=2, progress=False) == 4
+    finally:
+        PyramidCache.__call__ = original
+    assert (seen["cache"].computed, seen["cache"].reused) == (4, 12)
+    for pair in ((0, 1), (2, 3)):  # the batches infer_views ran
+        samples = [dataset[i] for i in pair]
+        batch = {
+            k: torch.stack([s[k] for s in samples])
+            for k in ("imgs", "intrinsics", "extrinsics", "depth_values")
+        }
+        with torch.no_grad():
+            outputs = model(batch)
+        for b, index in enumerate(pair):
+            ref = dataset.samples[index][1]
+            written = read_pfm(tmp_path / "scan1" / "depth_est" / f"{ref:08d}.pfm")
+            np.testing.assert_array_equal(written, outputs["stage3"]["depth"][b].numpy())
+            confidence = read_pfm(tmp_path / "scan1" / "confidence" / f"{ref:08d}.pfm")
+            np.testing.assert_array_equal(confidence, confidence_product(outputs)[b].numpy())
+
+
+def test_pyramid_cache_stays_within_its_budget():
+    """Least recently used out first, never above the budget; a pyramid larger than the budget is not kept."""
+    import torch
+
+    from gcmvs.inference import PyramidCache
+
+    class Counting:
+        calls = 0
+
+        def pyramids(self, imgs):
+            Counting.calls += 1
+            return [{"stage1": imgs[:, 0].mean(1, keepdim=True).clone()}]  # [1, 1, h, w]: h·w·4 bytes
+
+    one = 8 * 8 * 4
+    cache = PyramidCache(Counting(), max_bytes=2 * one)
+    imgs = torch.rand(1, 3, 3, 8, 8)
+    first = cache(imgs, [["a", "b", "c"]])  # c pushes a out
+    assert Counting.calls == 3 and cache.bytes == 2 * one
+    again = cache(imgs[:, [2, 1]], [["c", "b"]])  # both kept
+    assert Counting.calls == 3
+    torch.testing.assert_close(again[0]["stage1"], first[2]["stage1"], rtol=0, atol=0)
+    cache(imgs[:, :1], [["a"]])  # recomputed, and c (the least recently used) goes
+    assert Counting.calls == 4 and cache.bytes == 2 * one
+    cache(imgs[:, 1:2], [["b"]])
+    assert Counting.calls == 4
+    cache(imgs[:, 2:], [["c"]])
+    assert Counting.calls == 5
+    tight = PyramidCache(Counting(), max_bytes=one - 1)
+    tight(imgs[:, :1], [["a"]])
+    tight(imgs[:, :1], [["a"]])
+    assert Counting.calls == 7 and tight.bytes == 0
+    with pytest.raises(ValueError, match="keys"):
+        cache(imgs, [["a"]])

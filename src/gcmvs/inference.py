@@ -20,7 +20,8 @@ from __future__ import annotations
 
 import logging
 import os
-from collections.abc import Sequence
+from collections import OrderedDict
+from collections.abc import Hashable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -34,6 +35,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "OUTPUTS",
+    "PyramidCache",
     "autocast_dtype",
     "confidence_product",
     "infer_checkpoint",
@@ -110,6 +112,56 @@ def autocast_dtype(precision: str | int) -> torch.dtype | None:
     return dtype
 
 
+class PyramidCache:
+    """The feature network's outputs of single images (``model.pyramids``), kept by a key per image (scene,
+    view) and the least recently used dropped beyond ``max_bytes``.
+
+    A view is a source of several reference views (on DTU each of the 49 is one of about 5 windows); in eval
+    mode an image's pyramid does not depend on the batch it comes in, so reusing it changes no output and
+    saves the network's costliest part (the full-resolution deformable layers) on most images.
+
+    Args:
+        model: a gcmvs network in eval mode.
+        max_bytes: the most the kept pyramids may hold (0: none is kept).
+    """
+
+    def __init__(self, model: nn.Module, max_bytes: int):
+        self.model, self.max_bytes = model, max_bytes
+        self._kept: OrderedDict[Hashable, dict[str, torch.Tensor]] = OrderedDict()
+        self.bytes = self.computed = self.reused = 0
+
+    def __call__(
+        self, imgs: torch.Tensor, keys: Sequence[Sequence[Hashable]]
+    ) -> list[dict[str, torch.Tensor]]:
+        """The N per-view pyramids of ``imgs`` [B, N, 3, H, W] (dicts of [B, C, h, w], as
+        ``model.pyramids``); ``keys[b][i]`` names image ``(b, i)`` (one key, one image)."""
+        import torch
+
+        if len(keys) != imgs.shape[0] or any(len(row) != imgs.shape[1] for row in keys):
+            raise ValueError(f"PyramidCache: {tuple(imgs.shape[:2])} images but keys of {len(keys)} rows")
+        rows = [
+            [self._pyramid((key, *image.shape), image) for key, image in zip(row, views, strict=True)]
+            for row, views in zip(keys, imgs, strict=True)
+        ]
+        return [{k: torch.cat([row[i][k] for row in rows]) for k in rows[0][i]} for i in range(imgs.shape[1])]
+
+    def _pyramid(self, key: Hashable, image: torch.Tensor) -> dict[str, torch.Tensor]:
+        if key in self._kept:
+            self._kept.move_to_end(key)
+            self.reused += 1
+            return self._kept[key]
+        pyramid = self.model.pyramids(image[None, None])[0]
+        self.computed += 1
+        size = sum(t.numel() * t.element_size() for t in pyramid.values())
+        if size <= self.max_bytes:
+            self._kept[key] = pyramid
+            self.bytes += size
+            while self.bytes > self.max_bytes:
+                _, dropped = self._kept.popitem(last=False)
+                self.bytes -= sum(t.numel() * t.element_size() for t in dropped.values())
+        return pyramid
+
+
 def _depth_ranges(dataset: MVSTestDataset) -> dict[str, tuple[float, float]]:
     """Per scene ``(lo, hi)``: one depth colour scale for the scene's previews."""
     ranges = {}
@@ -133,6 +185,7 @@ def infer_views(
     num_workers: int = 0,
     overwrite: bool = False,
     progress: bool = True,
+    feature_cache_mb: float = 1024,
 ) -> int:
     """Infer every reference view of ``dataset`` and write the per-view outputs (module docstring).
 
@@ -145,6 +198,8 @@ def infer_views(
         batch_size, num_workers: of the DataLoader over the views to infer.
         overwrite: infer views that are already written too.
         progress: show a progress bar.
+        feature_cache_mb: memory for images' feature pyramids kept for the later reference views they
+            serve (:class:`PyramidCache`; at 864x1152 one image's is 56 MB); 0 recomputes every one.
 
     Returns:
         the number of views inferred.
@@ -179,11 +234,16 @@ def infer_views(
         shuffle=False,
         generator=torch.Generator(),
     )
+    cache = PyramidCache(model, int(feature_cache_mb * 2**20))
     with torch.no_grad(), tqdm(total=len(todo), desc="inference", unit="view", disable=not progress) as bar:
         for batch in loader:
             tensors = {k: v.to(device) for k, v in batch.items() if isinstance(v, torch.Tensor)}
+            keys = [
+                [(s, v) for v in ids]
+                for s, ids in zip(batch["scan"], batch["view_ids"].tolist(), strict=True)
+            ]
             with torch.autocast(device.type, dtype=dtype, enabled=dtype is not None):
-                outputs = model(tensors)
+                outputs = model(tensors, cache(tensors["imgs"], keys))
             depth = outputs["stage3"]["depth"].float().cpu().numpy()
             conf = confidence_product(outputs).cpu().numpy()
             for b, (scene, ref) in enumerate(zip(batch["scan"], batch["ref_view"].tolist(), strict=True)):
@@ -209,6 +269,8 @@ def infer_views(
                 write_image(folder / "images" / f"{ref:08d}.jpg", image)
                 write_cam(folder / "cams" / f"{ref:08d}_cam.txt", cam)  # last: marks the view as done
                 bar.update()
+    if todo:
+        log.info("feature pyramids: %d computed, %d reused", cache.computed, cache.reused)
     return len(todo)
 
 
@@ -232,11 +294,12 @@ def infer_checkpoint(
     num_workers: int = 0,
     overwrite: bool = False,
     progress: bool = True,
+    feature_cache_mb: float = 1024,
 ) -> int:
     """The network of the checkpoint ``ckpt`` (any format :func:`gcmvs.models.checkpoint.load_model` reads)
     with the test-time ``cascade`` settings (``ndepths``, ``depth_interval_ratios``; missing or None: the
     checkpoint's), then :func:`infer_views` into ``out`` on ``device`` (:func:`resolve_device`) under the
-    autocast of ``precision`` (:func:`autocast_dtype`).
+    autocast of ``precision`` (:func:`autocast_dtype`); ``feature_cache_mb`` as :func:`infer_views`.
 
     Returns:
         the number of views inferred.
@@ -246,4 +309,6 @@ def infer_checkpoint(
     dtype = autocast_dtype(precision)  # a bad precision fails before the checkpoint is read
     target = resolve_device(device)
     model = inference_model(load_model(ckpt), **(cascade or {})).to(target).eval()
-    return infer_views(model, dataset, out, target, dtype, batch_size, num_workers, overwrite, progress)
+    return infer_views(
+        model, dataset, out, target, dtype, batch_size, num_workers, overwrite, progress, feature_cache_mb
+    )

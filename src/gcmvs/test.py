@@ -36,6 +36,7 @@ ROOT_KEYS = {
     "precision",
     "batch_size",
     "num_workers",
+    "feature_cache_mb",
     "overwrite",
 }
 
@@ -81,6 +82,7 @@ def run(cfg: DictConfig) -> Path:
         cfg.batch_size,
         cfg.num_workers,
         cfg.overwrite,
+        feature_cache_mb=cfg.feature_cache_mb,
     )
     log.info("depth maps in %s", out)
     return out

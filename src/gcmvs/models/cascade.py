@@ -53,7 +53,6 @@ __all__ = [
 FEATURE_CHANNELS = (32, 16, 8)  # per stage, for base_channels = 8
 
 FEATURES = ("deformable", "arf", "plain")
-_FEATURE_PIXELS = 1 << 20  # image pixels per feature-network call without gradients
 NORMS = ("gn_ws", "bn")
 COST_VOLUMES = ("correlation", "variance")
 HEADS = ("wta", "regression")
@@ -234,13 +233,17 @@ class CascadeMVSNet(nn.Module):
             else None
         )
 
-    def forward(self, batch: dict[str, Tensor]) -> dict[str, dict[str, Tensor]]:
+    def forward(
+        self, batch: dict[str, Tensor], pyramids: Sequence[dict[str, Tensor]] | None = None
+    ) -> dict[str, dict[str, Tensor]]:
         """Depth of the reference view (view 0) at the three stages.
 
         Args:
             batch: the training batch of the conventions; uses ``imgs`` [B, N, 3, H, W] (all N views are
                 fed to the network), ``intrinsics`` [B, V≥N, 3, 3] at full resolution, ``extrinsics``
                 [B, V≥N, 4, 4] and ``depth_values`` [B, Ndepth].
+            pyramids: the feature network's outputs of the N views (:meth:`pyramids` of ``imgs``), when
+                already computed: inference reuses an image's across the reference views it serves.
 
         Returns:
             ``{stage: {"depth" [B, h, w], "confidence" [B, h, w], "prob_volume" [B, D, h, w],
@@ -259,10 +262,14 @@ class CascadeMVSNet(nn.Module):
                 f"{extrinsics.shape[1]} extrinsics"
             )
         projs = [projection_matrix(scale_intrinsics(intrinsics, 1.0 / s), extrinsics) for s in STAGE_SCALES]
-        return self.cascade(imgs, projs, batch["depth_values"])
+        return self.cascade(imgs, projs, batch["depth_values"], pyramids)
 
     def cascade(
-        self, imgs: Tensor, projs: Sequence[Tensor], depth_values: Tensor
+        self,
+        imgs: Tensor,
+        projs: Sequence[Tensor],
+        depth_values: Tensor,
+        pyramids: Sequence[dict[str, Tensor]] | None = None,
     ) -> dict[str, dict[str, Tensor]]:
         """The network proper, given per-stage projection matrices.
 
@@ -271,15 +278,20 @@ class CascadeMVSNet(nn.Module):
             projs: per stage, [B, N, 4, 4] projection matrices ``[[K_s·E[:3]], [0 0 0 1]]`` with K_s at
                 that stage's resolution.
             depth_values: [B, Ndepth] file hypotheses; only the first and last values are used.
+            pyramids: as :meth:`forward`.
 
         Returns:
             as :meth:`forward`.
         """
         _check_inputs(type(self).__name__, imgs, projs, depth_values)
-        return self.depth_cascade(self.features(imgs), projs, depth_values)
+        return self.depth_cascade(self.features(imgs, pyramids), projs, depth_values)
 
-    def features(self, imgs: Tensor) -> list[dict[str, Tensor]]:
-        """Feature pyramid on all B·N views in one batch, then the FMT (if any).
+    def pyramids(self, imgs: Tensor) -> list[dict[str, Tensor]]:
+        """The feature network on all B·N views.
+
+        Without gradients one image per call: the full-resolution layers' memory stays bounded at test
+        resolution, and in eval mode every layer is per image (GroupNorm, eval BatchNorm, convolutions), so
+        an image's pyramid is the same whichever batch it comes in (what lets inference reuse it).
 
         Args:
             imgs: [B, N, 3, H, W].
@@ -293,13 +305,25 @@ class CascadeMVSNet(nn.Module):
         if self.training or torch.is_grad_enabled():
             feats = self.feature(flat)
         else:
-            # groups of images of at most _FEATURE_PIXELS pixels (at least one image): the full-resolution
-            # layers' memory stays bounded at test resolution; in eval mode every layer is per image
-            # (GroupNorm, eval BatchNorm, convolutions), so the result is the same
-            step = max(1, _FEATURE_PIXELS // (imgs.shape[-1] * imgs.shape[-2]))
-            groups = [self.feature(part) for part in flat.split(step)]
-            feats = {k: torch.cat([f[k] for f in groups]) for k in groups[0]}
-        views = [{k: v.unflatten(0, (b, n))[:, i] for k, v in feats.items()} for i in range(n)]
+            singles = [self.feature(image) for image in flat.split(1)]
+            feats = {k: torch.cat([f[k] for f in singles]) for k in singles[0]}
+        return [{k: v.unflatten(0, (b, n))[:, i] for k, v in feats.items()} for i in range(n)]
+
+    def features(
+        self, imgs: Tensor, pyramids: Sequence[dict[str, Tensor]] | None = None
+    ) -> list[dict[str, Tensor]]:
+        """:meth:`pyramids` (unless given), then the FMT (if any).
+
+        Args:
+            imgs: [B, N, 3, H, W].
+            pyramids: as :meth:`forward`.
+
+        Returns:
+            N dicts as :meth:`pyramids`.
+        """
+        views = list(self.pyramids(imgs) if pyramids is None else pyramids)
+        if len(views) != imgs.shape[1]:
+            raise ValueError(f"{type(self).__name__}: {imgs.shape[1]} images but {len(views)} pyramids")
         return views if self.fmt is None else self.fmt(views)
 
     def depth_cascade(
