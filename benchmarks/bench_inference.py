@@ -3,6 +3,12 @@
 optionally side by side with the reference implementation (vkvats/GC-MVSNet).
 
 Run ``python -m benchmarks.bench_inference [--reference-repo PATH] [--repeats N] [--height H --width W]``.
+
+``--scene V`` measures instead what ``python -m gcmvs.test`` costs per view on a whole scan: a synthetic
+DTU-test-layout scan of V views (1600x1200 images, generated once under ``cache/bench``) through
+:func:`gcmvs.inference.infer_views` at 864x1152, once with the default feature-pyramid cache and once
+without (``feature_cache_mb=0``), each in a fresh process: wall seconds per view (files written included),
+the pyramids computed and the peak RSS.
 Random weights and images (the cost does not depend on them). Each side runs in a fresh process of its own
 (one after the other, ``--repeats`` rounds of the two, taking turns), so that each peak resident memory is
 its own; prints per side the best wall and CPU seconds per view and the peak RSS, and the ratios
@@ -87,6 +93,59 @@ def _in_subprocess(side: str, device: str, height: int, width: int, reference_re
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def measure_scene(views: int, cache_mb: float, device: torch.device) -> dict:
+    """``infer_views`` over the V-view synthetic scan (see the module docstring) with ``cache_mb``."""
+    import logging
+    import tempfile
+
+    from gcmvs.data.cache import ensure_synthetic
+    from gcmvs.data.testsets import MVSTestDataset
+    from gcmvs.inference import infer_views
+
+    root = ensure_synthetic(Path("cache/bench"), fmt="dtu_test", scenes=1, views=views, height=512, width=640)
+    dataset = MVSTestDataset(root, ["scan1"], num_views=VIEWS, max_size=(864, 1152))
+    model, _ = _model("gcmvs", None)
+    model.to(device)
+    messages: list[str] = []
+    handler = logging.Handler()
+    handler.emit = lambda record: messages.append(record.getMessage())
+    logging.getLogger("gcmvs.inference").addHandler(handler)
+    logging.getLogger("gcmvs.inference").setLevel(logging.INFO)
+    with tempfile.TemporaryDirectory() as out:
+        wall, cpu = time.perf_counter(), time.process_time()
+        infer_views(model, dataset, out, device, progress=False, feature_cache_mb=cache_mb)
+        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    computed = next(int(m.split()[2]) for m in messages if m.startswith("feature pyramids"))
+    return {
+        "wall": wall / views,
+        "cpu": cpu / views,
+        "computed": computed,
+        "rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+    }
+
+
+def scene_main(views: int, device: str) -> None:
+    """Both settings, each in a fresh process, and the ratio."""
+    print(f"{device}: {load_average()} at the start", flush=True)
+    runs = {}
+    for label, cache_mb in (("no pyramid cache", 0), ("pyramid cache (default)", 1024)):
+        cmd = [sys.executable, "-m", "benchmarks.bench_inference", "--measure-scene", str(cache_mb)]
+        cmd += ["--scene", str(views), "--device", device]
+        out = subprocess.run(cmd, capture_output=True, text=True)
+        if out.returncode:
+            raise SystemExit(f"scene inference ({label}) failed:\n{out.stderr[-2000:]}")
+        runs[label] = json.loads(out.stdout.strip().splitlines()[-1])
+        r = runs[label]
+        print(
+            f"  {label:<24} {r['wall']:7.2f} s/view wall ({r['cpu']:.2f} s CPU), {r['computed']} pyramids "
+            f"for {views} views ({VIEWS} images each), peak RSS {r['rss_gib']:.2f} GiB",
+            flush=True,
+        )
+    ratio = runs["no pyramid cache"]["wall"] / runs["pyramid cache (default)"]["wall"]
+    print(f"  {device} scene inference at 864x1152, N={VIEWS}: {ratio:.2f}x faster per view with the cache")
+    print(f"  {load_average()} at the end", flush=True)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--reference-repo", default=None, help="checkout of vkvats/GC-MVSNet to run beside")
@@ -95,7 +154,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--width", type=int, default=1152)
     parser.add_argument("--device", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--measure", choices=("gcmvs", "reference"), default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--scene", type=int, default=None, metavar="V", help="per view over a V-view scan")
+    parser.add_argument("--measure-scene", type=float, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.measure_scene is not None:  # the child process of one scene setting
+        print(json.dumps(measure_scene(args.scene, args.measure_scene, torch.device(args.device))))
+        return
+    if args.scene is not None:
+        for device in ["cpu"] + (["cuda"] if torch.cuda.is_available() else []):
+            scene_main(args.scene, device)
+        return
     if args.measure is not None:  # the child process of one side
         print(
             json.dumps(

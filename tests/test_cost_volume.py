@@ -3,6 +3,7 @@
 Float comparisons (error model): each float32 comparison states its own; the PixelwiseNet ones
 compare the same arithmetic (``assert_close`` float32 defaults, rtol 1.3e-6, atol 1e-5)."""
 
+import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
@@ -77,9 +78,9 @@ def test_source_similarities_fold_views_into_the_batch():
     for i in range(s):  # one warp per view
         warped = homography_warp(src[:, i], proj[:, i + 1], proj[:, 0], hypos)
         expected = naive_correlation(ref, warped[:, None])[:, 0]
-        # Error model: the same float32 warp (the per-view homographies folded into the batch change no
-        # element's arithmetic); the c = 4 channel mean in float32 vs float64: ≤ 4·eps·mean|w·r| ≈ 4e-7 ≤
-        # 1e-6.
+        # Error model: without gradient the CPU gathers the samples (gathered_correlation): the same grid,
+        # corner weights and corner order as grid_sample, each sample's four-term sum and the c = 4 channel
+        # mean rounded in another order; float32 vs float64: ≤ (4 + 4)·eps·mean|w·r| ≈ 8e-7 ≤ 1e-6.
         torch.testing.assert_close(got[:, i].double(), expected, rtol=1e-5, atol=1e-6)
 
 
@@ -96,6 +97,59 @@ def test_source_similarities_identity_pose_gives_feature_energy():
     # depths ≤ 900 (~2e-5 px); features vary by ~1 per px, so the sample and the energy (~1) move by ~2e-5:
     # 1e-5 + 1e-4·energy.
     torch.testing.assert_close(sims[0, 0], energy.expand(8, 8, 16), rtol=1e-4, atol=1e-5)
+
+
+def naive_plane_sweep_correlation(ref, src, src_proj, ref_proj, hypos):
+    """Float64 loops: each reference pixel on each plane projected into the source (z ≤ 1e-6: no sample),
+    bilinear with zeros outside, times the reference feature, averaged over channels."""
+    b, c, h, w = src.shape
+    d = hypos.shape[1]
+    out = torch.zeros(b, d, h, w, dtype=torch.float64)
+    for bi in range(b):
+        m = src_proj[bi].double() @ torch.linalg.inv(ref_proj[bi].double())
+        for di in range(d):
+            for y in range(h):
+                for x in range(w):
+                    pt = m[:3, :3] @ torch.tensor([x, y, 1.0], dtype=torch.float64) * hypos[bi, di, y, x]
+                    pt = pt + m[:3, 3]
+                    if pt[2] <= 1e-6:
+                        continue
+                    u, v = float(pt[0] / pt[2]), float(pt[1] / pt[2])
+                    x0, y0 = int(np.floor(u)), int(np.floor(v))
+                    val = torch.zeros(c, dtype=torch.float64)
+                    for yy, xx in ((y0, x0), (y0, x0 + 1), (y0 + 1, x0), (y0 + 1, x0 + 1)):
+                        if 0 <= yy < h and 0 <= xx < w:
+                            wt = (1 - abs(u - xx)) * (1 - abs(v - yy))
+                            val += wt * src[bi, :, yy, xx].double()
+                    out[bi, di, y, x] = (val * ref[bi, :, y, x].double()).mean()
+    return out
+
+
+@pytest.mark.float_sensitive
+def test_gathered_correlation_matches_loops_whatever_its_blocks(monkeypatch):
+    """Sideways, forward and behind-the-camera sources (samples inside, across the border, outside and
+    behind): the float64 loops; blocks of a few samples (planes and pixels split) give the same bits."""
+    import gcmvs.models.cost_volume as cv
+
+    torch.manual_seed(5)
+    b, c, d, h, w = 2, 4, 5, 9, 14
+    ref, src = torch.randn(b, c, h, w), torch.randn(b, c, h, w)
+    proj = _cameras(b, 2)
+    proj[1, 2, :3, 3] = proj[1, 2, :3, :3] @ torch.tensor([5.0, -4.0, -450.0])  # planes behind it
+    hypos = (torch.linspace(300, 800, d)[None, :, None, None] + 40 * torch.rand(b, 1, h, w)).contiguous()
+    for view in (1, 2):
+        got = cv.gathered_correlation(ref, src, proj[:, view], proj[:, 0], hypos)
+        assert got.shape == (b, d, h, w) and got.dtype == torch.float32
+        # Error model: the float32 grid misses the float64 position by ~10 roundings of eps at |u| ≤ 40 px
+        # (~5e-5 px), the features vary by ~1 per px (~5e-5); the 4-term bilinear sum and the c-channel
+        # mean add ≤ 8·eps·max|w·r| ≈ 1e-5: 1e-4 absolute.
+        expected = naive_plane_sweep_correlation(ref, src, proj[:, view], proj[:, 0], hypos)
+        torch.testing.assert_close(got.double(), expected, rtol=0, atol=1e-4)
+        monkeypatch.setattr(cv, "_GATHER_BYTES", 7 * (c * 4 + 112))  # 7 samples per block
+        assert torch.equal(cv.gathered_correlation(ref, src, proj[:, view], proj[:, 0], hypos), got)
+        monkeypatch.undo()
+    behind = cv.gathered_correlation(ref[1:], src[1:], proj[1:, 2], proj[1:, 0], hypos[1:])
+    assert (behind == 0).float().mean() > 0.5  # most of that source's samples fall outside or behind
 
 
 def test_source_similarities_gradient_reaches_features_only():

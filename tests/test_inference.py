@@ -259,7 +259,7 @@ def test_reused_pyramids_give_the_network_own_outputs(scan, random_weights, tmp_
     it comes in, so reuse changes no operation)."""
     import torch
 
-    from gcmvs.inference import PyramidCache, confidence_product, infer_views, inference_model
+    from gcmvs.inference import PyramidCache, confidence_product, infer_views, inference_model, reuse_order
     from gcmvs.models.checkpoint import load_model
 
     model = inference_model(load_model(random_weights), ndepths=[16, 8, 8]).eval()
@@ -277,7 +277,8 @@ def test_reused_pyramids_give_the_network_own_outputs(scan, random_weights, tmp_
     finally:
         PyramidCache.__call__ = original
     assert (seen["cache"].computed, seen["cache"].reused) == (4, 12)
-    for pair in ((0, 1), (2, 3)):  # the batches infer_views ran
+    order = reuse_order(dataset.samples, range(4))
+    for pair in (order[:2], order[2:]):  # the batches infer_views ran
         samples = [dataset[i] for i in pair]
         batch = {
             k: torch.stack([s[k] for s in samples])
@@ -293,36 +294,48 @@ def test_reused_pyramids_give_the_network_own_outputs(scan, random_weights, tmp_
             np.testing.assert_array_equal(confidence, confidence_product(outputs)[b].numpy())
 
 
-def test_pyramid_cache_stays_within_its_budget():
-    """Least recently used out first, never above the budget; a pyramid larger than the budget is not kept."""
+def test_pyramid_cache_keeps_what_is_asked_for_soonest_within_its_budget():
+    """Belady's rule on a known plan: a pyramid not asked for again is not kept; when the budget is full the
+    one asked for last goes; the budget is never exceeded; a request off the plan is an error."""
     import torch
 
     from gcmvs.inference import PyramidCache
 
     class Counting:
-        calls = 0
+        calls: list[float] = []
 
         def pyramids(self, imgs):
-            Counting.calls += 1
-            return [{"stage1": imgs[:, 0].mean(1, keepdim=True).clone()}]  # [1, 1, h, w]: h·w·4 bytes
+            Counting.calls.append(imgs[0, 0, 0, 0, 0].item())
+            return [{"stage1": imgs[:, 0].mean(1, keepdim=True).clone()}]  # [1, 1, 8, 8]: 256 bytes
 
     one = 8 * 8 * 4
-    cache = PyramidCache(Counting(), max_bytes=2 * one)
-    imgs = torch.rand(1, 3, 3, 8, 8)
-    first = cache(imgs, [["a", "b", "c"]])  # c pushes a out
-    assert Counting.calls == 3 and cache.bytes == 2 * one
-    again = cache(imgs[:, [2, 1]], [["c", "b"]])  # both kept
-    assert Counting.calls == 3
-    torch.testing.assert_close(again[0]["stage1"], first[2]["stage1"], rtol=0, atol=0)
-    cache(imgs[:, :1], [["a"]])  # recomputed, and c (the least recently used) goes
-    assert Counting.calls == 4 and cache.bytes == 2 * one
-    cache(imgs[:, 1:2], [["b"]])
-    assert Counting.calls == 4
-    cache(imgs[:, 2:], [["c"]])
-    assert Counting.calls == 5
-    tight = PyramidCache(Counting(), max_bytes=one - 1)
-    tight(imgs[:, :1], [["a"]])
-    tight(imgs[:, :1], [["a"]])
-    assert Counting.calls == 7 and tight.bytes == 0
+    imgs = {k: torch.full((1, 1, 3, 8, 8), float(i)) for i, k in enumerate("abcd")}
+    plan = list("abcadbca")
+    cache = PyramidCache(Counting(), plan, max_bytes=2 * one)
+    got = []
+    for key in plan:
+        got.append(cache(imgs[key], [[key]])[0]["stage1"])
+        assert cache.bytes <= 2 * one
+    # a, b kept; c (next used at 6, after a at 3 and b at 5) is computed but not kept; d is never asked for
+    # again; at the last a only a is left
+    assert Counting.calls == [0, 1, 2, 3, 2]
+    assert (cache.computed, cache.reused, cache.bytes) == (5, 3, 0)
+    for key, value in zip(plan, got, strict=True):
+        torch.testing.assert_close(value, imgs[key][:, 0].mean(1, keepdim=True), rtol=0, atol=0)
     with pytest.raises(ValueError, match="keys"):
-        cache(imgs, [["a"]])
+        cache(torch.rand(1, 2, 3, 8, 8), [["a"]])
+    with pytest.raises(RuntimeError, match="plan"):
+        PyramidCache(Counting(), ["a"], one)(imgs["b"], [["b"]])
+
+
+def test_reuse_order_puts_windows_that_share_images_together():
+    """Two interleaved groups of views (even ids see even sources, odd ids odd ones): the order visits one
+    group, then the other; scenes stay in their order and the first window of each comes first."""
+    from gcmvs.inference import reuse_order
+
+    samples = [("s", v, [(v + 2) % 8, (v + 4) % 8]) for v in range(8)] + [("t", 0, [1]), ("t", 1, [0])]
+    order = reuse_order(samples, range(10))
+    assert sorted(order) == list(range(10))
+    assert [samples[i][1] % 2 for i in order[:8]] == [0, 0, 0, 0, 1, 1, 1, 1]
+    assert order[0] == 0 and order[8:] == [8, 9]
+    assert reuse_order(samples, [3, 9]) == [3, 9]

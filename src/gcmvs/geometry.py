@@ -25,6 +25,7 @@ __all__ = [
     "projection_matrix",
     "normalize_pixel_coords",
     "sample_bilinear",
+    "homography_grid",
     "homography_warp",
 ]
 
@@ -195,14 +196,42 @@ def sample_bilinear(img: Tensor, uv: Tensor) -> Tensor:
     return F.grid_sample(img, grid, mode="bilinear", padding_mode="zeros", align_corners=True)
 
 
+def homography_grid(
+    src_proj: Tensor, ref_proj: Tensor, depth_hypos: Tensor, h: int, w: int, pixels: slice = slice(None)
+) -> Tensor:
+    """``grid_sample`` coordinates (``align_corners=True``) in the source view of the reference pixels on
+    their fronto-parallel hypothesis planes, the sampling grid of :func:`homography_warp`.
+
+    ``M = P_src · P_ref⁻¹``; ``M[:3, :3] · [x, y, 1]ᵀ · d + M[:3, 3]``; divide by z; points with z < 1e-6 are
+    sent out of the image (-99, also replacing the inf/NaN of z == 0); normalise with ``(W-1)/2``. In the
+    dtype of the inputs, without gradient.
+
+    Args:
+        src_proj, ref_proj: ``[B, 4, 4]`` projection matrices (:func:`projection_matrix`) of an ``h×w`` map.
+        depth_hypos: ``[B, D, n]`` depths of the reference pixels ``pixels`` (row-major indices into the
+            ``h·w`` pixels; all by default).
+
+    Returns:
+        ``[B, D, n, 2]`` (x, y).
+    """
+    b, d = depth_hypos.shape[:2]
+    with torch.no_grad():
+        proj = src_proj @ _inv(ref_proj)
+        pix = pixel_grid(h, w, device=proj.device, dtype=proj.dtype)[:, pixels]
+        rot_xyz = proj[:, :3, :3] @ pix  # [B, 3, n]
+        pts = rot_xyz.unsqueeze(2) * depth_hypos.reshape(b, 1, d, -1)
+        pts += proj[:, :3, 3:].unsqueeze(-1)  # [B, 3, D, n]
+        z = pts[:, 2:]
+        grid = normalize_pixel_coords((pts[:, :2] / z).permute(0, 2, 3, 1), h, w)
+        return grid.masked_fill_((z < 1e-6).permute(0, 2, 3, 1), -99.0)
+
+
 def homography_warp(src_feat: Tensor, src_proj: Tensor, ref_proj: Tensor, depth_hypos: Tensor) -> Tensor:
     """Plane-sweep warp of source features into the reference view, one fronto-parallel plane per hypothesis.
 
-    Follows the reference ``homo_warping`` step by step so float32 results agree closely with it:
-    ``M = P_src · P_ref⁻¹``; ``M[:3, :3] · [x, y, 1]ᵀ · d + M[:3, 3]``; divide by z; points with z < 1e-6 are
-    sent out of the image (zeros); normalise with ``(W-1)/2``;
-    ``grid_sample(bilinear, zeros, align_corners=True)``. The sampling coordinates carry no gradient: only
-    ``src_feat`` receives one.
+    Follows the reference ``homo_warping`` step by step so float32 results agree closely with it: the grid
+    of :func:`homography_grid`, then ``grid_sample(bilinear, zeros, align_corners=True)``. The sampling
+    coordinates carry no gradient: only ``src_feat`` receives one.
 
     Args:
         src_feat: ``[B, C, h, w]`` source features.
@@ -227,17 +256,9 @@ def homography_warp(src_feat: Tensor, src_proj: Tensor, ref_proj: Tensor, depth_
         )
     # Pixel coordinates need fp32 at least: under autocast (fp16/bf16 matmuls) the grid would be off by
     # pixels, so build it with autocast off and sample the features upcast rather than the grid cast down.
-    dtype = torch.promote_types(torch.promote_types(src_proj.dtype, src_feat.dtype), torch.float32)
-    with torch.no_grad(), torch.autocast(src_feat.device.type, enabled=False):
-        proj = src_proj.to(dtype) @ _inv(ref_proj.to(dtype))
-        rot_xyz = proj[:, :3, :3] @ pixel_grid(h, w, device=proj.device, dtype=dtype)  # [B, 3, h*w]
-        pts = rot_xyz.unsqueeze(2) * depth_hypos.reshape(b, 1, d, h * w).to(dtype)
-        pts += proj[:, :3, 3:].unsqueeze(-1)  # [B, 3, D, h*w]
-        z = pts[:, 2:]
-        grid = normalize_pixel_coords((pts[:, :2] / z).permute(0, 2, 3, 1), h, w)  # [B, D, h*w, 2]
-        # The reference's out-of-image value; also replaces the inf/NaN of z == 0.
-        grid.masked_fill_((z < 1e-6).permute(0, 2, 3, 1), -99.0)
+    dtype = warp_dtype(src_proj, src_feat)
     with torch.autocast(src_feat.device.type, enabled=False):
+        grid = homography_grid(src_proj.to(dtype), ref_proj.to(dtype), depth_hypos.to(dtype), h, w)
         warped = F.grid_sample(
             src_feat.to(dtype),
             grid.reshape(b, d * h, w, 2),
@@ -246,3 +267,8 @@ def homography_warp(src_feat: Tensor, src_proj: Tensor, ref_proj: Tensor, depth_
             align_corners=True,
         )
     return warped.reshape(b, c, d, h, w)
+
+
+def warp_dtype(src_proj: Tensor, src_feat: Tensor) -> torch.dtype:
+    """The dtype a plane-sweep warp computes in: that of the inputs, float32 at least."""
+    return torch.promote_types(torch.promote_types(src_proj.dtype, src_feat.dtype), torch.float32)

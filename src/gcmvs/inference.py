@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import logging
 import os
-from collections import OrderedDict
 from collections.abc import Hashable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -42,6 +41,7 @@ __all__ = [
     "infer_views",
     "inference_model",
     "resolve_device",
+    "reuse_order",
 ]
 
 log = logging.getLogger("gcmvs.inference")
@@ -112,53 +112,92 @@ def autocast_dtype(precision: str | int) -> torch.dtype | None:
     return dtype
 
 
-class PyramidCache:
-    """The feature network's outputs of single images (``model.pyramids``), kept by a key per image (scene,
-    view) and the least recently used dropped beyond ``max_bytes``.
+def reuse_order(
+    samples: Sequence[tuple[str, int, Sequence[int]]], indices: Sequence[int], recent: int = 3
+) -> list[int]:
+    """``indices`` of ``samples`` (scene, reference view, source views) reordered, scene by scene, so that
+    each window (the reference and its sources) shares as many images as it can with the last ``recent``
+    windows: what they share is still in the :class:`PyramidCache` (49-view DTU-layout scans: about 1.04
+    pyramids computed per view with 18 kept, instead of the 5 of a window; ties keep the given order)."""
+    windows = {i: {samples[i][1], *samples[i][2]} for i in indices}
+    by_scene: dict[str, list[int]] = {}
+    for i in indices:
+        by_scene.setdefault(samples[i][0], []).append(i)
+    order = []
+    for left in by_scene.values():
+        done = [left.pop(0)]
+        while left:
+            near = set().union(*(windows[i] for i in done[-recent:]))
+            best = max(range(len(left)), key=lambda j: (len(windows[left[j]] & near), -j))
+            done.append(left.pop(best))
+        order += done
+    return order
 
-    A view is a source of several reference views (on DTU each of the 49 is one of about 5 windows); in eval
+
+def _nbytes(pyramid: dict[str, torch.Tensor]) -> int:
+    return sum(t.numel() * t.element_size() for t in pyramid.values())
+
+
+class PyramidCache:
+    """The feature network's outputs of single images (``model.pyramids``), computed once per image and kept
+    while they will be asked for again, within ``max_bytes``; when that is full, the pyramid asked for last
+    goes (Belady's rule: the fewest recomputations for the known order of requests).
+
+    A view is a source of several reference views (on DTU each of the 49 is in about 5 windows); in eval
     mode an image's pyramid does not depend on the batch it comes in, so reusing it changes no output and
     saves the network's costliest part (the full-resolution deformable layers) on most images.
 
     Args:
         model: a gcmvs network in eval mode.
+        plan: the keys (one per image, e.g. ``(scene, view)``) in the order they will be asked for.
         max_bytes: the most the kept pyramids may hold (0: none is kept).
     """
 
-    def __init__(self, model: nn.Module, max_bytes: int):
+    def __init__(self, model: nn.Module, plan: Sequence[Hashable], max_bytes: int):
+        from collections import deque
+
         self.model, self.max_bytes = model, max_bytes
-        self._kept: OrderedDict[Hashable, dict[str, torch.Tensor]] = OrderedDict()
-        self.bytes = self.computed = self.reused = 0
+        self._uses: dict[Hashable, deque[int]] = {}
+        for time, key in enumerate(plan):
+            self._uses.setdefault(key, deque()).append(time)
+        self._kept: dict[Hashable, dict[str, torch.Tensor]] = {}
+        self._time = self.bytes = self.computed = self.reused = 0
 
     def __call__(
         self, imgs: torch.Tensor, keys: Sequence[Sequence[Hashable]]
     ) -> list[dict[str, torch.Tensor]]:
         """The N per-view pyramids of ``imgs`` [B, N, 3, H, W] (dicts of [B, C, h, w], as
-        ``model.pyramids``); ``keys[b][i]`` names image ``(b, i)`` (one key, one image)."""
+        ``model.pyramids``); ``keys[b][i]`` names image ``(b, i)``, the next B·N keys of the plan."""
         import torch
 
         if len(keys) != imgs.shape[0] or any(len(row) != imgs.shape[1] for row in keys):
             raise ValueError(f"PyramidCache: {tuple(imgs.shape[:2])} images but keys of {len(keys)} rows")
         rows = [
-            [self._pyramid((key, *image.shape), image) for key, image in zip(row, views, strict=True)]
+            [self._pyramid(key, image) for key, image in zip(row, views, strict=True)]
             for row, views in zip(keys, imgs, strict=True)
         ]
         return [{k: torch.cat([row[i][k] for row in rows]) for k in rows[0][i]} for i in range(imgs.shape[1])]
 
     def _pyramid(self, key: Hashable, image: torch.Tensor) -> dict[str, torch.Tensor]:
+        uses = self._uses.get(key)
+        if not uses or uses[0] != self._time:
+            raise RuntimeError(
+                f"PyramidCache: request {self._time} is {key!r}, which the plan does not have there"
+            )
+        uses.popleft()
+        self._time += 1
         if key in self._kept:
-            self._kept.move_to_end(key)
             self.reused += 1
-            return self._kept[key]
+            pyramid = self._kept[key] if uses else self._kept.pop(key)
+            self.bytes -= 0 if uses else _nbytes(pyramid)
+            return pyramid
         pyramid = self.model.pyramids(image[None, None])[0]
         self.computed += 1
-        size = sum(t.numel() * t.element_size() for t in pyramid.values())
-        if size <= self.max_bytes:
+        if uses:
             self._kept[key] = pyramid
-            self.bytes += size
+            self.bytes += _nbytes(pyramid)
             while self.bytes > self.max_bytes:
-                _, dropped = self._kept.popitem(last=False)
-                self.bytes -= sum(t.numel() * t.element_size() for t in dropped.values())
+                self.bytes -= _nbytes(self._kept.pop(max(self._kept, key=lambda k: self._uses[k][0])))
         return pyramid
 
 
@@ -215,6 +254,7 @@ def infer_views(
     todo = [
         i for i, (scene, ref, _) in enumerate(dataset.samples) if overwrite or not _done(out / scene, ref)
     ]
+    todo = reuse_order(dataset.samples, todo)
     log.info(
         "%d of %d views to infer (%d already written) into %s",
         len(todo),
@@ -234,7 +274,8 @@ def infer_views(
         shuffle=False,
         generator=torch.Generator(),
     )
-    cache = PyramidCache(model, int(feature_cache_mb * 2**20))
+    plan = [(dataset.samples[i][0], v) for i in todo for v in (dataset.samples[i][1], *dataset.samples[i][2])]
+    cache = PyramidCache(model, plan, int(feature_cache_mb * 2**20))
     with torch.no_grad(), tqdm(total=len(todo), desc="inference", unit="view", disable=not progress) as bar:
         for batch in loader:
             tensors = {k: v.to(device) for k, v in batch.items() if isinstance(v, torch.Tensor)}

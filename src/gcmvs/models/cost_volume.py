@@ -9,19 +9,22 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from gcmvs.geometry import homography_warp
+from gcmvs.geometry import homography_grid, homography_warp, warp_dtype
 from gcmvs.models.layers import conv3d_bn_relu, conv3d_gn_relu
+from gcmvs.ops.deform_conv import corner_weights, padded_rows
 
 __all__ = [
     "PixelwiseNet",
     "aggregate_views",
     "correlation",
+    "gathered_correlation",
     "source_similarities",
     "upsample_view_weights",
     "variance_volume",
 ]
 
 AGG_EPS = 1e-5  # added to Σ w in the weighted view average, as in the reference
+_GATHER_BYTES = 1 << 26  # temporaries per block of (plane, pixel) samples of the gathered correlation
 
 
 def correlation(ref_feat: Tensor, warped: Tensor) -> Tensor:
@@ -56,11 +59,86 @@ def source_similarities(
     Returns:
         [B, S, D, h, w] per-view similarity.
     """
+    gather = ref_feat.device.type == "cpu" and not (
+        torch.is_grad_enabled() and (ref_feat.requires_grad or src_feats.requires_grad)
+    )
     sims = [
-        correlation(ref_feat, homography_warp(src, proj, ref_proj, depth_hypos)[:, None])
+        gathered_correlation(ref_feat, src, proj, ref_proj, depth_hypos)[:, None]
+        if gather
+        else correlation(ref_feat, homography_warp(src, proj, ref_proj, depth_hypos)[:, None])
         for src, proj in zip(src_feats.unbind(1), src_projs.unbind(1), strict=True)
     ]
     return torch.cat(sims, dim=1)
+
+
+def gathered_correlation(
+    ref_feat: Tensor, src_feat: Tensor, src_proj: Tensor, ref_proj: Tensor, depth_hypos: Tensor
+) -> Tensor:
+    """``correlation(ref_feat, homography_warp(...))`` of one source view without gradient, as the CPU
+    computes it fastest: each bilinear sample gathers its four corners as channels-last rows of a
+    zero-bordered table (``embedding_bag``; ``grid_sample`` reads every channel plane apart, 2-4x slower at
+    the test resolution), block by block of planes and pixels (bounded memory), and the warped volume never
+    exists. The same grid (:func:`~gcmvs.geometry.homography_grid`) and ``grid_sample``'s
+    unnormalisation and corner weights: the result differs by the rounding of the sums' order (a few ulp).
+
+    Args:
+        ref_feat: [B, C, h, w]; src_feat: [B, C, h, w]; src_proj, ref_proj: [B, 4, 4];
+        depth_hypos: [B, D, h, w].
+
+    Returns:
+        [B, D, h, w] similarity, float32 at least.
+    """
+    b, c, h, w = src_feat.shape
+    d, p = depth_hypos.shape[1], h * w
+    if ref_feat.shape != src_feat.shape or depth_hypos.shape != (b, d, h, w):
+        raise ValueError(
+            f"gathered_correlation: ref_feat {list(ref_feat.shape)}, src_feat {list(src_feat.shape)} and "
+            f"depth_hypos {list(depth_hypos.shape)} disagree on B, h or w"
+        )
+    dtype = warp_dtype(src_proj, src_feat)
+    with torch.autocast(src_feat.device.type, enabled=False):
+        src_proj, ref_proj, depth = (
+            src_proj.to(dtype),
+            ref_proj.to(dtype),
+            depth_hypos.to(dtype).view(b, d, p),
+        )
+        table = padded_rows(src_feat.to(dtype), 1, border=2)  # [B·(h+4)·(w+4), C]
+        ref_rows = ref_feat.to(dtype).permute(0, 2, 3, 1).reshape(b, p, c)
+        out = ref_rows.new_empty(b, d, p)
+        wp = w + 4
+        shifts = torch.tensor([0, 1, wp, wp + 1], device=table.device)
+        step = max(1, _GATHER_BYTES // (c * table.element_size() + 112))  # samples per block
+        planes = max(1, step // p)
+        for bi in range(b):
+            for d0 in range(0, d, planes):
+                for p0 in range(0, p, step):
+                    dd, pp = slice(d0, min(d, d0 + planes)), slice(p0, min(p, p0 + step))
+                    grid = homography_grid(
+                        src_proj[bi : bi + 1], ref_proj[bi : bi + 1], depth[bi : bi + 1, dd, pp], h, w, pp
+                    )[0]  # [planes, n, 2]
+                    # grid_sample's unnormalisation (align_corners=True) and its corner order
+                    x = grid[..., 0].add(1).mul_((w - 1) / 2)
+                    y = grid[..., 1].add(1).mul_((h - 1) / 2)
+                    x0, y0 = x.floor(), y.floor()
+                    frac = x.new_empty(4, *x.shape)
+                    torch.sub(y, y0, out=frac[1])
+                    torch.sub(x, x0, out=frac[3])
+                    torch.neg(frac[1], out=frac[0]).add_(1)
+                    torch.neg(frac[3], out=frac[2]).add_(1)
+                    # rows/columns 0, 1 and h+2, h+3 (w+2, w+3) of the table are zero: a top-left corner
+                    # clamped into that border (after the cast: far or non-finite positions too) samples zeros
+                    row = y0.long().add_(2).clamp_(0, h + 2)
+                    col = x0.long().add_(2).clamp_(0, w + 2)
+                    top_left = torch.add(col, row, alpha=wp).add_(bi * (h + 4) * wp).view(-1, 1)
+                    samples = F.embedding_bag(
+                        top_left + shifts,
+                        table,
+                        mode="sum",
+                        per_sample_weights=corner_weights(frac.view(4, -1), None),
+                    )
+                    samples = samples.view(*x.shape, c).mul_(ref_rows[bi, pp])
+                    torch.sum(samples, -1, out=out[bi, dd, pp]).div_(c)
+    return out.view(b, d, h, w)
 
 
 def variance_volume(

@@ -26,7 +26,7 @@ import torchvision
 from torch import Tensor
 from torch.autograd.function import once_differentiable
 
-__all__ = ["deform_conv2d", "deform_conv2d_gather"]
+__all__ = ["corner_weights", "deform_conv2d", "deform_conv2d_gather", "padded_rows"]
 
 # Output rows are processed in chunks whose largest temporary (the 4-corner input-gradient rows) is about this
 # size: small enough to be recycled by the allocator and stay in cache, instead of full-size intermediates
@@ -191,7 +191,7 @@ def _sample_plan(
     each output pixel's samples are consecutive and its im2col row is ``(k, cin)``.
 
     Returns:
-        tl: ``[N]`` long, row of the top-left corner in the table of :func:`_padded_rows`.
+        tl: ``[N]`` long, row of the top-left corner in the table of :func:`padded_rows`.
         frac: ``[4, N]`` rows ``(1 - ly, ly, 1 - lx, lx)`` (fractional position ``ly, lx``); zero for samples
         whose four corners are all outside the image, so they contribute nothing, in value and gradient.
         One contiguous row per factor keeps the per-sample arithmetic vectorised.
@@ -229,7 +229,7 @@ def _sample_plan(
     return tl.view(-1), frac.view(4, -1)
 
 
-def _padded_rows(input: Tensor, groups: int, border: int = 1) -> Tensor:
+def padded_rows(input: Tensor, groups: int, border: int = 1) -> Tensor:
     """``[B, C, H, W]`` -> ``[B·(H+2·border)·(W+2·border)·groups, C/groups]``: channels-last rows with a zero
     border."""
     b, c, h, w = input.shape
@@ -328,12 +328,12 @@ class _DeformConv(torch.autograd.Function):
         kg = kh * kw * groups  # samples per output pixel
         wmat = _weight_matrix(weight, geo.weight_groups)
         out = input.new_empty(b, ho, wo, cout)
-        table = _padded_rows(input, groups)
+        table = padded_rows(input, groups)
         tl, frac = _sample_plan(offset, (h, w), (kh, kw), geo)
         m = None if mask is None else _sample_order(mask, groups)
 
         def weights(n0, n1):
-            return _corner_weights(frac[:, n0:n1], None if m is None else m[n0:n1])
+            return corner_weights(frac[:, n0:n1], None if m is None else m[n0:n1])
 
         _contract(table, tl, weights, _corner_shifts(w, groups), wmat, bias, kg, out.view(-1, cout))
         ctx.save_for_backward(table, tl, frac, m, wmat)
@@ -368,7 +368,7 @@ class _DeformConv(torch.autograd.Function):
             go = grad_rows[s:e]
             idx = tl[n0:n1, None] + shifts
             f, mc = frac[:, n0:n1], None if m is None else m[n0:n1]
-            w4 = _corner_weights(f, mc)
+            w4 = corner_weights(f, mc)
             grad_cols = torch.mm(go, wmat_t).view(n1 - n0, cg)
             if need_weight:
                 cols = F.embedding_bag(idx, table, mode="sum", per_sample_weights=w4)
@@ -423,7 +423,7 @@ def _forward_no_grad(
     out = input.new_empty(b, cout, ho, wo)
     kg = k * groups
     dev, dt = offset.device, offset.dtype
-    table = _padded_rows(input, groups, border=2)
+    table = padded_rows(input, groups, border=2)
     # [B, Ho, Wo, K, G, 2] and [B, Ho, Wo, K, G, 1]: views in the sample order, whatever the memory layout
     off = offset.permute(0, 2, 3, 1).unflatten(3, (groups, k, 2)).transpose(3, 4)
     m = None if mask is None else mask.permute(0, 2, 3, 1).unflatten(3, (groups, k, 1)).transpose(3, 4)
@@ -461,7 +461,7 @@ def _forward_no_grad(
             _contract(
                 table,
                 tl.view(-1),
-                lambda n0, n1, f=frac, mb=mb: _corner_weights(f[:, n0:n1], None if mb is None else mb[n0:n1]),
+                lambda n0, n1, f=frac, mb=mb: corner_weights(f[:, n0:n1], None if mb is None else mb[n0:n1]),
                 shifts,
                 wmat,
                 bias,
@@ -472,7 +472,7 @@ def _forward_no_grad(
     return out
 
 
-def _corner_weights(frac: Tensor, m: Tensor | None) -> Tensor:
+def corner_weights(frac: Tensor, m: Tensor | None) -> Tensor:
     """``[n, 4]`` bilinear weights of the corners (y0x0, y0x1, y1x0, y1x1), times the mask.
 
     Args:
