@@ -186,4 +186,9 @@ def test_pixelwise_net_formula_params_and_batch_independence():
     torch.testing.assert_close(out, expected)
     # GroupNorm is per sample, so folding (batch × view) pairs into N changes nothing
     torch.testing.assert_close(net(x[2:3]), out[2:3])
+    # eval mode without gradient: pair by pair, the 1×1×1 convs as matrix products (sums of ≤ 16 terms in
+    # another order, a few ulp of values ≤ ~10 before the sigmoid): float32 defaults (rtol 1.3e-6, atol 1e-5)
+    net.eval()
+    with torch.no_grad():
+        torch.testing.assert_close(net(x), expected)
     assert set(net.reference_keys()) == set(net.state_dict())

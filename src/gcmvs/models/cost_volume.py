@@ -224,11 +224,32 @@ class PixelwiseNet(nn.Module):
         self.add_module(f"conv{len(widths) - 1}", nn.Conv3d(widths[-1], 1, kernel_size=1))
 
     def forward(self, similarity: Tensor) -> Tensor:
-        """[N, D, h, w] similarity of N (batch × view) pairs -> [N, h, w] weight in (0, 1)."""
+        """[N, D, h, w] similarity of N (batch × view) pairs -> [N, h, w] weight in (0, 1).
+
+        In eval mode without gradient one pair at a time, its 1×1×1 convolutions as matrix products on the
+        ``[C, D·h·w]`` volume: the hidden volumes are 16 times the input (at the DTU test setting the peak
+        memory of the whole network), every layer is per pair there (GroupNorm, eval BatchNorm), and the
+        CPU's Conv3d takes several times longer over these few channels than the product (the same sums of
+        at most 16 terms, in another order: a few ulp).
+        """
+        if not self.training and not torch.is_grad_enabled():
+            return torch.cat([self._pointwise(pair) for pair in similarity.split(1)])
         x = similarity[:, None]
         for layer in self.children():
             x = layer(x)
         return torch.sigmoid(x[:, 0]).amax(dim=1)
+
+    def _pointwise(self, pair: Tensor) -> Tensor:
+        """:meth:`forward` of one pair ``[1, D, h, w]`` without gradient."""
+        *blocks, last = self.children()
+        shape = pair.shape[1:]
+        x = pair.reshape(1, -1)  # [C = 1, D·h·w]
+        for block in blocks:
+            x = block.conv.weight.flatten(1) @ x
+            norm = block.gn if hasattr(block, "gn") else block.bn
+            x = F.relu(norm(x.view(1, -1, *shape)), inplace=True).view(x.shape)
+        x = torch.addmm(last.bias[:, None], last.weight.flatten(1), x)
+        return torch.sigmoid(x.view(1, *shape)).amax(dim=1)
 
     def reference_keys(self) -> dict[str, str]:
         """Own state-dict key -> reference key relative to ``DepthNet.pixel_wise_net.`` (same layout)."""
