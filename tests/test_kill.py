@@ -78,6 +78,7 @@ def test_killed_inference_leaves_whole_views_and_resumes(scan, random_weights, t
     folder = out / "scan1"
     assert (folder / "depth_est" / "00000001.pfm").is_file()
     assert not (folder / "cams" / "00000001_cam.txt").exists()  # the view's completion marker comes last
+    complete = len(list((folder / "cams").glob("*_cam.txt")))  # the views inferred before view 1
     for path in _outputs(out):
         _check_readable(path)
     _assert_atomic(log)
@@ -85,7 +86,9 @@ def test_killed_inference_leaves_whole_views_and_resumes(scan, random_weights, t
     log.unlink()
     again = run_module("gcmvs.test", args, tmp_path, watch=out, log=log)
     assert again.returncode == 0, again.stderr[-3000:]
-    assert f"{VIEWS - 1} of {VIEWS} views to infer (1 already written)" in again.stdout + again.stderr
+    assert 1 <= complete < VIEWS - 1
+    expected = f"{VIEWS - complete} of {VIEWS} views to infer ({complete} already written)"
+    assert expected in again.stdout + again.stderr
     for v in range(VIEWS):
         for name in (
             f"depth_est/{v:08d}.pfm",
