@@ -217,7 +217,12 @@ def homography_grid(
     b, d = depth_hypos.shape[:2]
     with torch.no_grad():
         proj = src_proj @ _inv(ref_proj)
-        pix = pixel_grid(h, w, device=proj.device, dtype=proj.dtype)[:, pixels]
+        chosen = range(h * w)[pixels]
+        if len(chosen) == h * w:
+            pix = pixel_grid(h, w, device=proj.device, dtype=proj.dtype)
+        else:  # the same rows for those pixels only (a block of the gathered correlation)
+            idx = torch.arange(chosen.start, chosen.stop, chosen.step, device=proj.device)
+            pix = torch.stack((idx % w, idx // w, torch.ones_like(idx))).to(proj.dtype)
         rot_xyz = proj[:, :3, :3] @ pix  # [B, 3, n]
         pts = rot_xyz.unsqueeze(2) * depth_hypos.reshape(b, 1, d, -1)
         pts += proj[:, :3, 3:].unsqueeze(-1)  # [B, 3, D, n]
