@@ -8,7 +8,8 @@ Run ``python -m benchmarks.bench_inference [--reference-repo PATH] [--repeats N]
 DTU-test-layout scan of V views (1600x1200 images, generated once under ``cache/bench``) through
 :func:`gcmvs.inference.infer_views` at 864x1152, once with the default feature-pyramid cache and once
 without (``feature_cache_mb=0``), each in a fresh process: wall seconds per view (files written included),
-the pyramids computed and the peak RSS.
+the pyramids computed and the peak RSS. ``--plan V`` counts only the pyramids a V-view scan's inference
+computes per view with 6-24 kept, in the dataset's order and in the reuse order (no network).
 Random weights and images (the cost does not depend on them). Each side runs in a fresh process of its own
 (one after the other, ``--repeats`` rounds of the two, taking turns), so that each peak resident memory is
 its own; prints per side the best wall and CPU seconds per view and the peak RSS, and the ratios
@@ -124,6 +125,33 @@ def measure_scene(views: int, cache_mb: float, device: torch.device) -> dict:
     }
 
 
+def plan_counts(views: int, kept: tuple[int, ...] = (6, 9, 12, 18, 24)) -> None:
+    """Pyramids computed per view for a V-view synthetic DTU-layout scan's windows (N = 5) when K fit in
+    the cache, in the dataset's order and in :func:`~gcmvs.inference.reuse_order` (no network: a stand-in
+    pyramid of one byte-sized unit)."""
+    from gcmvs.data.cache import ensure_synthetic
+    from gcmvs.data.testsets import MVSTestDataset
+    from gcmvs.inference import PyramidCache, reuse_order
+
+    root = ensure_synthetic(Path("cache/bench"), fmt="dtu_test", scenes=1, views=views, height=128, width=160)
+    samples = MVSTestDataset(root, ["scan1"], num_views=VIEWS).samples
+
+    class Unit:
+        def pyramids(self, imgs):
+            return [{"stage1": torch.zeros(1, dtype=torch.uint8)}]
+
+    print(f"pyramids computed per view, {views}-view synthetic DTU-layout scan, N = {VIEWS}:")
+    for k in kept:
+        counts = []
+        for order in (list(range(len(samples))), reuse_order(samples, range(len(samples)))):
+            keys = [(samples[i][0], v) for i in order for v in (samples[i][1], *samples[i][2])]
+            cache = PyramidCache(Unit(), keys, max_bytes=k)
+            for key in keys:
+                cache(torch.zeros(1, 1, 1, 1, 1), [[key]])
+            counts.append(cache.computed / len(samples))
+        print(f"  {k:3d} kept: dataset order {counts[0]:.2f}, reuse order {counts[1]:.2f}")
+
+
 def scene_main(views: int, device: str) -> None:
     """Both settings, each in a fresh process, and the ratio."""
     print(f"{device}: {load_average()} at the start", flush=True)
@@ -156,7 +184,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--measure", choices=("gcmvs", "reference"), default=None, help=argparse.SUPPRESS)
     parser.add_argument("--scene", type=int, default=None, metavar="V", help="per view over a V-view scan")
     parser.add_argument("--measure-scene", type=float, default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--plan", type=int, default=None, metavar="V", help="pyramid reuse on a V-view scan")
     args = parser.parse_args(argv)
+    if args.plan is not None:
+        plan_counts(args.plan)
+        return
     if args.measure_scene is not None:  # the child process of one scene setting
         print(json.dumps(measure_scene(args.scene, args.measure_scene, torch.device(args.device))))
         return

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import logging
 import os
+from collections import deque
 from collections.abc import Hashable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -117,8 +118,8 @@ def reuse_order(
 ) -> list[int]:
     """``indices`` of ``samples`` (scene, reference view, source views) reordered, scene by scene, so that
     each window (the reference and its sources) shares as many images as it can with the last ``recent``
-    windows: what they share is still in the :class:`PyramidCache` (49-view DTU-layout scans: about 1.04
-    pyramids computed per view with 18 kept, instead of the 5 of a window; ties keep the given order)."""
+    windows: what they share is still in the :class:`PyramidCache` (a synthetic 49-view DTU-layout scan:
+    1.04 pyramids computed per view with 18 kept, instead of the 5 of a window; ties keep the given order)."""
     windows = {i: {samples[i][1], *samples[i][2]} for i in indices}
     by_scene: dict[str, list[int]] = {}
     for i in indices:
@@ -154,8 +155,6 @@ class PyramidCache:
     """
 
     def __init__(self, model: nn.Module, plan: Sequence[Hashable], max_bytes: int):
-        from collections import deque
-
         self.model, self.max_bytes = model, max_bytes
         self._uses: dict[Hashable, deque[int]] = {}
         for time, key in enumerate(plan):
