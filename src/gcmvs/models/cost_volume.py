@@ -24,7 +24,7 @@ __all__ = [
 ]
 
 AGG_EPS = 1e-5  # added to Σ w in the weighted view average, as in the reference
-_GATHER_BYTES = 1 << 26  # temporaries per block of (plane, pixel) samples of the gathered correlation
+_GATHER_BYTES = 1 << 25  # temporaries per block of (plane, pixel) samples of the gathered correlation
 
 
 def correlation(ref_feat: Tensor, warped: Tensor) -> Tensor:
