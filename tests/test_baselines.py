@@ -21,7 +21,7 @@ from gcmvs.models.cost_volume import PixelwiseNet, variance_volume
 from gcmvs.models.dcn import DeformConv2d, ModulatedDeformConv
 from gcmvs.models.feature import DeformableFPN, PlainFPN
 from gcmvs.models.fmt import FMTWithPathway
-from gcmvs.models.layers import WSConv2d, WSConv3d, WSConvTranspose3d
+from gcmvs.models.layers import GroupNorm, WSConv2d, WSConv3d, WSConvTranspose3d
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 
@@ -206,9 +206,9 @@ def test_switches_change_module_types(feature, norm):
     bns, ws = {nn.BatchNorm2d, nn.BatchNorm3d}, {WSConv2d, WSConv3d, WSConvTranspose3d}
     if norm == "bn":
         assert nn.BatchNorm2d in feat and nn.BatchNorm3d in rest
-        assert not (feat | rest) & (ws | {nn.GroupNorm})
+        assert not (feat | rest) & (ws | {nn.GroupNorm, GroupNorm})
     else:
-        assert nn.GroupNorm in feat and nn.GroupNorm in rest and WSConv3d in rest and WSConv2d in feat
+        assert GroupNorm in feat and GroupNorm in rest and WSConv3d in rest and WSConv2d in feat
         assert not (feat | rest) & bns
     # every combination runs
     with torch.no_grad():
@@ -333,7 +333,7 @@ def test_model_configs_instantiate_the_presets():
         cfg = compose_train(name, "ce", "off", "model.norm=gn_ws", "model.feature=deformable")
         net = instantiate(cfg.model)
         assert type(net) is cls and isinstance(net.feature, DeformableFPN)
-        assert net.hparams["norm"] == "gn_ws" and nn.GroupNorm in _types(net.cost_regularization)
+        assert net.hparams["norm"] == "gn_ws" and GroupNorm in _types(net.cost_regularization)
     assert instantiate(compose_train("casmvsnet", "smooth_l1", "off").model).hparams == CasMVSNet().hparams
     assert instantiate(compose_train("transmvsnet", "focal", "off").model).hparams == TransMVSNet().hparams
 

@@ -186,6 +186,34 @@ def test_costregnet_parameters_shape_and_errors():
     assert set(net.reference_keys()) == set(net.state_dict())
 
 
+@pytest.mark.float_sensitive
+@pytest.mark.parametrize("norm", ["gn_ws", "bn"])
+def test_costregnet_without_gradient_matches_float64(norm):
+    """Without gradients the CPU U-Net runs channels-last (its own GroupNorm statistics); with them, the
+    plain layout. Both give the float64 network's costs.
+
+    Error model: each of the 11 layers sums ≤ 64·27 float32 products and normalises (relative error ~1e-6
+    of its scale); the ReLU/skip network keeps that near 1e-6 of the O(1) output (measured 3e-6 on DTU-sized
+    volumes), so 1e-4 is wide, while a wrong group statistic or a permuted layout changes costs by O(0.1)."""
+    torch.manual_seed(3)
+    net = CostRegNet(1, 8, norm=norm).eval()
+    for m in net.modules():  # non-trivial statistics and affine parameters
+        if isinstance(m, (torch.nn.GroupNorm, torch.nn.BatchNorm3d)):
+            m.weight.data.uniform_(0.5, 1.5)
+            m.bias.data.normal_(0, 0.3)
+        if isinstance(m, torch.nn.BatchNorm3d):
+            m.running_mean.normal_(0, 0.5)
+            m.running_var.uniform_(0.5, 2)
+    x = torch.randn(2, 1, 16, 24, 32) * 2 + 1
+    ref = copy.deepcopy(net).double()(x.double())
+    with torch.no_grad():
+        fast = net(x)
+    plain = net(x).detach()
+    assert fast.is_contiguous() and fast.shape == ref.shape
+    for ours in (fast, plain):
+        assert (ours.double() - ref).abs().max() <= 1e-4 * ref.abs().max()
+
+
 # ----------------------------------------------------------------------------------------------------
 # the full cascade
 

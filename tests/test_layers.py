@@ -15,12 +15,15 @@ import torch.nn.functional as F
 from gcmvs.models.layers import (
     Conv3d,
     ConvGNReLU,
+    GroupNorm,
     WSConv2d,
     WSConv3d,
     WSConvTranspose3d,
+    channels_last_3d,
     conv2d_gn_relu,
     conv3d_gn_relu,
     deconv3d_gn_relu,
+    is_channels_last,
     standardize_weight,
 )
 
@@ -159,3 +162,55 @@ def test_conv3d_float32_cpu_path_matches_float64(stride, padding, dilation, plan
     for ours, ref in ((y, y64), (x.grad, x64.grad), (conv.weight.grad, w64.grad)):
         assert ours.shape == ref.shape
         assert (ours.double() - ref).abs().max() <= 1e-5 * ref.abs().max()
+
+
+@pytest.mark.float_sensitive
+@pytest.mark.parametrize("channels", [1, 8])
+def test_channels_last_3d_layout(channels):
+    """Channels-last strides (a view for one channel), the same values."""
+    x = torch.randn(2, channels, 3, 4, 5)
+    y = channels_last_3d(x)
+    assert torch.equal(y, x) and y.stride() == (60 * channels, 1, 20 * channels, 5 * channels, channels)
+    assert is_channels_last(y) == (channels > 1) and not is_channels_last(x)
+
+
+def naive_group_norm(x: torch.Tensor, groups: int, weight, bias, eps: float) -> torch.Tensor:
+    """Float64 loop over samples and groups: two-pass mean and (biased) variance, then the affine map."""
+    x = x.double()
+    out = torch.empty_like(x)
+    size = x.shape[1] // groups
+    for b in range(x.shape[0]):
+        for g in range(groups):
+            part = x[b, g * size : (g + 1) * size]
+            mean = part.sum() / part.numel()
+            var = ((part - mean) ** 2).sum() / part.numel()
+            for c in range(g * size, (g + 1) * size):
+                out[b, c] = (x[b, c] - mean) / torch.sqrt(var + eps) * weight[c] + bias[c]
+    return out
+
+
+@pytest.mark.float_sensitive
+@pytest.mark.parametrize("dims", [2, 3])
+def test_group_norm_channels_last_matches_float64(dims):
+    """GroupNorm without gradients on a channels-last input of 0.4–0.5 M pixels with a large mean, which
+    float32 running sums along the image get wrong; its layout is kept; with gradients, nn.GroupNorm's path.
+
+    Error model: var_mean's per-channel statistics are accurate to ~1e-7 relative; normalised values are
+    O(3), so ~1e-6 absolute; 1e-5 is the bound. PyTorch's own channels-last kernel misses it here (measured
+    ~1e-3), so the bound tells the two apart."""
+    g = torch.Generator().manual_seed(5)
+    gn = GroupNorm(4, 8)
+    gn.weight.data = torch.rand(8, generator=g) + 0.5
+    gn.bias.data = torch.randn(8, generator=g)
+    shape = (2, 8, 16, 48, 64) if dims == 3 else (2, 8, 480, 512)
+    offsets = (torch.arange(8.0) + 20).view(1, 8, *[1] * dims)
+    x = torch.randn(shape, generator=g) * 3 + offsets
+    ref = naive_group_norm(x, 4, gn.weight.double(), gn.bias.double(), gn.eps)
+    layout = torch.channels_last_3d if dims == 3 else torch.channels_last
+    xl = x.contiguous(memory_format=layout)
+    with torch.no_grad():
+        out = gn(xl)
+    assert is_channels_last(out)
+    assert (out.double() - ref).abs().max() <= 1e-5
+    with_grad = gn(x.requires_grad_())
+    assert with_grad.grad_fn is not None and (with_grad.double() - ref).abs().max() <= 1e-5

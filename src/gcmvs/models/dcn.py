@@ -23,7 +23,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from gcmvs.models.layers import GN_GROUPS
+from gcmvs.models.layers import GN_GROUPS, GroupNorm
 from gcmvs.ops import deform_conv2d
 
 __all__ = [
@@ -76,6 +76,14 @@ def _deform_conv(
     )
 
 
+def _channels_last_for_cpu_inference(x: Tensor) -> Tensor:
+    """``x`` in channels-last order on the CPU without gradients: oneDNN's channels-last predictor conv is
+    ~1.4x faster there, and the sampler's table of channels-last rows is then a plain copy."""
+    if x.device.type == "cpu" and not torch.is_grad_enabled():
+        return x.contiguous(memory_format=torch.channels_last)
+    return x
+
+
 class DeformConv2d(nn.Module):
     """Modulated deformable conv whose offsets and mask come from two convs of the same geometry; no bias.
 
@@ -113,6 +121,7 @@ class DeformConv2d(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         k2 = self.kernel_size * self.kernel_size
+        x = _channels_last_for_cpu_inference(x)
         # One conv for both predictors (same input and geometry); the state dict keeps the two convs.
         weight = torch.cat([self.offset_conv.weight, self.modulator_conv.weight])
         bias = torch.cat([self.offset_conv.bias, self.modulator_conv.bias])
@@ -155,7 +164,7 @@ class DeformConvGNReLU(nn.Module):
         # the child is named after the norm so that the default keeps the reference's ``gn`` keys
         self.norm_name = norm
         self.add_module(
-            norm, nn.GroupNorm(GN_GROUPS, out_channels) if norm == "gn" else nn.BatchNorm2d(out_channels)
+            norm, GroupNorm(GN_GROUPS, out_channels) if norm == "gn" else nn.BatchNorm2d(out_channels)
         )
 
     def forward(self, x: Tensor) -> Tensor:
@@ -202,6 +211,7 @@ class ModulatedDeformConv(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         k2 = self.kernel_size * self.kernel_size
+        x = _channels_last_for_cpu_inference(x)
         offset, logits = self.offset_mask_conv(x).split([2 * k2, k2], dim=1)
         mask = torch.sigmoid(logits)
         return _deform_conv(x, offset, mask, self.weight, self.bias, self.stride, self.padding)

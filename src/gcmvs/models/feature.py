@@ -18,7 +18,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from gcmvs.models.dcn import DeformConvGNReLU, ModulatedDeformConv, renamed_reference_keys
-from gcmvs.models.layers import GN_GROUPS, WSConv2d, conv2d_gn_relu
+from gcmvs.models.layers import GN_GROUPS, GroupNorm, WSConv2d, conv2d_gn_relu
 
 __all__ = ["DeformableFPN", "PlainFPN"]
 
@@ -62,7 +62,7 @@ class _FPN(nn.Module):
 
 
 def _norm2d(norm: Literal["gn", "bn"], channels: int) -> nn.Module:
-    return nn.BatchNorm2d(channels) if norm == "bn" else nn.GroupNorm(GN_GROUPS, channels)
+    return nn.BatchNorm2d(channels) if norm == "bn" else GroupNorm(GN_GROUPS, channels)
 
 
 def _deformable_head(

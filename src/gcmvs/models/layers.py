@@ -16,14 +16,17 @@ __all__ = [
     "Conv3d",
     "ConvBNReLU",
     "ConvGNReLU",
+    "GroupNorm",
     "WSConv2d",
     "WSConv3d",
     "WSConvTranspose3d",
+    "channels_last_3d",
     "conv2d_gn_relu",
     "conv3d_bn_relu",
     "conv3d_gn_relu",
     "deconv3d_bn_relu",
     "deconv3d_gn_relu",
+    "is_channels_last",
     "standardize_weight",
 ]
 
@@ -148,11 +151,53 @@ class ConvGNReLU(nn.Module):
     def __init__(self, conv: nn.Module, out_channels: int):
         super().__init__()
         self.conv = conv
-        self.gn = nn.GroupNorm(GN_GROUPS, out_channels)
+        self.gn = GroupNorm(GN_GROUPS, out_channels)
         nn.init.kaiming_uniform_(self.conv.weight, mode="fan_in", nonlinearity="relu")
 
     def forward(self, x: Tensor) -> Tensor:
         return F.relu(self.gn(self.conv(x)), inplace=True)
+
+
+def channels_last_3d(x: Tensor) -> Tensor:
+    """``x`` [B, C, D, H, W] in channels-last-3d memory order; for C = 1 a view with channels-last strides
+    (``Tensor.contiguous`` leaves such a tensor as it is, and oneDNN then stays in the plain layout)."""
+    if x.shape[1] != 1:
+        return x.contiguous(memory_format=torch.channels_last_3d)
+    x = x.contiguous()
+    d, h, w = x.shape[2:]
+    return x.as_strided(x.shape, (d * h * w, 1, h * w, w, 1))
+
+
+def is_channels_last(x: Tensor) -> bool:
+    """Whether ``x`` [B, C, (D,) H, W] (C > 1) is laid out channels-last (and not also contiguous)."""
+    formats = {4: torch.channels_last, 5: torch.channels_last_3d}
+    return x.dim() in formats and x.is_contiguous(memory_format=formats[x.dim()]) and not x.is_contiguous()
+
+
+class GroupNorm(nn.GroupNorm):
+    """``nn.GroupNorm`` whose channels-last inference takes accurate statistics.
+
+    PyTorch's channels-last CPU GroupNorm accumulates its statistics in float32 along the image or volume
+    (here |Δ| up to 1e-2 after normalising 8 M voxels, against 6e-7 for the contiguous kernel). Without
+    gradients a channels-last input therefore gets its statistics from per-channel means and variances (the
+    numerically stable ``var_mean``, along the contiguous channel rows), pooled per group: the group variance
+    is the mean of the channel variances plus the variance of the channel means. The output keeps the
+    input's layout. Everything else takes ``nn.GroupNorm``'s path.
+    """
+
+    def forward(self, x: Tensor) -> Tensor:
+        if torch.is_grad_enabled() or not self.affine or not is_channels_last(x):
+            return super().forward(x)
+        b, c = x.shape[:2]
+        g = self.num_groups
+        var, mean = torch.var_mean(x.movedim(1, -1).reshape(b, -1, c), dim=1, unbiased=False)
+        mean, var = mean.view(b, g, -1), var.view(b, g, -1)
+        group_mean = mean.mean(2, keepdim=True)
+        group_var = (var + (mean - group_mean) ** 2).mean(2, keepdim=True)
+        scale = (group_var + self.eps).rsqrt().expand_as(var).reshape(b, c) * self.weight
+        shift = self.bias - group_mean.expand_as(mean).reshape(b, c) * scale
+        view = (b, c) + (1,) * (x.dim() - 2)
+        return torch.addcmul(shift.view(view), x, scale.view(view))
 
 
 class ConvBNReLU(nn.Module):

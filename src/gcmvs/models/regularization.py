@@ -4,9 +4,17 @@ from __future__ import annotations
 
 from functools import partial
 
+import torch
 from torch import Tensor, nn
 
-from gcmvs.models.layers import Conv3d, conv3d_bn_relu, conv3d_gn_relu, deconv3d_bn_relu, deconv3d_gn_relu
+from gcmvs.models.layers import (
+    Conv3d,
+    channels_last_3d,
+    conv3d_bn_relu,
+    conv3d_gn_relu,
+    deconv3d_bn_relu,
+    deconv3d_gn_relu,
+)
 
 __all__ = ["CostRegNet"]
 
@@ -62,13 +70,19 @@ class CostRegNet(nn.Module):
                 f"CostRegNet needs a [B, C, D, h, w] volume with D, h, w divisible by 8, "
                 f"got shape {tuple(x.shape)}"
             )
+        if x.device.type == "cpu" and not torch.is_grad_enabled():
+            # oneDNN's channels-last 3-D convolutions (and transposed ones) are ~2x faster here for these
+            # 1-64-channel volumes than its plain-layout ones; the GroupNorms follow the layout
+            # (see ConvGNReLU). With gradients the plain layout stays: PyTorch's channels-last GroupNorm
+            # is not accurate enough.
+            x = channels_last_3d(x)
         conv0 = self.conv0(x)
         conv2 = self.conv2(self.conv1(conv0))
         conv4 = self.conv4(self.conv3(conv2))
         x = conv4 + self.conv7(self.conv6(self.conv5(conv4)))
         x = conv2 + self.conv9(x)
         x = conv0 + self.conv11(x)
-        return self.prob(x)
+        return self.prob(x).contiguous()
 
     def reference_keys(self) -> dict[str, str]:
         """Own state-dict key -> reference key relative to ``cost_regularization.{stage}.`` (same layout)."""

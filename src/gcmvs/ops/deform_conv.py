@@ -33,7 +33,7 @@ __all__ = ["corner_weights", "deform_conv2d", "deform_conv2d_gather", "padded_ro
 # that are page-faulted on every call; large enough to keep the number of parallel regions (each a
 # synchronisation point, costly on a busy machine) low.
 _CHUNK_BYTES = 1 << 23
-# Without gradients the sample plan (about 64 bytes per sample with its temporaries) is built for blocks of
+# Without gradients the sample plan (about 80 bytes per sample with its temporaries) is built for blocks of
 # output rows of about this size instead of the whole layer, so that test-resolution inference stays bounded.
 _PLAN_BYTES = 1 << 26
 
@@ -434,7 +434,7 @@ def _forward_no_grad(
     base_y, base_x = base_y.to(dt).view(ho, 1, k, 1), base_x.to(dt).view(1, wo, k, 1)
     group_ids = torch.arange(groups, device=dev)
     shifts = _corner_shifts(w, groups, border=2)
-    step = max(1, _PLAN_BYTES // (64 * kg * wo))
+    step = max(1, _PLAN_BYTES // (80 * kg * wo))
     for bi in range(b):
         for h0 in range(0, ho, step):
             rows = slice(h0, min(ho, h0 + step))
@@ -449,8 +449,8 @@ def _forward_no_grad(
             torch.sub(x, x0, out=lx)
             torch.neg(ly, out=hy).add_(1)
             torch.neg(lx, out=hx).add_(1)
-            frac = frac.view(4, -1)
-            mb = None if m is None else m[bi, rows].reshape(-1)
+            # the whole block's corner weights at once: per chunk, the calls cost more than the products
+            w4 = corner_weights(frac.view(4, -1), None if m is None else m[bi, rows].reshape(-1))
             # rows/columns 0, 1 and H + 2, H + 3 (W + 2, W + 3) of the table are zero; clamp after the cast:
             # far-away (or non-finite) positions still index inside the table
             row = y0.long().add_(2).clamp_(0, h + 2)
@@ -461,7 +461,7 @@ def _forward_no_grad(
             _contract(
                 table,
                 tl.view(-1),
-                lambda n0, n1, f=frac, mb=mb: corner_weights(f[:, n0:n1], None if mb is None else mb[n0:n1]),
+                lambda n0, n1, w4=w4: w4[n0:n1],
                 shifts,
                 wmat,
                 bias,
@@ -482,9 +482,10 @@ def corner_weights(frac: Tensor, m: Tensor | None) -> Tensor:
     if m is not None:
         hy, ly = hy * m, ly * m
     w4 = frac.new_empty(frac.shape[1], 4)
-    # four contiguous products copied into strided columns: several times faster than torch.stack here
+    # four contiguous products written into strided columns: several times faster than torch.stack or a
+    # broadcast outer product here
     for j, (a, b) in enumerate(((hy, hx), (hy, lx), (ly, hx), (ly, lx))):
-        w4[:, j] = a * b
+        torch.mul(a, b, out=w4[:, j])
     return w4
 
 
