@@ -15,6 +15,7 @@ import torch.nn.functional as F
 from gcmvs.models.layers import (
     Conv3d,
     ConvGNReLU,
+    ConvTranspose3d,
     GroupNorm,
     WSConv2d,
     WSConv3d,
@@ -214,3 +215,26 @@ def test_group_norm_channels_last_matches_float64(dims):
     assert (out.double() - ref).abs().max() <= 1e-5
     with_grad = gn(x.requires_grad_())
     assert with_grad.grad_fn is not None and (with_grad.double() - ref).abs().max() <= 1e-5
+
+
+@pytest.mark.float_sensitive
+@pytest.mark.parametrize("planes,bias,ws", [(1, False, True), (2, True, False), (5, False, False)])
+def test_conv_transpose3d_channels_last_inference_matches_float64(planes, bias, ws):
+    """Channels-last inference (oneDNN's transposed conv; for 1-2 planes PyTorch would use its im2col kernel)
+    gives the float64 transposed convolution, in the channels-last layout; with gradients, PyTorch's path.
+
+    Error model: float32 sums of ≤ 6·27 products of O(1) terms, relative error ~1e-7 of the largest value;
+    1e-5 leaves a wide margin while a wrong tap or output padding changes values by O(1)."""
+    g = torch.Generator().manual_seed(11)
+    cls = WSConvTranspose3d if ws else ConvTranspose3d
+    conv = cls(6, 4, 3, stride=2, padding=1, output_padding=1, bias=bias)
+    x = torch.randn(2, 6, planes, 5, 7, generator=g)
+    weight = standardize_weight(conv.weight, 0) if ws else conv.weight
+    b64 = None if conv.bias is None else conv.bias.detach().double()
+    ref = F.conv_transpose3d(x.double(), weight.detach().double(), b64, 2, 1, 1)
+    with torch.no_grad():
+        fast = conv(channels_last_3d(x))
+    assert fast.shape == ref.shape and is_channels_last(fast)
+    assert (fast.double() - ref).abs().max() <= 1e-5 * ref.abs().max()
+    plain = conv(x.requires_grad_())
+    assert plain.grad_fn is not None and (plain.double() - ref).abs().max() <= 1e-5 * ref.abs().max()

@@ -16,6 +16,7 @@ __all__ = [
     "Conv3d",
     "ConvBNReLU",
     "ConvGNReLU",
+    "ConvTranspose3d",
     "GroupNorm",
     "WSConv2d",
     "WSConv3d",
@@ -118,8 +119,48 @@ class WSConv3d(Conv3d):
         return self._conv_forward(x, standardize_weight(self.weight, 0), self.bias)
 
 
-class WSConvTranspose3d(nn.ConvTranspose3d):
-    """``nn.ConvTranspose3d`` with a standardised weight [in, out, kd, kh, kw].
+_ONEDNN_CONV_TRANSPOSE = getattr(torch.ops.mkldnn, "_convolution_transpose_pointwise", None)
+
+
+def _onednn_transposed_inference(x: Tensor, weight: Tensor) -> bool:
+    """Whether a transposed conv of ``x`` goes to oneDNN's op: float32 CPU channels-last inference."""
+    return (
+        _ONEDNN_CONV_TRANSPOSE is not None
+        and not torch.is_grad_enabled()
+        and x.device.type == "cpu"
+        and x.dtype == weight.dtype == torch.float32
+        and torch.backends.mkldnn.is_available()
+        and torch.backends.mkldnn.enabled
+        and not torch.is_autocast_enabled("cpu")
+        and is_channels_last(x)
+    )
+
+
+class ConvTranspose3d(nn.ConvTranspose3d):
+    """``nn.ConvTranspose3d`` that sends float32 channels-last CPU inference to oneDNN's transposed conv.
+
+    PyTorch sends volumes of 1-2 input planes to its im2col kernel (~5x slower here) and returns them in the
+    plain layout; oneDNN's op (forward only, no autograd) takes every size and keeps the input's
+    channels-last layout. Everything else (gradients, CUDA, other dtypes, autocast) takes the
+    ``nn.ConvTranspose3d`` path; both compute the same convolution (float32 results agree to rounding).
+    """
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self._transposed(x, self.weight)
+
+    def _transposed(self, x: Tensor, weight: Tensor) -> Tensor:
+        if _onednn_transposed_inference(x, weight):
+            return _ONEDNN_CONV_TRANSPOSE(
+                x, weight, self.bias, self.padding, self.output_padding, self.stride, self.dilation,
+                self.groups, "none", [], None,
+            )  # fmt: skip
+        return F.conv_transpose3d(
+            x, weight, self.bias, self.stride, self.padding, self.output_padding, self.groups, self.dilation
+        )
+
+
+class WSConvTranspose3d(ConvTranspose3d):
+    """``ConvTranspose3d`` with a standardised weight [in, out, kd, kh, kw].
 
     Args:
         ws_per_output: ``False`` (default; the reference's behaviour, required by its checkpoint) standardises
@@ -133,10 +174,7 @@ class WSConvTranspose3d(nn.ConvTranspose3d):
         self.ws_per_output = ws_per_output
 
     def forward(self, x: Tensor) -> Tensor:
-        weight = standardize_weight(self.weight, 1 if self.ws_per_output else 0)
-        return F.conv_transpose3d(
-            x, weight, self.bias, self.stride, self.padding, self.output_padding, self.groups, self.dilation
-        )
+        return self._transposed(x, standardize_weight(self.weight, 1 if self.ws_per_output else 0))
 
     def extra_repr(self) -> str:
         return f"{super().extra_repr()}, ws_per_output={self.ws_per_output}"
@@ -155,7 +193,7 @@ class ConvGNReLU(nn.Module):
         nn.init.kaiming_uniform_(self.conv.weight, mode="fan_in", nonlinearity="relu")
 
     def forward(self, x: Tensor) -> Tensor:
-        return F.relu(self.gn(self.conv(x)), inplace=True)
+        return F.relu(self.gn(self.conv(x), inplace=True), inplace=True)
 
 
 def channels_last_3d(x: Tensor) -> Tensor:
@@ -185,7 +223,8 @@ class GroupNorm(nn.GroupNorm):
     input's layout. Everything else takes ``nn.GroupNorm``'s path.
     """
 
-    def forward(self, x: Tensor) -> Tensor:
+    def forward(self, x: Tensor, inplace: bool = False) -> Tensor:
+        """``inplace``: the channels-last path may write the result over ``x`` (a caller's temporary)."""
         if torch.is_grad_enabled() or not self.affine or not is_channels_last(x):
             return super().forward(x)
         b, c = x.shape[:2]
@@ -197,7 +236,7 @@ class GroupNorm(nn.GroupNorm):
         scale = (group_var + self.eps).rsqrt().expand_as(var).reshape(b, c) * self.weight
         shift = self.bias - group_mean.expand_as(mean).reshape(b, c) * scale
         view = (b, c) + (1,) * (x.dim() - 2)
-        return torch.addcmul(shift.view(view), x, scale.view(view))
+        return torch.addcmul(shift.view(view), x, scale.view(view), out=x if inplace else None)
 
 
 class ConvBNReLU(nn.Module):
@@ -303,7 +342,7 @@ def deconv3d_bn_relu(
 
     [B, in, D, H, W] -> [B, out, 2D, 2H, 2W].
     """
-    conv = nn.ConvTranspose3d(
+    conv = ConvTranspose3d(
         in_channels, out_channels, kernel_size, stride, padding, output_padding, bias=False
     )
     return ConvBNReLU(conv, out_channels)

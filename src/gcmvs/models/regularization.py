@@ -70,20 +70,26 @@ class CostRegNet(nn.Module):
                 f"CostRegNet needs a [B, C, D, h, w] volume with D, h, w divisible by 8, "
                 f"got shape {tuple(x.shape)}"
             )
-        if x.device.type == "cpu" and not torch.is_grad_enabled():
+        inference = not torch.is_grad_enabled()
+        if x.device.type == "cpu" and inference:
             # oneDNN's channels-last 3-D convolutions (and transposed ones) are ~2x faster here for these
-            # 1-64-channel volumes than its plain-layout ones; the GroupNorms follow the layout
-            # (see ConvGNReLU). With gradients the plain layout stays: PyTorch's channels-last GroupNorm
+            # 1-64-channel volumes than its plain-layout ones; the GroupNorms follow the layout (see
+            # layers.GroupNorm). With gradients the plain layout stays: PyTorch's channels-last GroupNorm
             # is not accurate enough.
             x = channels_last_3d(x)
         conv0 = self.conv0(x)
         conv2 = self.conv2(self.conv1(conv0))
         conv4 = self.conv4(self.conv3(conv2))
-        x = conv4 + self.conv7(self.conv6(self.conv5(conv4)))
-        x = conv2 + self.conv9(x)
-        x = conv0 + self.conv11(x)
+        # without autograd the skips are added into the decoder's output (the same sums), one volume fewer
+        x = _add_skip(self.conv7(self.conv6(self.conv5(conv4))), conv4, inference)
+        x = _add_skip(self.conv9(x), conv2, inference)
+        x = _add_skip(self.conv11(x), conv0, inference)
         return self.prob(x).contiguous()
 
     def reference_keys(self) -> dict[str, str]:
         """Own state-dict key -> reference key relative to ``cost_regularization.{stage}.`` (same layout)."""
         return {k: k for k in self.state_dict()}
+
+
+def _add_skip(x: Tensor, skip: Tensor, inplace: bool) -> Tensor:
+    return x.add_(skip) if inplace else x + skip
