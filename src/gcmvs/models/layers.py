@@ -220,12 +220,13 @@ class GroupNorm(nn.GroupNorm):
     gradients a channels-last input therefore gets its statistics from per-channel means and variances (the
     numerically stable ``var_mean``, along the contiguous channel rows), pooled per group: the group variance
     is the mean of the channel variances plus the variance of the channel means. The output keeps the
-    input's layout. Everything else takes ``nn.GroupNorm``'s path.
+    input's layout. Everything else (gradients, autocast, half precision) takes ``nn.GroupNorm``'s path.
     """
 
     def forward(self, x: Tensor, inplace: bool = False) -> Tensor:
         """``inplace``: the channels-last path may write the result over ``x`` (a caller's temporary)."""
-        if torch.is_grad_enabled() or not self.affine or not is_channels_last(x):
+        accurate = x.dtype in (torch.float32, torch.float64) and not torch.is_autocast_enabled(x.device.type)
+        if torch.is_grad_enabled() or not (self.affine and accurate and is_channels_last(x)):
             return super().forward(x)
         b, c = x.shape[:2]
         g = self.num_groups

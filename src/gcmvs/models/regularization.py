@@ -71,11 +71,11 @@ class CostRegNet(nn.Module):
                 f"got shape {tuple(x.shape)}"
             )
         inference = not torch.is_grad_enabled()
-        if x.device.type == "cpu" and inference:
+        if x.device.type == "cpu" and inference and not torch.is_autocast_enabled("cpu"):
             # oneDNN's channels-last 3-D convolutions (and transposed ones) are ~2x faster here for these
             # 1-64-channel volumes than its plain-layout ones; the GroupNorms follow the layout (see
-            # layers.GroupNorm). With gradients the plain layout stays: PyTorch's channels-last GroupNorm
-            # is not accurate enough.
+            # layers.GroupNorm). With gradients or autocast the plain layout stays: PyTorch's own
+            # channels-last GroupNorm is not accurate enough.
             x = channels_last_3d(x)
         conv0 = self.conv0(x)
         conv2 = self.conv2(self.conv1(conv0))
