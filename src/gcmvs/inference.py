@@ -309,6 +309,7 @@ def infer_views(
                 write_image(folder / "images" / f"{ref:08d}.jpg", image)
                 write_cam(folder / "cams" / f"{ref:08d}_cam.txt", cam)  # last: marks the view as done
                 bar.update()
+            del outputs  # not alive during the next forward pass (~0.15 GiB at 864x1152)
     if todo:
         log.info("feature pyramids: %d computed, %d reused", cache.computed, cache.reused)
     return len(todo)

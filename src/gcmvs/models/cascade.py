@@ -353,20 +353,7 @@ class CascadeMVSNet(nn.Module):
                 depth_range = (depth_values[:, 0], depth_values[:, -1]) if self.clamp_hypotheses else None
                 hypos = local_hypotheses(depth, ndepth, half_range, (height, width), (h, w), depth_range)
 
-            ref_feat = views[0][stage]
-            src_feats = torch.stack([v[stage] for v in views[1:]], dim=1)
-            proj = projs[s]
-            if self.cost_volume == "variance":
-                volume = variance_volume(ref_feat, src_feats, proj[:, 0], proj[:, 1:], hypos)
-            else:
-                sims = source_similarities(ref_feat, src_feats, proj[:, 0], proj[:, 1:], hypos)
-                if s == 0:
-                    weights = self.view_weight_net(sims.flatten(0, 1)).view(b, n - 1, h, w)
-                    view_weights = weights.detach()  # later stages reuse them without gradient
-                else:
-                    view_weights = upsample_view_weights(view_weights, (h, w))
-                    weights = view_weights
-                volume = aggregate_views(sims, weights)[:, None]
+            volume, view_weights = self._cost_volume(s, views, projs[s], hypos, view_weights)
             cost = self.cost_regularization[s](volume)[:, 0]
 
             # at least fp32: under autocast the U-Net may return half precision
@@ -382,6 +369,32 @@ class CascadeMVSNet(nn.Module):
                 "depth_values": hypos,
             }
         return outputs
+
+    def _cost_volume(
+        self,
+        s: int,
+        views: Sequence[dict[str, Tensor]],
+        proj: Tensor,
+        hypos: Tensor,
+        view_weights: Tensor | None,
+    ) -> tuple[Tensor, Tensor | None]:
+        """Stage ``s``'s cost volume [B, C, D, h, w] and the view weights the next stages reuse (without
+        gradient). The stacked source features and their similarities are freed on return, before the U-Net
+        runs: at test resolution memory peaks in the U-Nets."""
+        stage = STAGES[s]
+        ref_feat = views[0][stage]
+        src_feats = torch.stack([v[stage] for v in views[1:]], dim=1)
+        if self.cost_volume == "variance":
+            return variance_volume(ref_feat, src_feats, proj[:, 0], proj[:, 1:], hypos), None
+        sims = source_similarities(ref_feat, src_feats, proj[:, 0], proj[:, 1:], hypos)
+        if s == 0:
+            b, n1, _, h, w = sims.shape
+            weights = self.view_weight_net(sims.flatten(0, 1)).view(b, n1, h, w)
+            view_weights = weights.detach()
+        else:
+            view_weights = upsample_view_weights(view_weights, hypos.shape[-2:])
+            weights = view_weights
+        return aggregate_views(sims, weights)[:, None], view_weights
 
 
 def _check_inputs(owner: str, imgs: Tensor, projs: Sequence[Tensor], depth_values: Tensor) -> None:
