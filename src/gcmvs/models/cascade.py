@@ -338,7 +338,6 @@ class CascadeMVSNet(nn.Module):
         Returns:
             as :meth:`forward`.
         """
-        b, n = projs[0].shape[:2]
         height, width = views[0][STAGES[-1]].shape[-2:]  # stage 3 is at input resolution
         interval = base_interval(depth_values, per_sample=self.per_sample_range)
         outputs: dict[str, dict[str, Tensor]] = {}
